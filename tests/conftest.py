@@ -1,0 +1,37 @@
+"""Shared fixtures: the paper's arm, and a guard that fails tests leaving virtual buses open."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from controller.config import ArmConfig, load_arm_config
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture
+def arm() -> ArmConfig:
+    return load_arm_config(REPO / "configs" / "arm.yaml")
+
+
+@pytest.fixture(autouse=True)
+def _no_virtual_bus_left_open() -> Iterator[None]:
+    """python-can's virtual channels are process-global: a test that leaves one open leaks
+    frames into the next test, so it fails here instead."""
+    from can.interfaces import virtual
+
+    before = {name: len(buses) for name, buses in virtual.channels.items()}
+    yield
+    leaked = {
+        name: len(buses) - before.get(name, 0)
+        for name, buses in virtual.channels.items()
+        if len(buses) > before.get(name, 0)
+    }
+    if leaked:
+        for buses in virtual.channels.values():
+            for bus in list(buses):
+                bus.shutdown()
+        pytest.fail(f"test left virtual CAN buses open: {leaked}")
