@@ -1,0 +1,42 @@
+# The CAN bus: interface, frame IDs, node IDs, freshness and plausibility (SI units).
+# Schema and allowed ranges: drivers/config.py. Frame layouts: drivers/layout.py, docs/bus.md,
+# configs/wirearm.dbc (render another DBC for other IDs with drivers.dbc.render_dbc).
+bus:
+  interface: virtual        # virtual (embedded default), socketcan, or any python-can interface
+  channel: wirearm          # can0 / vcan0 on socketcan
+  bitrate: 1000000          # bit/s (socketcan: set with `ip link set can0 type can bitrate ...`)
+  send_timeout_s: 0.0       # never block the loop on a full TX queue; count it instead
+  receive_own_messages: false
+
+# Lower ID = higher priority: e-stop, commands, sensor data, status/heartbeat.
+# The block 0x010-0x07F avoids CANopen's predefined IDs (SYNC 0x080, EMCY, PDO, SDO, NMT
+# heartbeat) so CiA 402 drives can share the bus later.
+ids:
+  estop_id: 0x010
+  drive_command_base: 0x020   # + drive node id
+  jog_id: 0x030
+  target_id: 0x031
+  tension_base: 0x040         # + load-cell node id
+  drive_status_base: 0x050    # + drive node id
+  heartbeat_id: 0x070
+  truth_base: 0x780           # 0x780-0x78F: simulated plant's truth (debug only)
+
+drives:
+  - {node_id: 1, protocol: wirearm}
+  - {node_id: 2, protocol: wirearm}
+load_cell_node_ids: [1, 2]
+
+timing:
+  drive_stale_after_s: 0.02   # 10 cycles at 500 Hz
+  tension_stale_after_s: 0.02
+  jog_stale_after_s: 0.08     # the target stops within 100 ms of the last jog frame
+  max_counter_step: 2         # one lost frame is tolerated (and counted)
+  log_interval_s: 1.0
+
+limits:
+  tension_min_n: -5.0
+  tension_max_n: 200.0
+  pulley_position_limit_rad: 1000.0
+  pulley_velocity_limit_rad_s: 30.0
+  jog_rate_limit_rad_s: 2.0
+  target_limit_rad: 3.14159

@@ -1,0 +1,23 @@
+"""CAN drivers for the wirearm: one bus factory, drives, load cells, operator input.
+
+Layers: `layout` (the bit table) -> `codec` (pure encode/decode, shared with `sim/`) ->
+`receiver` (counter, plausibility, freshness) -> `drive`, `loadcell`, `jog` (one device each) ->
+`dispatch.BusReader` (drain and route) and `bus.BusWriter` (send a cycle at once). Only
+`bus.open_bus` opens a bus.
+"""
+
+from drivers.bus import BusWriter, exact_filters, open_bus
+from drivers.config import BusConfig, FrameIds, load_bus_config
+from drivers.dispatch import BusReader, Receiver
+from drivers.drive import DriveReading, MotorDrive, WirearmDrive, make_drives
+from drivers.errors import BusOpenError, DriverError, FrameEncodeError, FrameError
+from drivers.health import Health, HealthState, RejectReason
+from drivers.jog import JogReading, OperatorInput
+from drivers.loadcell import LoadCell, TensionReading
+
+__all__ = [
+    "BusConfig", "BusOpenError", "BusReader", "BusWriter", "DriveReading", "DriverError",
+    "FrameEncodeError", "FrameError", "FrameIds", "Health", "HealthState", "JogReading",
+    "LoadCell", "MotorDrive", "OperatorInput", "Receiver", "RejectReason", "TensionReading",
+    "WirearmDrive", "exact_filters", "load_bus_config", "make_drives", "open_bus",
+]

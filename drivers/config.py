@@ -1,0 +1,157 @@
+"""Bus configuration (`configs/bus.yaml`): interface, frame IDs, node IDs, freshness and limits.
+
+Loaded by the one config loader (`controller.config.schema.load_yaml`). `FrameIds` turns the
+bases and node IDs into the concrete 11-bit IDs every other module uses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from controller.config.schema import load_yaml, spec
+
+DRIVE_PROTOCOLS = ("wirearm",)  # issue 7 adds "cia402" and "odrive"
+MAX_STD_ID = 0x7FF
+
+
+@dataclass(frozen=True)
+class InterfaceConfig:
+    interface: str = spec(default="virtual", doc="python-can interface: virtual, socketcan, ...")
+    channel: str = spec(default="wirearm",
+                        doc="can0/vcan0 on socketcan, any name on virtual")
+    bitrate: int = spec(default=1_000_000, unit="bit/s", min=10_000, max=1_000_000,
+                        doc="nominal bitrate (ignored by virtual and socketcan: set by ip link)")
+    send_timeout_s: float = spec(default=0.0, unit="s", min=0.0, max=0.01,
+                                 doc="how long send may wait for TX queue space; 0 = never block")
+    receive_own_messages: bool = spec(default=False, doc="see our own frames (monitoring only)")
+
+
+@dataclass(frozen=True)
+class IdConfig:
+    estop_id: int = spec(default=0x010, min=0, max=MAX_STD_ID, doc="e-stop, highest priority")
+    drive_command_base: int = spec(default=0x020, min=0, max=MAX_STD_ID,
+                                   doc="drive command id = base + drive node id")
+    jog_id: int = spec(default=0x030, min=0, max=MAX_STD_ID, doc="jog (tip-angle rate)")
+    target_id: int = spec(default=0x031, min=0, max=MAX_STD_ID, doc="absolute tip-angle target")
+    tension_base: int = spec(default=0x040, min=0, max=MAX_STD_ID,
+                             doc="tension id = base + load-cell node id")
+    drive_status_base: int = spec(default=0x050, min=0, max=MAX_STD_ID,
+                                  doc="drive status id = base + drive node id")
+    heartbeat_id: int = spec(default=0x070, min=0, max=MAX_STD_ID, doc="controller heartbeat")
+    truth_base: int = spec(default=0x780, min=0, max=MAX_STD_ID - 15,
+                           doc="debug/truth range base..base+15 (simulated plant only)")
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    node_id: int = spec(min=1, max=15, doc="drive node id (low nibble of its frame ids)")
+    protocol: str = spec(default="wirearm", choices=DRIVE_PROTOCOLS, doc="drive back-end")
+
+
+@dataclass(frozen=True)
+class TimingConfig:
+    drive_stale_after_s: float = spec(default=0.02, unit="s", min=0.0, min_exclusive=True,
+                                      max=1.0, doc="drive status older than this is stale")
+    tension_stale_after_s: float = spec(default=0.02, unit="s", min=0.0, min_exclusive=True,
+                                        max=1.0, doc="tension older than this is stale")
+    jog_stale_after_s: float = spec(default=0.08, unit="s", min=0.0, min_exclusive=True,
+                                    max=1.0, doc="jog older than this means rate 0 (< 100 ms)")
+    max_counter_step: int = spec(default=2, min=1, max=14,
+                                 doc="largest accepted counter advance (2: one lost frame ok)")
+    log_interval_s: float = spec(default=1.0, unit="s", min=0.0, max=3600.0,
+                                 doc="at most one log line per reason and device per interval")
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    tension_min_n: float = spec(default=-5.0, unit="N", min=-1e4, max=0.0,
+                                doc="below this a tension is implausible (rejected)")
+    tension_max_n: float = spec(default=200.0, unit="N", min=0.0, min_exclusive=True, max=1e4,
+                                doc="above this a tension is implausible (rejected)")
+    pulley_position_limit_rad: float = spec(default=1000.0, unit="rad", min=0.0,
+                                            min_exclusive=True, max=2000.0,
+                                            doc="|drive position| beyond this is implausible")
+    pulley_velocity_limit_rad_s: float = spec(default=30.0, unit="rad/s", min=0.0,
+                                              min_exclusive=True, max=32.0,
+                                              doc="|drive velocity| beyond this is implausible")
+    jog_rate_limit_rad_s: float = spec(default=2.0, unit="rad/s", min=0.0, min_exclusive=True,
+                                       max=3.2, doc="|jog rate| beyond this is rejected")
+    target_limit_rad: float = spec(default=3.14159, unit="rad", min=0.0, min_exclusive=True,
+                                   max=3.2, doc="|target tip angle| beyond this is rejected")
+
+
+_DEFAULT_INTERFACE = InterfaceConfig()
+_DEFAULT_IDS = IdConfig()
+_DEFAULT_TIMING = TimingConfig()
+_DEFAULT_LIMITS = LimitsConfig()
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    bus: InterfaceConfig = spec(default=_DEFAULT_INTERFACE)  # noqa: RUF009 - frozen, immutable
+    ids: IdConfig = spec(default=_DEFAULT_IDS)  # noqa: RUF009 - frozen, immutable
+    drives: tuple[DriveConfig, DriveConfig] = spec(
+        default=(DriveConfig(node_id=1), DriveConfig(node_id=2)), doc="motor drives 1 and 2")
+    load_cell_node_ids: tuple[int, int] = spec(default=(1, 2), min=1, max=15,
+                                               doc="load cells on wire 1 and 2")
+    timing: TimingConfig = spec(default=_DEFAULT_TIMING)  # noqa: RUF009 - frozen, immutable
+    limits: LimitsConfig = spec(default=_DEFAULT_LIMITS)  # noqa: RUF009 - frozen, immutable
+
+    def validate(self) -> list[tuple[str, object, str]]:
+        problems: list[tuple[str, object, str]] = []
+        ids = FrameIds(self).named_ids()
+        seen: dict[int, str] = {}
+        for name, frame_id in ids.items():
+            if frame_id > MAX_STD_ID:
+                problems.append((f"ids ({name})", hex(frame_id), "must be an 11-bit id"))
+            elif frame_id in seen:
+                problems.append((f"ids ({name})", hex(frame_id),
+                                 f"already used by {seen[frame_id]}"))
+            seen[frame_id] = name
+        truth = range(self.ids.truth_base, self.ids.truth_base + 16)
+        for name, frame_id in ids.items():
+            if frame_id in truth and not name.startswith("Truth"):
+                problems.append(("ids.truth_base", hex(self.ids.truth_base),
+                                 f"truth range must not contain {name} (0x{frame_id:03x})"))
+        return problems
+
+
+class FrameIds:
+    """The concrete 11-bit IDs of a configuration (index 0 and 1 are drive/cell 1 and 2)."""
+
+    def __init__(self, config: BusConfig) -> None:
+        ids = config.ids
+        self.estop = ids.estop_id
+        self.jog = ids.jog_id
+        self.target = ids.target_id
+        self.heartbeat = ids.heartbeat_id
+        self.truth_tip_angle = ids.truth_base
+        self.truth_tip_position = ids.truth_base + 1
+        self.drive_command = tuple(ids.drive_command_base + d.node_id for d in config.drives)
+        self.drive_status = tuple(ids.drive_status_base + d.node_id for d in config.drives)
+        self.tension = tuple(ids.tension_base + n for n in config.load_cell_node_ids)
+
+    def named_ids(self) -> dict[str, int]:
+        """Every frame name (as in the DBC) and its ID, in priority order."""
+        named = {"EStop": self.estop}
+        named.update({f"DriveCommand{i + 1}": f for i, f in enumerate(self.drive_command)})
+        named.update({"Jog": self.jog, "Target": self.target})
+        named.update({f"Tension{i + 1}": f for i, f in enumerate(self.tension)})
+        named.update({f"DriveStatus{i + 1}": f for i, f in enumerate(self.drive_status)})
+        named.update({"Heartbeat": self.heartbeat, "TruthTipAngle": self.truth_tip_angle,
+                      "TruthTipPosition": self.truth_tip_position})
+        return dict(sorted(named.items(), key=lambda item: item[1]))
+
+    def controller_receive_ids(self) -> tuple[int, ...]:
+        """What the controller listens to (its kernel filter on socketcan)."""
+        return (self.estop, self.jog, self.target, *self.tension, *self.drive_status)
+
+    def plant_receive_ids(self) -> tuple[int, ...]:
+        """What a simulated plant (drives + load cells) listens to."""
+        return (self.estop, *self.drive_command, self.heartbeat)
+
+
+def load_bus_config(path: str | Path) -> BusConfig:
+    """Read and check `configs/bus.yaml` (raises `ConfigError` naming file, key and value)."""
+    return load_yaml(BusConfig, path)

@@ -1,0 +1,38 @@
+"""CRC-8 SAE J1850 (AUTOSAR `Crc_CalculateCRC8`): poly 0x1D, init 0xFF, final XOR 0xFF.
+
+Check value: `crc8_j1850(b"123456789") == 0x4B`. The frame protection covers the 11-bit frame ID
+(two bytes, little endian) and then every payload byte before the CRC byte, so a frame that
+arrives on the wrong ID (a mis-configured node, a gateway bug) fails its check like corrupted data.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+_POLY = 0x1D
+
+
+def _make_table() -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ _POLY) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+_TABLE = _make_table()
+
+
+def crc8_j1850(data: Iterable[int]) -> int:
+    """CRC-8 SAE J1850 of `data` (bytes or ints 0..255)."""
+    crc = 0xFF
+    for byte in data:
+        crc = _TABLE[crc ^ byte]
+    return crc ^ 0xFF
+
+
+def frame_crc(frame_id: int, payload_without_crc: bytes) -> int:
+    """The end-to-end CRC of a protected frame: over the frame ID (LE, 2 bytes), then payload."""
+    return crc8_j1850(bytes((frame_id & 0xFF, (frame_id >> 8) & 0xFF)) + payload_without_crc)

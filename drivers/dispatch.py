@@ -1,0 +1,138 @@
+"""The receive path: drain every pending frame without blocking and dispatch it by ID.
+
+Bus-level problems (unknown IDs, error/remote/extended/FD frames, receive errors, bus-off and
+error-passive reports) are counted here; frame-content problems are counted by the driver that
+owns the ID. Nothing raises out of `drain`.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Iterable, Sequence
+from typing import Protocol
+
+import can
+
+from drivers.health import Health, HealthState, RejectionCounter, RejectReason
+
+log = logging.getLogger("drivers.rx")
+
+# SocketCAN error-frame classes (linux/can/error.h), carried in the error frame's ID.
+CAN_ERR_CRTL = 0x004
+CAN_ERR_BUSOFF = 0x040
+CAN_ERR_RESTARTED = 0x100
+CAN_ERR_CRTL_PASSIVE = 0x10 | 0x20  # data[1]: RX or TX error passive
+
+
+class Receiver(Protocol):
+    """Anything the reader can dispatch to: the drive, load-cell and operator drivers."""
+
+    def receive_ids(self) -> Sequence[int]: ...
+
+    def handle(self, msg: can.Message, now: float) -> bool: ...
+
+
+class BusReader:
+    """Drains `bus` each cycle and hands each frame to the receiver that owns its ID.
+
+    `listeners` (e.g. a `can.Logger` for recording) see every frame, valid or not.
+    `max_frames` bounds one drain so a flooded bus cannot hold the loop past its deadline; the
+    rest wait for the next cycle.
+    """
+
+    def __init__(self, bus: can.BusABC, receivers: Iterable[Receiver], *,
+                 listeners: Sequence[Callable[[can.Message], object]] = (),
+                 max_frames: int = 256, log_interval_s: float = 1.0) -> None:
+        self._bus = bus
+        self._routes: dict[int, Receiver] = {}
+        for receiver in receivers:
+            for frame_id in receiver.receive_ids():
+                if frame_id in self._routes:
+                    raise ValueError(f"frame id 0x{frame_id:03x} has two receivers")
+                self._routes[frame_id] = receiver
+        self._listeners = tuple(listeners)
+        self._max_frames = max_frames
+        self.rejections = RejectionCounter("bus.rx", log_interval_s=log_interval_s, logger=log)
+        self.frames_received = 0
+        self.bus_off = False
+        self.error_passive = False
+
+    def receive_ids(self) -> tuple[int, ...]:
+        return tuple(sorted(self._routes))
+
+    def drain(self, now: float) -> int:
+        """Receive and dispatch all pending frames (up to `max_frames`); return the count."""
+        count = 0
+        while count < self._max_frames:
+            try:
+                msg = self._bus.recv(timeout=0)
+            except can.CanError as err:
+                self.rejections.reject(RejectReason.RX_ERROR, now, None, str(err))
+                break
+            if msg is None:
+                break
+            count += 1
+            self.dispatch(msg, now)
+        self.frames_received += count
+        self._poll_bus_state(now)
+        return count
+
+    def dispatch(self, msg: can.Message, now: float) -> bool:
+        """Route one frame; True if a receiver used it."""
+        for listener in self._listeners:
+            listener(msg)
+        reason = self._frame_kind_problem(msg, now)
+        if reason is not None:
+            self.rejections.reject(reason, now, msg)
+            return False
+        receiver = self._routes.get(msg.arbitration_id)
+        if receiver is None:
+            self.rejections.reject(RejectReason.UNKNOWN_ID, now, msg)
+            return False
+        return receiver.handle(msg, now)
+
+    def _frame_kind_problem(self, msg: can.Message, now: float) -> RejectReason | None:
+        if msg.is_error_frame:
+            self._note_error_frame(msg, now)
+            return RejectReason.ERROR_FRAME
+        if msg.is_remote_frame:
+            return RejectReason.REMOTE_FRAME
+        if msg.is_extended_id:
+            return RejectReason.EXTENDED_ID
+        if msg.is_fd:
+            return RejectReason.FD_FRAME
+        return None
+
+    def _note_error_frame(self, msg: can.Message, now: float) -> None:
+        error_class = msg.arbitration_id
+        if error_class & CAN_ERR_BUSOFF:
+            self.bus_off = True
+            self.rejections.reject(RejectReason.BUS_OFF, now, msg)
+        if error_class & CAN_ERR_CRTL and len(msg.data) > 1 and msg.data[1] & CAN_ERR_CRTL_PASSIVE:
+            self.error_passive = True
+            self.rejections.reject(RejectReason.ERROR_PASSIVE, now, msg)
+        if error_class & CAN_ERR_RESTARTED:
+            self.bus_off = False
+            self.error_passive = False
+
+    def _poll_bus_state(self, now: float) -> None:
+        # Interfaces that track the controller state (PCAN, Kvaser, ...) report it here; the
+        # default implementation says ACTIVE. Count transitions into a bad state, not cycles.
+        try:
+            state = self._bus.state
+        except (can.CanError, NotImplementedError):
+            return
+        bus_off = state is can.BusState.ERROR
+        passive = state is can.BusState.PASSIVE
+        if bus_off and not self.bus_off:
+            self.rejections.reject(RejectReason.BUS_OFF, now, None, "bus state ERROR")
+        if passive and not self.error_passive:
+            self.rejections.reject(RejectReason.ERROR_PASSIVE, now, None, "bus state PASSIVE")
+        if bus_off or passive:
+            self.bus_off, self.error_passive = bus_off, passive
+
+    def health(self) -> Health:
+        """FAULTED while the bus is off; bus-level rejections by reason."""
+        state = HealthState.FAULTED if self.bus_off else HealthState.FRESH
+        detail = "bus off" if self.bus_off else ("error passive" if self.error_passive else "")
+        return Health(state, None, self.frames_received, self.rejections.counts(), detail)

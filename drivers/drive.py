@@ -1,0 +1,177 @@
+"""Motor drives behind one interface: `MotorDrive`, and our DBC protocol `WirearmDrive`.
+
+The executive only ever talks to `MotorDrive`: `startup()` once, then every cycle `handle()`
+for received frames (through the `BusReader`), `poll(now)` and `command_frames(...)` for the
+frames to send (through one `BusWriter.send_all`), and `status()`/`health()` for the
+controller. CiA 402 (NMT/SDO start-up, SYNC per cycle) and ODrive (axis-state requests) fit the
+same shape: their extra traffic goes out through `poll`, their readiness through `health`.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import can
+
+from drivers.codec import (
+    COUNTER_MODULO,
+    DriveCommand,
+    DriveControl,
+    DriveFault,
+    DriveState,
+    DriveStatus,
+    decode_drive_status,
+    encode_drive_command,
+    next_counter,
+)
+from drivers.config import BusConfig, FrameIds
+from drivers.health import Health, HealthState
+from drivers.receiver import FrameSupervisor, outside
+
+
+@dataclass(frozen=True)
+class DriveReading:
+    """The latest valid status of a drive, and when (caller's clock) it arrived."""
+
+    position_rad: float
+    velocity_rad_s: float
+    state: DriveState
+    faults: DriveFault
+    received_s: float
+    command_lag: int  # commands sent since the one the drive last accepted (0 = up to date)
+
+
+class MotorDrive(abc.ABC):
+    """One pulley drive, whatever its protocol."""
+
+    name: str
+
+    @abc.abstractmethod
+    def receive_ids(self) -> Sequence[int]:
+        """The frame IDs this drive consumes (for the dispatcher and kernel filters)."""
+
+    @abc.abstractmethod
+    def handle(self, msg: can.Message, now: float) -> bool:
+        """Consume one received frame; True if it was valid and used."""
+
+    @abc.abstractmethod
+    def command_frames(self, position_rad: float, velocity_rad_s: float, enable: bool,
+                       now: float) -> list[can.Message]:
+        """This cycle's setpoint frames (pulley angle, feedforward), ready to send."""
+
+    @abc.abstractmethod
+    def status(self) -> DriveReading | None:
+        """The latest valid status, or None before the first one. Check `health` for age."""
+
+    @abc.abstractmethod
+    def health(self, now: float) -> Health:
+        """FRESH / STALE / FAULTED and the rejection counts."""
+
+    @abc.abstractmethod
+    def request_fault_reset(self) -> None:
+        """Ask the drive to clear latched faults with the next command frames."""
+
+    def startup(self, bus: can.BusABC) -> None:
+        """One-off configuration before the loop starts (CiA 402: NMT, PDO mapping by SDO).
+
+        May block; never called from the loop. Our protocol needs nothing.
+        """
+        del bus
+
+    def poll(self, now: float) -> list[can.Message]:
+        """Extra frames this cycle besides the setpoints (CiA 402: SYNC); sent with them."""
+        del now
+        return []
+
+
+class WirearmDrive(MotorDrive):
+    """A drive speaking the wirearm DBC protocol (`DriveCommand` / `DriveStatus` frames)."""
+
+    def __init__(self, name: str, command_id: int, status_id: int, *,
+                 position_limit_rad: float, velocity_limit_rad_s: float,
+                 stale_after_s: float, max_counter_step: int = 2,
+                 log_interval_s: float = 1.0) -> None:
+        self.name = name
+        self.command_id = command_id
+        self._position_limit_rad = position_limit_rad
+        self._velocity_limit_rad_s = velocity_limit_rad_s
+        self._rx = FrameSupervisor(
+            name, status_id, decode_drive_status, lambda s: s.counter, self._implausible,
+            stale_after_s=stale_after_s, max_counter_step=max_counter_step,
+            log_interval_s=log_interval_s)
+        self._tx_counter = COUNTER_MODULO - 1  # so the first command carries counter 0
+        self._reset_requested = False
+
+    @classmethod
+    def from_config(cls, config: BusConfig, index: int) -> WirearmDrive:
+        ids = FrameIds(config)
+        return cls(f"drive{index + 1}", ids.drive_command[index], ids.drive_status[index],
+                   position_limit_rad=config.limits.pulley_position_limit_rad,
+                   velocity_limit_rad_s=config.limits.pulley_velocity_limit_rad_s,
+                   stale_after_s=config.timing.drive_stale_after_s,
+                   max_counter_step=config.timing.max_counter_step,
+                   log_interval_s=config.timing.log_interval_s)
+
+    def _implausible(self, status: DriveStatus) -> str | None:
+        if outside(status.position_rad, self._position_limit_rad):
+            return f"position {status.position_rad:g} rad beyond {self._position_limit_rad:g}"
+        if outside(status.velocity_rad_s, self._velocity_limit_rad_s):
+            return f"velocity {status.velocity_rad_s:g} rad/s beyond {self._velocity_limit_rad_s:g}"
+        return None
+
+    def receive_ids(self) -> Sequence[int]:
+        return (self._rx.frame_id,)
+
+    def handle(self, msg: can.Message, now: float) -> bool:
+        return self._rx.handle(msg, now) is not None
+
+    def command_frames(self, position_rad: float, velocity_rad_s: float, enable: bool,
+                       now: float) -> list[can.Message]:
+        """One `DriveCommand` frame; raises `FrameEncodeError` (a ValueError) if out of range."""
+        del now  # our drive needs no time; the interface has it for SYNC-driven back-ends
+        if self._reset_requested:
+            control = DriveControl.FAULT_RESET
+        else:
+            control = DriveControl.ENABLE if enable else DriveControl.DISABLE
+        counter = next_counter(self._tx_counter)
+        frame = encode_drive_command(
+            self.command_id, DriveCommand(position_rad, velocity_rad_s, control, counter))
+        # Only advance after a successful encode: a rejected setpoint must not leave a gap.
+        self._tx_counter = counter
+        self._reset_requested = False
+        return [frame]
+
+    def request_fault_reset(self) -> None:
+        self._reset_requested = True
+
+    def status(self) -> DriveReading | None:
+        latest, received_s = self._rx.latest, self._rx.last_valid_s
+        if latest is None or received_s is None:
+            return None
+        lag = (self._tx_counter - latest.accepted_counter) % COUNTER_MODULO
+        return DriveReading(latest.position_rad, latest.velocity_rad_s, latest.state,
+                            latest.faults, received_s, lag)
+
+    def health(self, now: float) -> Health:
+        state = self._rx.freshness(now)
+        detail = ""
+        latest = self._rx.latest
+        if state is HealthState.FRESH and latest is not None and (
+                latest.state is DriveState.FAULT or latest.faults):
+            state = HealthState.FAULTED
+            detail = f"drive state {latest.state.name}, faults {latest.faults!r}"
+        return Health(state, self._rx.last_valid_s, self._rx.accepted,
+                      self._rx.rejections.counts(), detail)
+
+
+def make_drives(config: BusConfig) -> list[MotorDrive]:
+    """The configured drives, each with the back-end its `protocol` names."""
+    drives: list[MotorDrive] = []
+    for index, drive in enumerate(config.drives):
+        if drive.protocol == "wirearm":
+            drives.append(WirearmDrive.from_config(config, index))
+        else:  # the schema only admits known protocols; this guards a half-added one
+            raise ValueError(f"drive protocol {drive.protocol!r} has no back-end yet")
+    return drives

@@ -1,0 +1,111 @@
+"""Operator input: jog (tip-angle rate with deadman), absolute target, and emergency stop."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import can
+
+from drivers.codec import decode_estop, decode_jog, decode_target
+from drivers.config import BusConfig, FrameIds
+from drivers.health import Health, HealthState, RejectionCounter
+from drivers.receiver import FrameSupervisor, V, log, outside
+
+
+@dataclass(frozen=True)
+class JogReading:
+    tip_angle_rate_rad_s: float  # 0 unless fresh and the deadman is held
+    deadman: bool  # False when stale: a silent pendant is a released deadman
+    fresh: bool
+
+
+class OperatorInput:
+    """The jog pendant and e-stop as the controller sees them.
+
+    `jog(now)` is safe by construction: a stale jog or a released deadman reads as rate 0. A
+    valid e-stop frame with `stop` set latches `estop_requested` until `clear_estop()` (the
+    executive's explicit reset); a release frame alone never clears it.
+    """
+
+    def __init__(self, jog_id: int, target_id: int, estop_id: int, *, jog_rate_limit_rad_s: float,
+                 target_limit_rad: float, jog_stale_after_s: float, max_counter_step: int = 2,
+                 log_interval_s: float = 1.0) -> None:
+        self._rejections = RejectionCounter("operator", log_interval_s=log_interval_s, logger=log)
+
+        def supervise(name: str, frame_id: int, decode: Callable[[can.Message], V],
+                      counter_of: Callable[[V], int], plausible: Callable[[V], str | None],
+                      *, stale_after_s: float) -> FrameSupervisor[V]:
+            return FrameSupervisor(name, frame_id, decode, counter_of, plausible,
+                                   stale_after_s=stale_after_s, max_counter_step=max_counter_step,
+                                   log_interval_s=log_interval_s, rejections=self._rejections)
+
+        self._jog = supervise(
+            "jog", jog_id, decode_jog, lambda j: j.counter,
+            lambda j: _beyond("jog rate", j.tip_angle_rate_rad_s, jog_rate_limit_rad_s),
+            stale_after_s=jog_stale_after_s)
+        # Targets and e-stops are events, not streams: "stale" only resets their counters.
+        self._target = supervise(
+            "target", target_id, decode_target, lambda t: t.counter,
+            lambda t: _beyond("target", t.tip_angle_rad, target_limit_rad),
+            stale_after_s=1.0)
+        self._estop = supervise("estop", estop_id, decode_estop, lambda e: e.counter,
+                                lambda e: None, stale_after_s=1.0)
+        self._pending_target_rad: float | None = None
+        self.estop_requested = False
+        self.estop_source_node: int | None = None
+
+    @classmethod
+    def from_config(cls, config: BusConfig) -> OperatorInput:
+        ids = FrameIds(config)
+        return cls(ids.jog, ids.target, ids.estop,
+                   jog_rate_limit_rad_s=config.limits.jog_rate_limit_rad_s,
+                   target_limit_rad=config.limits.target_limit_rad,
+                   jog_stale_after_s=config.timing.jog_stale_after_s,
+                   max_counter_step=config.timing.max_counter_step,
+                   log_interval_s=config.timing.log_interval_s)
+
+    def receive_ids(self) -> Sequence[int]:
+        return (self._estop.frame_id, self._jog.frame_id, self._target.frame_id)
+
+    def handle(self, msg: can.Message, now: float) -> bool:
+        frame_id = msg.arbitration_id
+        if frame_id == self._estop.frame_id:
+            estop = self._estop.handle(msg, now)
+            if estop is not None and estop.stop:
+                self.estop_requested = True
+                self.estop_source_node = estop.source_node
+            return estop is not None
+        if frame_id == self._target.frame_id:
+            target = self._target.handle(msg, now)
+            if target is not None:
+                self._pending_target_rad = target.tip_angle_rad
+            return target is not None
+        return self._jog.handle(msg, now) is not None
+
+    def jog(self, now: float) -> JogReading:
+        latest = self._jog.latest
+        fresh = self._jog.freshness(now) is HealthState.FRESH
+        if latest is None or not fresh or not latest.deadman:
+            return JogReading(0.0, fresh and latest is not None and latest.deadman, fresh)
+        return JogReading(latest.tip_angle_rate_rad_s, True, True)
+
+    def take_target(self) -> float | None:
+        """The newest absolute target (rad) received since the last call, once."""
+        target, self._pending_target_rad = self._pending_target_rad, None
+        return target
+
+    def clear_estop(self) -> None:
+        self.estop_requested = False
+        self.estop_source_node = None
+
+    def health(self, now: float) -> Health:
+        """Freshness of the jog stream (stale is normal when nobody jogs) and all rejections."""
+        return Health(self._jog.freshness(now), self._jog.last_valid_s,
+                      self._jog.accepted + self._target.accepted + self._estop.accepted,
+                      self._rejections.counts(),
+                      "estop requested" if self.estop_requested else "")
+
+
+def _beyond(what: str, value: float, limit: float) -> str | None:
+    return f"{what} {value:g} beyond +-{limit:g}" if outside(value, limit) else None

@@ -1,0 +1,168 @@
+"""Bit layouts of the wirearm frames: the one table that the codec, the DBC and the docs share.
+
+Every signal is little endian (DBC `@1`, Intel), `start_bit` counts from bit 0 of byte 0, and the
+physical value is `raw * scale`. A protected layout ends in a CRC-8 byte over the frame ID and the
+payload before it (see `drivers.crc`); its rolling counter is the signal named `counter`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from drivers.crc import frame_crc
+from drivers.errors import FrameEncodeError, FrameError
+from drivers.health import RejectReason
+
+
+@dataclass(frozen=True)
+class Signal:
+    name: str
+    start_bit: int
+    length: int
+    signed: bool = False
+    scale: float = 1.0
+    unit: str = ""
+
+    @property
+    def raw_min(self) -> int:
+        return -(1 << (self.length - 1)) if self.signed else 0
+
+    @property
+    def raw_max(self) -> int:
+        return (1 << (self.length - 1)) - 1 if self.signed else (1 << self.length) - 1
+
+
+@dataclass(frozen=True)
+class Layout:
+    """One frame type: its name, data length and signals (CRC excluded)."""
+
+    name: str
+    dlc: int
+    signals: tuple[Signal, ...]
+    protected: bool  # last byte is the CRC-8
+    doc: str = ""
+
+    def signal(self, name: str) -> Signal:
+        for sig in self.signals:
+            if sig.name == name:
+                return sig
+        raise KeyError(name)
+
+
+CRC_SIGNAL_NAME = "crc"
+
+
+def _to_raw(sig: Signal, value: float) -> int:
+    if not math.isfinite(value):
+        raise FrameEncodeError(f"{sig.name} = {value!r} is not finite")
+    raw = round(value / sig.scale)
+    if not sig.raw_min <= raw <= sig.raw_max:
+        low, high = sig.raw_min * sig.scale, sig.raw_max * sig.scale
+        raise FrameEncodeError(
+            f"{sig.name} = {value!r} {sig.unit} out of range [{low:g}, {high:g}] {sig.unit}")
+    return raw
+
+
+def pack(layout: Layout, frame_id: int, values: Mapping[str, float]) -> bytes:
+    """Encode physical `values` (one per signal) into the frame's bytes, CRC included."""
+    word = 0
+    for sig in layout.signals:
+        raw = _to_raw(sig, values[sig.name])
+        word |= (raw & ((1 << sig.length) - 1)) << sig.start_bit
+    data = word.to_bytes(layout.dlc, "little")
+    if layout.protected:
+        data = data[:-1] + bytes((frame_crc(frame_id, data[:-1]),))
+    return data
+
+
+def unpack(layout: Layout, frame_id: int, data: bytes) -> dict[str, float]:
+    """Decode bytes into physical values (raw ints for scale-1 signals), checking DLC and CRC."""
+    if len(data) != layout.dlc:
+        raise FrameError(RejectReason.WRONG_DLC,
+                         f"{layout.name} needs {layout.dlc} bytes, got {len(data)}")
+    if layout.protected:
+        expected = frame_crc(frame_id, bytes(data[:-1]))
+        if data[-1] != expected:
+            raise FrameError(RejectReason.BAD_CRC,
+                             f"{layout.name} crc 0x{data[-1]:02x}, expected 0x{expected:02x}")
+    word = int.from_bytes(data, "little")
+    values: dict[str, float] = {}
+    for sig in layout.signals:
+        raw = (word >> sig.start_bit) & ((1 << sig.length) - 1)
+        if sig.signed and raw & (1 << (sig.length - 1)):
+            raw -= 1 << sig.length
+        values[sig.name] = raw * sig.scale if sig.scale != 1.0 else raw
+    return values
+
+
+def _i(name: str, start: int, length: int, scale: float, unit: str) -> Signal:
+    """A signed, scaled physical signal."""
+    return Signal(name, start, length, signed=True, scale=scale, unit=unit)
+
+
+def _u(name: str, start: int, length: int) -> Signal:
+    """An unsigned raw integer signal (enums, flags, counters)."""
+    return Signal(name, start, length)
+
+
+DRIVE_COMMAND = Layout("DriveCommand", 8, (
+    _i("position_setpoint_rad", 0, 32, 1e-6, "rad"),
+    _i("velocity_ff_rad_s", 32, 16, 1e-3, "rad/s"),
+    _u("control", 48, 2),  # DriveControl
+    _u("counter", 52, 4),
+), protected=True, doc="controller -> drive: pulley position setpoint, feedforward, control")
+
+DRIVE_STATUS = Layout("DriveStatus", 8, (
+    _i("position_rad", 0, 32, 1e-6, "rad"),
+    _i("velocity_rad_s", 32, 16, 1e-3, "rad/s"),
+    _u("state", 48, 2),  # DriveState
+    _u("faults", 50, 6),  # DriveFault bits
+    _u("accepted_counter", 56, 4),
+    _u("counter", 60, 4),
+), protected=False, doc="drive -> controller: measured pulley angle, speed, state, faults")
+
+TENSION = Layout("Tension", 6, (
+    _i("tension_n", 0, 32, 1e-5, "N"),
+    _u("flags", 32, 4),  # TensionFlag bits
+    _u("counter", 36, 4),
+), protected=True, doc="load cell -> controller: wire tension at 10 uN resolution")
+
+JOG = Layout("Jog", 4, (
+    _i("tip_angle_rate_rad_s", 0, 16, 1e-4, "rad/s"),
+    _u("deadman", 16, 1),
+    _u("counter", 20, 4),
+), protected=True, doc="operator -> controller: tip-angle rate while the deadman is held")
+
+TARGET = Layout("Target", 6, (
+    _i("tip_angle_rad", 0, 32, 1e-6, "rad"),
+    _u("counter", 36, 4),
+), protected=True, doc="operator -> controller: absolute tip-angle target")
+
+ESTOP = Layout("EStop", 3, (
+    _u("source_node", 0, 8),
+    _u("stop", 8, 1),
+    _u("counter", 12, 4),
+), protected=True, doc="anyone -> everyone: emergency stop (highest priority)")
+
+HEARTBEAT = Layout("Heartbeat", 7, (
+    _u("state", 0, 8),  # HeartbeatState
+    _u("fault_code", 8, 16),
+    _u("cycle_counter", 24, 32),
+), protected=False, doc="controller -> everyone: state, fault code, cycle counter (10 Hz)")
+
+TRUTH_TIP_ANGLE = Layout("TruthTipAngle", 8, (
+    _i("tip_angle_rad", 0, 32, 1e-6, "rad"),
+    _u("step", 32, 32),
+), protected=False, doc="simulated plant only (debug range): true tip angle and sim step")
+
+TRUTH_TIP_POSITION = Layout("TruthTipPosition", 8, (
+    _i("tip_x_m", 0, 32, 1e-6, "m"),
+    _i("tip_y_m", 32, 32, 1e-6, "m"),
+), protected=False, doc="simulated plant only (debug range): true tip position")
+
+ALL_LAYOUTS: tuple[Layout, ...] = (
+    ESTOP, DRIVE_COMMAND, JOG, TARGET, TENSION, DRIVE_STATUS, HEARTBEAT,
+    TRUTH_TIP_ANGLE, TRUTH_TIP_POSITION,
+)

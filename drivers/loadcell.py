@@ -1,0 +1,78 @@
+"""Load-cell driver: wire tension with its time of arrival, freshness, plausibility, saturation."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import can
+
+from drivers.codec import Tension, TensionFlag, decode_tension
+from drivers.config import BusConfig, FrameIds
+from drivers.health import Health, HealthState
+from drivers.receiver import FrameSupervisor
+
+
+@dataclass(frozen=True)
+class TensionReading:
+    tension_n: float
+    received_s: float  # caller's clock when the frame was drained
+    saturated: bool  # the true tension is at or beyond tension_n
+    sensor_fault: bool
+
+
+class LoadCell:
+    """One wire's load cell. Implausible, corrupted, repeated or jumped frames are never used."""
+
+    def __init__(self, name: str, frame_id: int, *, tension_min_n: float, tension_max_n: float,
+                 stale_after_s: float, max_counter_step: int = 2,
+                 log_interval_s: float = 1.0) -> None:
+        if not tension_min_n < tension_max_n:
+            raise ValueError(f"tension_min_n {tension_min_n} must be below {tension_max_n}")
+        self.name = name
+        self._min_n = tension_min_n
+        self._max_n = tension_max_n
+        self._rx = FrameSupervisor(
+            name, frame_id, decode_tension, lambda t: t.counter, self._implausible,
+            stale_after_s=stale_after_s, max_counter_step=max_counter_step,
+            log_interval_s=log_interval_s)
+
+    @classmethod
+    def from_config(cls, config: BusConfig, index: int) -> LoadCell:
+        return cls(f"loadcell{index + 1}", FrameIds(config).tension[index],
+                   tension_min_n=config.limits.tension_min_n,
+                   tension_max_n=config.limits.tension_max_n,
+                   stale_after_s=config.timing.tension_stale_after_s,
+                   max_counter_step=config.timing.max_counter_step,
+                   log_interval_s=config.timing.log_interval_s)
+
+    def _implausible(self, tension: Tension) -> str | None:
+        if not self._min_n <= tension.tension_n <= self._max_n:
+            return f"{tension.tension_n:g} N outside [{self._min_n:g}, {self._max_n:g}] N"
+        return None
+
+    def receive_ids(self) -> Sequence[int]:
+        return (self._rx.frame_id,)
+
+    def handle(self, msg: can.Message, now: float) -> bool:
+        return self._rx.handle(msg, now) is not None
+
+    def reading(self) -> TensionReading | None:
+        """The latest valid tension, or None before the first. Check `health` for its age."""
+        latest, received_s = self._rx.latest, self._rx.last_valid_s
+        if latest is None or received_s is None:
+            return None
+        return TensionReading(latest.tension_n, received_s,
+                              bool(latest.flags & TensionFlag.SATURATED),
+                              bool(latest.flags & TensionFlag.SENSOR_FAULT))
+
+    def health(self, now: float) -> Health:
+        """FAULTED while the latest frame reports saturation or a sensor fault."""
+        state = self._rx.freshness(now)
+        detail = ""
+        latest = self._rx.latest
+        if state is HealthState.FRESH and latest is not None and latest.flags:
+            state = HealthState.FAULTED
+            detail = f"flags {latest.flags!r}"
+        return Health(state, self._rx.last_valid_s, self._rx.accepted,
+                      self._rx.rejections.counts(), detail)
