@@ -9,6 +9,7 @@ and what is allowed.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import types
@@ -56,8 +57,8 @@ def spec(
     *,
     default: Any = dataclasses.MISSING,
     unit: str = "",
-    min: float | None = None,  # noqa: A002 - mirrors the schema vocabulary
-    max: float | None = None,  # noqa: A002
+    min: float | None = None,
+    max: float | None = None,
     min_exclusive: bool = False,
     choices: Sequence[str] | None = None,
     doc: str = "",
@@ -83,10 +84,8 @@ T = TypeVar("T")
 def _check_number(source: str, key: str, value: object, fs: FieldSpec, integer: bool) -> float:
     if isinstance(value, str) and not integer:
         # PyYAML (YAML 1.1) reads `1.5e9` as a string; users mean the number.
-        try:
+        with contextlib.suppress(ValueError):
             value = float(value)
-        except ValueError:
-            pass
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         kind = "an integer" if integer else "a number"
         raise ConfigError(source, key, value, f"must be {kind}; {fs.allowed()}")
@@ -163,7 +162,9 @@ def load_section(
     for key in data:
         if key not in fields:
             known = ", ".join(sorted(fields))
-            raise ConfigError(source, f"{prefix}{key}", data[key], f"unknown key; known keys: {known}")
+            raise ConfigError(
+                source, f"{prefix}{key}", data[key], f"unknown key; known keys: {known}"
+            )
     kwargs: dict[str, Any] = {}
     for name, field in fields.items():
         fs = field.metadata.get("spec", FieldSpec())

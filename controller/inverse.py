@@ -1,0 +1,349 @@
+"""Inverse statics: a tip target and tip loads -> wire tensions, arm shape and wire motion.
+
+One actuation input: the bending moment M = (T1 - T2) d/2. Wire 2 holds the pretension and
+wire 1 is pulled for M >= 0 (T1 = Tp + M / (d/2)); for M < 0 wire 1 holds Tp and wire 2 is
+pulled. The reachable tips form a 1-D curve, so a target is one scalar (tip angle, tip x,
+tip y) or a tip position met in the least-squares sense.
+
+The unknowns (theta, M) satisfy dV/dtheta = 0 on the free joints and the target equation.
+Linearising both gives a bordered Newton step: with u = H^-1 g and v = H^-1 dg/dM,
+d theta = -u - v dM and dM minimises |e - J u - J v dM|^2. `InverseStatics.update` takes a
+bounded number of these steps from the previous solution (one per control cycle is usual);
+`InverseStatics.solve` follows M from the previous (or the unloaded) state with a trust region
+and an exact equilibrium at each M, so it stays on the branch reached by continuity.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from controller.config import ArmConfig
+from controller.errors import ConvergenceError
+from controller.forward import _active_sides, _descent_direction, solve_equilibrium
+from controller.kinematics import (
+    FloatArray,
+    TipPose,
+    pulley_angle_rad,
+    pulley_reel_in_m,
+    tip_pose,
+    wire_length_change_m,
+)
+from controller.statics import NO_LOAD, Evaluation, StaticsModel, TipLoad
+
+
+class _Step(NamedTuple):
+    """A bordered Newton step: the new state, and what was measured before it."""
+
+    theta: FloatArray
+    moment_nm: float
+    equilibrium_residual_nm: float
+    target_residual: float
+    evaluation: Evaluation
+    error: FloatArray
+    sides: np.ndarray
+
+TARGET_KINDS = ("tip_angle", "tip_x", "tip_y", "tip_xy")
+MOMENT_TRUST_NM = 0.01
+SENSITIVITY_FLOOR = 1e-12
+
+
+@dataclass(frozen=True)
+class Target:
+    """What the tip should do: kind in TARGET_KINDS, value in rad or m (two values for tip_xy)."""
+
+    kind: str
+    value: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if self.kind not in TARGET_KINDS:
+            raise ValueError(f"target kind must be one of {TARGET_KINDS}, got {self.kind!r}")
+        expected = 2 if self.kind == "tip_xy" else 1
+        if len(self.value) != expected or not all(math.isfinite(v) for v in self.value):
+            raise ValueError(
+                f"{self.kind} target needs {expected} finite value(s), got {self.value}"
+            )
+
+    @classmethod
+    def tip_angle(cls, angle_rad: float) -> Target:
+        return cls("tip_angle", (float(angle_rad),))
+
+    @classmethod
+    def tip_x(cls, x_m: float) -> Target:
+        return cls("tip_x", (float(x_m),))
+
+    @classmethod
+    def tip_y(cls, y_m: float) -> Target:
+        return cls("tip_y", (float(y_m),))
+
+    @classmethod
+    def tip_xy(cls, x_m: float, y_m: float) -> Target:
+        return cls("tip_xy", (float(x_m), float(y_m)))
+
+
+@dataclass(frozen=True)
+class InverseSolution:
+    """Result of inverse statics.
+
+    moment_nm: actuation moment M; tension_n (2,) T1, T2 in N; theta_rad (N,); stop_side (N,);
+    tip: the tip pose reached; target_error: reached minus wanted (rad or m, (1,) or (2,));
+    reachable: whether the target is met within tolerance; converged: whether the equilibrium
+    and the target equations were met (False means a bounded update ran out of steps).
+    """
+
+    moment_nm: float
+    tension_n: FloatArray
+    theta_rad: FloatArray
+    stop_side: np.ndarray
+    tip: TipPose
+    target_error: FloatArray
+    reachable: bool
+    converged: bool
+    iterations: int
+    equilibrium_residual_nm: float
+    wire_length_change_m: FloatArray = field(repr=False)
+    pulley_reel_in_m: FloatArray = field(repr=False)
+    pulley_angle_rad: FloatArray = field(repr=False)
+
+
+def _target_error(target: Target, tip: TipPose) -> FloatArray:
+    """Reached minus wanted for a tip pose, shape (1,) or (2,)."""
+    if target.kind == "tip_angle":
+        return np.array([tip.angle_rad - target.value[0]])
+    if target.kind == "tip_x":
+        return np.array([tip.x_m - target.value[0]])
+    if target.kind == "tip_y":
+        return np.array([tip.y_m - target.value[0]])
+    return np.array([tip.x_m - target.value[0], tip.y_m - target.value[1]])
+
+
+class InverseStatics:
+    """Inverse statics of one arm at a fixed pretension and tension limit."""
+
+    def __init__(
+        self,
+        arm: ArmConfig,
+        pretension_n: float | None = None,
+        max_tension_n: float | None = None,
+        target_tolerance: float = 1e-7,
+        equilibrium_tolerance_nm: float = 1e-9,
+    ) -> None:
+        self.arm = arm
+        self.model = StaticsModel(arm)
+        self.pretension_n = arm.pretension_n if pretension_n is None else float(pretension_n)
+        self.max_tension_n = arm.max_tension_n if max_tension_n is None else float(max_tension_n)
+        if not (0.0 <= self.pretension_n < self.max_tension_n) or not math.isfinite(
+            self.max_tension_n
+        ):
+            raise ValueError(
+                f"need 0 <= pretension_n < max_tension_n, got {self.pretension_n} and "
+                f"{self.max_tension_n}"
+            )
+        self.half_spacing_m = 0.5 * arm.wire_spacing_m
+        self.moment_limit_nm = (self.max_tension_n - self.pretension_n) * self.half_spacing_m
+        self.target_tolerance = target_tolerance
+        self.equilibrium_tolerance_nm = equilibrium_tolerance_nm
+        # What a control cycle needs: 1 urad of tip angle (or 1 um), 1e-7 N*m of joint torque.
+        self.tracking_tolerance = 1e-6
+        self.tracking_equilibrium_nm = 1e-7
+
+    # -- actuation ------------------------------------------------------------------------
+    def tensions_for_moment(self, moment_nm: float) -> tuple[float, float]:
+        """(T1, T2) in N: the pulled wire carries Tp + |M| / (d/2), the other Tp."""
+        pull = abs(moment_nm) / self.half_spacing_m
+        if moment_nm >= 0.0:
+            return self.pretension_n + pull, self.pretension_n
+        return self.pretension_n, self.pretension_n + pull
+
+    def _moment_sensitivity(self, evaluation: Evaluation, moment_nm: float) -> FloatArray:
+        """d(dV/dtheta)/dM at fixed theta, shape (N,): -d tau / dM."""
+        cos_half = evaluation.half_angle.real
+        if self.model.wire_model == "ideal":
+            return -cos_half  # tau = M cos(theta/2) exactly: (T1 - T2) d/2 = M
+        sign = 1.0 if moment_nm >= 0.0 else -1.0
+        sum_rate = sign / self.half_spacing_m  # d(T1 + T2)/dM
+        return -cos_half - sum_rate * self.model.half_gap_m * evaluation.half_angle.imag
+
+    # -- target geometry ------------------------------------------------------------------
+    @staticmethod
+    def _target_error_jacobian(
+        target: Target, evaluation: Evaluation
+    ) -> tuple[FloatArray, FloatArray]:
+        """(reached - wanted, shape (m,); d error / d theta, shape (m, N))."""
+        if target.kind == "tip_angle":
+            error = np.array([evaluation.tip_angle_rad - target.value[0]])
+            return error, np.ones((1, evaluation.gradient.size))
+        tip = evaluation.tip
+        # d p_N / d theta_i = 1j * (p_N - p_{i-1}) as complex numbers.
+        dx, dy = -evaluation.tip_lever.imag, evaluation.tip_lever.real
+        if target.kind == "tip_x":
+            return np.array([tip.real - target.value[0]]), dx[None, :]
+        if target.kind == "tip_y":
+            return np.array([tip.imag - target.value[0]]), dy[None, :]
+        error = np.array([tip.real - target.value[0], tip.imag - target.value[1]])
+        return error, np.vstack([dx, dy])
+
+    # -- the bordered Newton step ---------------------------------------------------------
+    def _bordered_step(
+        self, target: Target, theta: FloatArray, moment_nm: float, load: TipLoad,
+        trust_nm: float,
+    ) -> _Step:
+        """Evaluate at (theta, M) and take one Newton step on (theta, M) toward the target."""
+        evaluation = self.model.evaluate(theta, self.tensions_for_moment(moment_nm), load,
+                                         with_energy=False)
+        gradient, hessian = evaluation.gradient, evaluation.hessian
+        assert hessian is not None
+        lower, upper = self.model.lower_rad, self.model.upper_rad
+        sides = _active_sides(theta, gradient, lower, upper)
+        free = sides == 0
+        error, jacobian = self._target_error_jacobian(target, evaluation)
+        sensitivity = self._moment_sensitivity(evaluation, moment_nm)
+        rhs = np.empty((gradient.size, 2))
+        rhs[:, 0] = gradient
+        rhs[:, 1] = sensitivity
+        if free.all():
+            solved = _descent_direction(hessian, rhs)
+            jac_free = jacobian
+        else:
+            rhs = rhs[free]
+            solved = _descent_direction(hessian[free][:, free], rhs)  # = -H^-1 [g, b]
+            jac_free = jacobian[:, free]
+        base_error = error + jac_free @ solved[:, 0]   # e - J u
+        response = jac_free @ solved[:, 1]             # c = -J v
+        gain = float(response @ response)
+        delta_moment = 0.0 if gain < SENSITIVITY_FLOOR else -float(response @ base_error) / gain
+        delta_moment = max(-trust_nm, min(trust_nm, delta_moment))
+        new_moment = max(-self.moment_limit_nm,
+                         min(self.moment_limit_nm, moment_nm + delta_moment))
+        step = solved[:, 0] + solved[:, 1] * (new_moment - moment_nm)
+        if free.all():
+            new_theta = theta + step
+        else:
+            new_theta = theta.copy()
+            new_theta[free] += step
+        new_theta = np.minimum(np.maximum(new_theta, lower), upper)
+        return _Step(
+            theta=new_theta,
+            moment_nm=new_moment,
+            equilibrium_residual_nm=float(np.abs(gradient[free]).max()) if free.any() else 0.0,
+            target_residual=float(np.abs(error).max()),
+            evaluation=evaluation,
+            error=error,
+            sides=sides,
+        )
+
+    # -- public solvers -------------------------------------------------------------------
+    def update(
+        self, previous: InverseSolution, target: Target, load: TipLoad = NO_LOAD,
+        max_iterations: int = 1,
+    ) -> InverseSolution:
+        """Per-cycle update from the previous solution, with bounded work.
+
+        Each iteration evaluates the statics at the current state and, unless that state already
+        meets the tolerances, takes one bordered Newton step. With the default single iteration
+        the returned state is the stepped one (`converged` False) and its quality shows in the
+        residuals measured at the next call; a slowly moving target is tracked to round-off by
+        the quadratic convergence across cycles.
+        """
+        theta = previous.theta_rad
+        moment = previous.moment_nm
+        step: _Step | None = None
+        for iteration in range(1, max_iterations + 1):
+            step = self._bordered_step(target, theta, moment, load, trust_nm=self.moment_limit_nm)
+            if self._met(step.equilibrium_residual_nm, step.target_residual,
+                         moment, step.moment_nm, self.tracking_tolerance):
+                return self._package(target, theta, moment, step, True, iteration)
+            theta, moment = step.theta, step.moment_nm
+        assert step is not None
+        return self._package(target, theta, moment, step, False, max_iterations)
+
+    def _met(self, eq_res: float, tgt_res: float, moment: float, new_moment: float,
+             tolerance: float | None = None) -> bool:
+        target_tolerance = self.target_tolerance if tolerance is None else tolerance
+        equilibrium_tolerance = (self.equilibrium_tolerance_nm if tolerance is None
+                                 else self.tracking_equilibrium_nm)
+        if eq_res > equilibrium_tolerance:
+            return False
+        if tgt_res <= target_tolerance:
+            return True
+        # Unreachable: M pinned at its limit, or the target no longer responds to M.
+        return abs(new_moment - moment) <= 1e-12
+    def solve(
+        self, target: Target, load: TipLoad = NO_LOAD,
+        previous: InverseSolution | None = None, max_steps: int = 200,
+    ) -> InverseSolution:
+        """Robust solve by continuation in M from `previous` (or from M = 0, straight start).
+
+        Each step moves M by at most MOMENT_TRUST_NM and re-solves the equilibrium exactly,
+        so the arm follows one branch as a slow real actuation would. Raises ConvergenceError
+        if the steps run out.
+        """
+        if previous is None:
+            moment = 0.0
+            theta = np.zeros(self.model.link_count)
+        else:
+            moment, theta = previous.moment_nm, previous.theta_rad
+        theta = self._equilibrium(theta, moment, load)
+        trust = MOMENT_TRUST_NM
+        step = self._bordered_step(target, theta, moment, load, trust_nm=trust)
+        for step_index in range(1, max_steps + 1):
+            if self._met(0.0, step.target_residual, moment, step.moment_nm):
+                return self._package(target, theta, moment, step, True, step_index)
+            candidate = self._equilibrium(theta, step.moment_nm, load)
+            trial = self._bordered_step(target, candidate, step.moment_nm, load, trust_nm=trust)
+            if trial.target_residual < step.target_residual:
+                moment, theta, step = step.moment_nm, candidate, trial
+                trust = min(2.0 * trust, MOMENT_TRUST_NM)
+                continue
+            # The linear model over-promised (an extremum of the target along M, or a
+            # joint meeting its stop): shrink the trust region; when it is exhausted the
+            # current M is the nearest reachable solution.
+            trust *= 0.25
+            if trust < 1e-10:
+                return self._package(target, theta, moment, step, True, step_index)
+            step = self._bordered_step(target, theta, moment, load, trust_nm=trust)
+        raise ConvergenceError("inverse statics did not converge", max_steps,
+                               step.target_residual)
+
+    def _equilibrium(self, theta: FloatArray, moment_nm: float, load: TipLoad) -> FloatArray:
+        tensions = self.tensions_for_moment(moment_nm)
+        return solve_equilibrium(self.model, tensions, load, theta).theta_rad
+
+    def _package(
+        self, target: Target, theta: FloatArray, moment_nm: float, step: _Step, converged: bool,
+        iterations: int,
+    ) -> InverseSolution:
+        """The solution at (theta, M), with the residuals of `step`'s evaluation there (or,
+        for an unverified update, before its last step)."""
+        tension = np.array(self.tensions_for_moment(moment_nm))
+        evaluation = step.evaluation
+        if converged:
+            tip = TipPose(evaluation.tip.real, evaluation.tip.imag, evaluation.tip_angle_rad)
+            error = step.error
+        else:
+            tip = tip_pose(theta, self.arm)
+            error = _target_error(target, tip)
+        length_change = wire_length_change_m(theta, self.arm)
+        reel_in = pulley_reel_in_m(length_change, tension, self.arm)
+        return InverseSolution(
+            moment_nm=moment_nm,
+            tension_n=tension,
+            theta_rad=theta,
+            stop_side=step.sides,
+            tip=tip,
+            target_error=error,
+            reachable=float(np.abs(error).max()) <= self._reach_tolerance(error.size),
+            converged=converged,
+            iterations=iterations,
+            equilibrium_residual_nm=step.equilibrium_residual_nm,
+            wire_length_change_m=length_change,
+            pulley_reel_in_m=reel_in,
+            pulley_angle_rad=pulley_angle_rad(reel_in, self.arm),
+        )
+
+    def _reach_tolerance(self, target_size: int) -> float:
+        # A least-squares position target is met when within a tenth of a millimetre.
+        return 1e-4 if target_size == 2 else max(10.0 * self.target_tolerance, 1e-6)

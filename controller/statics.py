@@ -1,0 +1,254 @@
+"""Potential energy of the arm, its analytic gradient and Hessian, and the Newton-Euler check.
+
+V(theta) = 1/2 k sum theta_i^2 - sum_k W . c_k - F . p_N - Me a_N + T1 P1(theta) + T2 P2(theta)
+
+with W = m g g_hat the weight of one link at its midpoint c_k, F and Me the tip force and couple
+(world frame), and P_j the in-arm length of wire j in the chosen wire model. dV/dtheta_i is
+k theta_i minus the moment about pin i of everything distal to the cut (model-notes.md), so the
+equilibria with joint stops are the bound-constrained minima of V.
+
+The key identity: d p_k / d theta_i = R90 (p_k - p_{i-1}) for k >= i, so
+d(w . p_k)/d theta_i = (p_k - p_{i-1}) x w and d2(w . p_k)/d theta_i d theta_l =
+-w . (p_k - p_{max(i,l)-1}). The Hessian is diagonal plus a matrix G[max(i, l)].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from controller.config import ArmConfig
+from controller.kinematics import FloatArray
+
+
+def _require_finite(name: str, value: float) -> float:
+    number = float(value)
+    if not math.isfinite(number):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return number
+
+
+@dataclass(frozen=True)
+class TipLoad:
+    """External load at the tip, world frame: force (N) and couple (N*m). +y is up."""
+
+    fex_n: float = 0.0
+    fey_n: float = 0.0
+    me_nm: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("fex_n", "fey_n", "me_nm"):
+            _require_finite(name, getattr(self, name))
+
+
+NO_LOAD = TipLoad()
+
+
+def check_tensions(tension_n: tuple[float, float] | FloatArray) -> tuple[float, float]:
+    """Validate wire tensions (T1 upper, T2 lower): two finite, non-negative numbers, N."""
+    values = tuple(float(t) for t in np.asarray(tension_n, dtype=np.float64).reshape(-1))
+    if len(values) != 2:
+        raise ValueError(f"tension_n must hold 2 values (T1, T2), got {len(values)}")
+    for name, value in zip(("T1", "T2"), values, strict=True):
+        if not math.isfinite(value) or value < 0.0:
+            raise ValueError(f"{name} must be a finite tension >= 0 N, got {value!r}")
+    return values[0], values[1]
+
+
+class Evaluation(NamedTuple):
+    """One evaluation of the arm's statics at joint angles theta (N,).
+
+    energy V (J); gradient dV/dtheta (N,) N*m; hessian (N, N) N*m/rad or None; tip p_N as a
+    complex number x + iy (m); tip_lever p_N - p_{i-1} (N,) complex (m), so that
+    d p_N / d theta_i = 1j * tip_lever[i]; tip_angle_rad a_N; half_angle exp(i theta/2) (N,).
+    """
+
+    energy: float
+    gradient: FloatArray
+    hessian: FloatArray | None
+    tip: complex
+    tip_lever: np.ndarray
+    tip_angle_rad: float
+    half_angle: np.ndarray
+
+
+class StaticsModel:
+    """The arm's statics, precomputed from an `ArmConfig` for fast repeated evaluation.
+
+    All methods take joint angles `theta` of shape (N,) in rad and tensions (T1, T2) in N.
+    """
+
+    def __init__(self, arm: ArmConfig, wire_model: str | None = None) -> None:
+        self.arm = arm
+        self.wire_model = wire_model or arm.wire_model
+        if self.wire_model not in ("ideal", "chord"):
+            raise ValueError(f"wire_model must be 'ideal' or 'chord', got {self.wire_model!r}")
+        self.link_count = arm.link_count
+        self.link_length_m = arm.link_length_m
+        self.stiffness = arm.joint_stiffness
+        self.half_spacing_m = 0.5 * arm.wire_spacing_m
+        self.half_gap_m = 0.5 * arm.joint_gap_m
+        self.weight_n = arm.link_weight_n * np.asarray(arm.gravity_direction, dtype=np.float64)
+        self.base_angle_rad = arm.base_angle_rad
+        limit = arm.joint_stop_rad if arm.joint_stops_enabled else math.inf
+        self.lower_rad = np.full(self.link_count, -limit)
+        self.upper_rad = np.full(self.link_count, limit)
+        index = np.arange(self.link_count)
+        self._max_index = np.maximum.outer(index, index)
+        # Number of links distal to (and including) link i, for the gravity sums.
+        self._distal_count = (self.link_count - index).astype(np.float64)
+        weight = self.weight_n
+        self._weight_c_conj = complex(weight[0], -weight[1])
+
+    # -- evaluation ---------------------------------------------------------------------------
+    # Points are complex numbers x + iy: a x b = Im(conj(a) b) and a . b = Re(conj(a) b), which
+    # halves the number of numpy calls per evaluation (the solver's cost on N = 9 is call count).
+    def evaluate(
+        self, theta: FloatArray, tensions: tuple[float, float], load: TipLoad,
+        with_hessian: bool = True, with_energy: bool = True,
+    ) -> Evaluation:
+        """Energy (nan unless with_energy), gradient and (optionally) Hessian at theta, with
+        the tip geometry."""
+        t1, t2 = tensions
+        alpha = np.add.accumulate(theta)
+        alpha += self.base_angle_rad
+        unit = np.exp(1j * alpha)
+        unit *= self.link_length_m
+        pins = np.add.accumulate(unit)
+        proximal = pins - unit
+        tip = complex(pins[-1])
+        tip_lever = tip - proximal
+        # sum_{k>=i} (c_k - p_{i-1}) with c_k = p_{k-1} + unit_k / 2
+        distal_proximal = np.add.accumulate(proximal[::-1])[::-1]
+        distal_unit = np.add.accumulate(unit[::-1])[::-1]
+        gravity_lever = distal_proximal + 0.5 * distal_unit - self._distal_count * proximal
+        # conj(z) * w has real part a . w and imaginary part a x w.
+        levers = gravity_lever * self._weight_c_conj + tip_lever * complex(load.fex_n, -load.fey_n)
+        half = np.exp(0.5j * theta)
+        cos_half, sin_half = half.real, half.imag
+        delta_t = (t1 - t2) * self.half_spacing_m
+        gradient = self.stiffness * theta - delta_t * cos_half + levers.imag
+        gradient -= load.me_nm
+        sum_t = (t1 + t2) * self.half_gap_m
+        if self.wire_model == "chord":
+            gradient -= sum_t * sin_half
+        energy = math.nan
+        if with_energy:
+            wire_energy = -2.0 * delta_t * float(sin_half.sum())
+            if self.wire_model == "chord":
+                wire_energy += 2.0 * sum_t * (float(cos_half.sum()) - self.link_count)
+            midpoint_sum = complex(pins.sum()) - 0.5 * complex(unit.sum())
+            energy = (
+                0.5 * self.stiffness * float(theta @ theta)
+                - (self._weight_c_conj * midpoint_sum).real
+                - load.fex_n * tip.real - load.fey_n * tip.imag
+                - load.me_nm * float(alpha[-1])
+                + wire_energy
+            )
+        if not with_hessian:
+            return Evaluation(energy, gradient, None, tip, tip_lever, float(alpha[-1]), half)
+        hessian = levers.real[self._max_index]
+        diagonal = 0.5 * delta_t * sin_half
+        diagonal += self.stiffness
+        if self.wire_model == "chord":
+            diagonal -= 0.5 * sum_t * cos_half
+        hessian.ravel()[:: self.link_count + 1] += diagonal
+        return Evaluation(energy, gradient, hessian, tip, tip_lever, float(alpha[-1]), half)
+
+    def energy(self, theta: FloatArray, tensions: tuple[float, float], load: TipLoad) -> float:
+        """V(theta), J."""
+        return self.evaluate(theta, tensions, load, with_hessian=False).energy
+
+    def gradient(
+        self, theta: FloatArray, tensions: tuple[float, float], load: TipLoad
+    ) -> FloatArray:
+        """dV/dtheta = k theta - tau(theta) - external moment, shape (N,), N*m."""
+        return self.evaluate(theta, tensions, load, with_hessian=False, with_energy=False).gradient
+
+    def gradient_and_hessian(
+        self, theta: FloatArray, tensions: tuple[float, float], load: TipLoad
+    ) -> tuple[FloatArray, FloatArray]:
+        """(dV/dtheta shape (N,) N*m, d2V/dtheta2 shape (N, N) N*m/rad), symmetric."""
+        evaluation = self.evaluate(theta, tensions, load)
+        assert evaluation.hessian is not None
+        return evaluation.gradient, evaluation.hessian
+
+    def wire_torque_nm(self, theta: FloatArray, t1: float, t2: float) -> FloatArray:
+        """Moment of the two cut wires about each pin, tau_i, shape (N,), N*m."""
+        half = 0.5 * theta
+        torque = (t1 - t2) * self.half_spacing_m * np.cos(half)
+        if self.wire_model == "chord":
+            torque += (t1 + t2) * self.half_gap_m * np.sin(half)
+        return torque
+
+    def tension_moment_derivative(self, theta: FloatArray, dt1: float, dt2: float) -> FloatArray:
+        """d(dV/dtheta)/ds when the tensions move as (dT1/ds, dT2/ds), shape (N,)."""
+        return -self.wire_torque_nm(theta, dt1, dt2)
+
+    def external_moment_nm(self, theta: FloatArray, load: TipLoad) -> FloatArray:
+        """Moment about pin i of gravity on links i..N and the tip load, shape (N,), N*m."""
+        zero = (0.0, 0.0)
+        return self.stiffness * theta - self.gradient(theta, zero, load)
+
+
+def newton_euler_residual_nm(
+    theta: FloatArray, tensions: tuple[float, float], load: TipLoad, arm: ArmConfig,
+    wire_model: str | None = None,
+) -> FloatArray:
+    """k theta_i minus the moment about pin i of all forces on links i..N, by explicit geometry.
+
+    Independent of `StaticsModel`: builds the wire holes in the world frame, the chord force of
+    each cut wire, the link weights and the tip load, and takes moments with cross products.
+    Zero at a free equilibrium. The `ideal` model replaces the cut wire forces by the paper's
+    idealised couple (T1 - T2) d/2 cos(theta_i / 2) with the axial resultant through the pin.
+    """
+    model = wire_model or arm.wire_model
+    n = arm.link_count
+    length = arm.link_length_m
+    alpha = arm.base_angle_rad + np.cumsum(theta)
+    alpha_prev = np.concatenate([[arm.base_angle_rad], alpha[:-1]])
+    pins = np.zeros((n + 1, 2))
+    for i in range(n):
+        pins[i + 1] = pins[i] + length * np.array([math.cos(alpha[i]), math.sin(alpha[i])])
+    weight = arm.link_weight_n * np.asarray(arm.gravity_direction)
+    force = np.array([load.fex_n, load.fey_n])
+    residual = np.zeros(n)
+    for i in range(n):
+        pin = pins[i]
+        moment = load.me_nm + _cross(pins[-1] - pin, force)
+        for k in range(i, n):
+            midpoint = 0.5 * (pins[k] + pins[k + 1])
+            moment += _cross(midpoint - pin, weight)
+        if model == "ideal":
+            moment += (tensions[0] - tensions[1]) * 0.5 * arm.wire_spacing_m * math.cos(
+                0.5 * theta[i])
+        else:
+            for tension, offset in zip(tensions, arm.wire_offsets_m, strict=True):
+                moment += _cut_wire_moment(pin, alpha_prev[i], alpha[i], offset, tension, arm)
+        residual[i] = arm.joint_stiffness * theta[i] - moment
+    return residual
+
+
+def _cross(a: FloatArray, b: FloatArray) -> float:
+    return float(a[0] * b[1] - a[1] * b[0])
+
+
+def _cut_wire_moment(
+    pin: FloatArray, alpha_prev: float, alpha_next: float, offset: float, tension: float,
+    arm: ArmConfig,
+) -> float:
+    """Moment about `pin` of a wire pulling the distal face's hole toward the proximal one."""
+    half_gap = 0.5 * arm.joint_gap_m
+
+    def hole(angle: float, axial: float) -> FloatArray:
+        axis = np.array([math.cos(angle), math.sin(angle)])
+        normal = np.array([-math.sin(angle), math.cos(angle)])
+        return pin + axial * axis + offset * normal
+
+    proximal_hole = hole(alpha_prev, -half_gap)
+    distal_hole = hole(alpha_next, half_gap)
+    chord = proximal_hole - distal_hole
+    return _cross(distal_hole - pin, tension * chord / np.linalg.norm(chord))

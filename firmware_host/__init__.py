@@ -1,0 +1,1 @@
+"""The fixed-rate executive, its state machine, watchdogs, telemetry and the `wirearm` command."""
