@@ -26,6 +26,13 @@ class Signal:
     unit: str = ""
 
     @property
+    def per_unit(self) -> float:
+        """Raw counts per physical unit. Dividing by an exact 10**n (not multiplying by an
+        inexact 1e-n) makes decode(0x0004F588) exactly 3.25, not 3.2500000000000004."""
+        inverse = 1.0 / self.scale
+        return float(round(inverse)) if abs(inverse - round(inverse)) < 1e-9 else inverse
+
+    @property
     def raw_min(self) -> int:
         return -(1 << (self.length - 1)) if self.signed else 0
 
@@ -57,7 +64,7 @@ CRC_SIGNAL_NAME = "crc"
 def _to_raw(sig: Signal, value: float) -> int:
     if not math.isfinite(value):
         raise FrameEncodeError(f"{sig.name} = {value!r} is not finite")
-    raw = round(value / sig.scale)
+    raw = round(value * sig.per_unit)
     if not sig.raw_min <= raw <= sig.raw_max:
         low, high = sig.raw_min * sig.scale, sig.raw_max * sig.scale
         raise FrameEncodeError(
@@ -93,7 +100,7 @@ def unpack(layout: Layout, frame_id: int, data: bytes) -> dict[str, float]:
         raw = (word >> sig.start_bit) & ((1 << sig.length) - 1)
         if sig.signed and raw & (1 << (sig.length - 1)):
             raw -= 1 << sig.length
-        values[sig.name] = raw * sig.scale if sig.scale != 1.0 else raw
+        values[sig.name] = raw / sig.per_unit if sig.scale != 1.0 else raw
     return values
 
 

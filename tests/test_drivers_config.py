@@ -1,0 +1,68 @@
+"""configs/bus.yaml through the one config loader: defaults, IDs, and named errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from controller.config.schema import ConfigError
+from drivers.config import BusConfig, FrameIds, load_bus_config
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "bus.yaml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_committed_bus_yaml_loads_and_gives_the_documented_ids():
+    config = load_bus_config(REPO / "configs" / "bus.yaml")
+    ids = FrameIds(config)
+    assert ids.named_ids() == {
+        "EStop": 0x010, "DriveCommand1": 0x021, "DriveCommand2": 0x022, "Jog": 0x030,
+        "Target": 0x031, "Tension1": 0x041, "Tension2": 0x042, "DriveStatus1": 0x051,
+        "DriveStatus2": 0x052, "Heartbeat": 0x070, "TruthTipAngle": 0x780,
+        "TruthTipPosition": 0x781}
+    assert config.bus.interface == "virtual"
+
+
+def test_priorities_estop_then_commands_then_sensors_then_heartbeat():
+    ids = FrameIds(BusConfig())
+    assert ids.estop < min(ids.drive_command) <= max(ids.drive_command) < ids.jog
+    assert max(ids.drive_command + (ids.jog, ids.target)) < min(ids.tension)
+    assert max(ids.tension + ids.drive_status) < ids.heartbeat < ids.truth_tip_angle
+
+
+def test_node_ids_are_configurable(tmp_path):
+    config = load_bus_config(write(tmp_path, "drives: [{node_id: 5}, {node_id: 6}]\n"
+                                             "load_cell_node_ids: [3, 4]\n"))
+    ids = FrameIds(config)
+    assert ids.drive_command == (0x025, 0x026)
+    assert ids.drive_status == (0x055, 0x056)
+    assert ids.tension == (0x043, 0x044)
+
+
+def test_colliding_ids_name_the_key_and_the_other_frame(tmp_path):
+    with pytest.raises(ConfigError, match="already used by"):
+        load_bus_config(write(tmp_path, "ids: {jog_id: 0x021}\n"))
+
+
+def test_truth_range_overlapping_controller_ids_is_refused(tmp_path):
+    with pytest.raises(ConfigError, match="truth range"):
+        load_bus_config(write(tmp_path, "ids: {truth_base: 0x068}\n"))
+
+
+@pytest.mark.parametrize(("text", "key"), [
+    ("bus: {bitrate: 2000000}\n", "bus.bitrate"),
+    ("drives: [{node_id: 1, protocol: canopen}, {node_id: 2}]\n", "drives[0].protocol"),
+    ("timing: {max_counter_step: 0}\n", "timing.max_counter_step"),
+    ("ids: {estop_idd: 1}\n", "ids.estop_idd"),
+])
+def test_bad_values_fail_at_start_up_naming_file_and_key(tmp_path, text, key):
+    with pytest.raises(ConfigError) as info:
+        load_bus_config(write(tmp_path, text))
+    assert info.value.key == key
+    assert "bus.yaml" in str(info.value)
