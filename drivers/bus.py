@@ -44,7 +44,7 @@ def open_bus(config: InterfaceConfig,
     try:
         return can.Bus(channel=config.channel, interface=config.interface,
                        can_filters=filters, ignore_config=True, **kwargs)
-    except (can.CanError, OSError, ValueError, ImportError) as err:
+    except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as err:
         # python-can reports an unknown interface name as ValueError/ImportError, a missing
         # device as CanInitializationError or OSError: all are "this bus cannot be opened".
         raise BusOpenError(

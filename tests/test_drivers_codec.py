@@ -11,8 +11,19 @@ from hypothesis import strategies as st
 
 from drivers import codec
 from drivers.codec import (
-    DriveCommand, DriveControl, DriveFault, DriveState, DriveStatus, EStop, Heartbeat, Jog,
-    Target, Tension, TensionFlag, TruthTipAngle, TruthTipPosition,
+    DriveCommand,
+    DriveControl,
+    DriveFault,
+    DriveState,
+    DriveStatus,
+    EStop,
+    Heartbeat,
+    Jog,
+    Target,
+    Tension,
+    TensionFlag,
+    TruthTipAngle,
+    TruthTipPosition,
 )
 from drivers.crc import crc8_j1850, frame_crc
 from drivers.errors import FrameEncodeError, FrameError
@@ -150,7 +161,7 @@ def test_drive_command_round_trip_within_resolution(position, velocity, control,
 
 @settings(max_examples=200, derandomize=True)
 @given(tension=st.floats(-21000.0, 21000.0), flags=st.integers(0, 3), counter=st.integers(0, 15))
-def test_tension_round_trip_resolution_is_better_than_1_mN(tension, flags, counter):
+def test_tension_round_trip_resolution_is_better_than_1_millinewton(tension, flags, counter):
     msg = codec.encode_tension(0x041, Tension(tension, TensionFlag(flags), counter))
     back = codec.decode_tension(msg)
     assert abs(back.tension_n - tension) <= 0.5e-5 + 1e-9

@@ -32,7 +32,7 @@ def test_committed_bus_yaml_loads_and_gives_the_documented_ids():
 def test_priorities_estop_then_commands_then_sensors_then_heartbeat():
     ids = FrameIds(BusConfig())
     assert ids.estop < min(ids.drive_command) <= max(ids.drive_command) < ids.jog
-    assert max(ids.drive_command + (ids.jog, ids.target)) < min(ids.tension)
+    assert max(*ids.drive_command, ids.jog, ids.target) < min(ids.tension)
     assert max(ids.tension + ids.drive_status) < ids.heartbeat < ids.truth_tip_angle
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import random
 from pathlib import Path
+from typing import Any
 
 import can
 import cantools
@@ -11,8 +12,19 @@ import pytest
 
 from drivers import codec
 from drivers.codec import (
-    DriveCommand, DriveControl, DriveFault, DriveState, DriveStatus, EStop, Heartbeat, Jog,
-    Target, Tension, TensionFlag, TruthTipAngle, TruthTipPosition,
+    DriveCommand,
+    DriveControl,
+    DriveFault,
+    DriveState,
+    DriveStatus,
+    EStop,
+    Heartbeat,
+    Jog,
+    Target,
+    Tension,
+    TensionFlag,
+    TruthTipAngle,
+    TruthTipPosition,
 )
 from drivers.config import FrameIds, load_bus_config
 from drivers.crc import frame_crc
@@ -45,12 +57,12 @@ def test_dbc_has_every_configured_frame_with_its_id(db, ids):
     assert in_dbc == ids.named_ids()
 
 
-def random_frames(ids: FrameIds, rng: random.Random) -> list[tuple[can.Message, dict[str, float]]]:
+def random_frames(ids: FrameIds, rng: random.Random) -> list[tuple[can.Message, dict[str, Any]]]:
     """Codec-encoded frames and the signal values cantools must decode from them."""
     pos, vel = rng.uniform(-2000, 2000), rng.uniform(-30, 30)
     counter = rng.randrange(16)
     t = rng.uniform(-100, 100)
-    out = [
+    out: list[tuple[can.Message, dict[str, Any]]] = [
         (codec.encode_drive_command(ids.drive_command[0], DriveCommand(
             pos, vel, DriveControl.ENABLE, counter)),
          {"position_setpoint_rad": pos, "velocity_ff_rad_s": vel, "control": 1,

@@ -7,7 +7,15 @@ import pytest
 
 from drivers import codec
 from drivers.codec import (
-    DriveControl, DriveFault, DriveState, DriveStatus, EStop, Jog, Target, Tension, TensionFlag,
+    DriveControl,
+    DriveFault,
+    DriveState,
+    DriveStatus,
+    EStop,
+    Jog,
+    Target,
+    Tension,
+    TensionFlag,
 )
 from drivers.config import BusConfig, FrameIds
 from drivers.drive import WirearmDrive, make_drives
@@ -19,13 +27,15 @@ CONFIG = BusConfig()
 IDS = FrameIds(CONFIG)
 
 
-def status(counter, position=0.5, state=DriveState.ENABLED, faults=DriveFault.NONE,
-           accepted=0, velocity=0.0, frame_id=IDS.drive_status[0]):
+def status(counter: int, position: float = 0.5, state: DriveState = DriveState.ENABLED,
+           faults: DriveFault = DriveFault.NONE, accepted: int = 0, velocity: float = 0.0,
+           frame_id: int = IDS.drive_status[0]) -> can.Message:
     return codec.encode_drive_status(
         frame_id, DriveStatus(position, velocity, state, faults, accepted, counter))
 
 
-def tension(counter, newtons=2.0, flags=TensionFlag.NONE, frame_id=IDS.tension[0]):
+def tension(counter: int, newtons: float = 2.0, flags: TensionFlag = TensionFlag.NONE,
+            frame_id: int = IDS.tension[0]) -> can.Message:
     return codec.encode_tension(frame_id, Tension(newtons, flags, counter))
 
 
@@ -162,7 +172,7 @@ def test_corrupted_tension_is_rejected_as_bad_crc():
     assert cell.health(0.0).rejected == {RejectReason.BAD_CRC: 1}
 
 
-def jog(counter, rate=0.5, deadman=True):
+def jog(counter: int, rate: float = 0.5, deadman: bool = True) -> can.Message:
     return codec.encode_jog(IDS.jog, Jog(rate, deadman, counter))
 
 
