@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo paper test lint bench clean
+.PHONY: demo paper test test-vcan lint bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,6 +23,17 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy
 	$(BIN)/pytest -q
+
+# The vcan tier (tests/vcan) on a real SocketCAN stack: natively where vcan0 exists, otherwise
+# in a QEMU guest (tools/run-in-vcan-vm; --setup installs qemu and fetches its kernel once).
+VCAN_PYTEST := $(BIN)/pytest -q -m vcan tests/vcan
+test-vcan: $(STAMP)
+	@if [ -e /sys/class/net/vcan0 ]; then \
+		echo "vcan0 exists: running the vcan tier natively"; \
+		WIREARM_REQUIRE_VCAN=1 $(VCAN_PYTEST); \
+	else \
+		tools/run-in-vcan-vm --setup && tools/run-in-vcan-vm -- $(VCAN_PYTEST); \
+	fi
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.run_all

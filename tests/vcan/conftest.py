@@ -3,8 +3,8 @@ processes that are always stopped.
 
 Every test under ``tests/vcan/`` is marked ``vcan`` and skipped, with the reason, when the machine
 has no usable ``vcan0``. Inside ``tools/run-in-vcan-vm`` (which sets ``WIREARM_IN_VCAN_VM=1``) or
-with ``WIREARM_REQUIRE_VCAN=1``, a missing interface fails the tests instead: there the tier must
-run, not be skipped quietly.
+with ``WIREARM_REQUIRE_VCAN=1`` (``make test-vcan`` on a native vcan0), a missing ``vcan0`` fails
+the tests instead: there the tier must run, not be skipped quietly.
 """
 
 from __future__ import annotations
@@ -55,14 +55,11 @@ def vcan_unavailable_reason(channel: str) -> str | None:
     return None
 
 
-def _must_run() -> bool:
-    return bool(os.environ.get("WIREARM_IN_VCAN_VM") or os.environ.get("WIREARM_REQUIRE_VCAN"))
-
-
-def _require(channel: str) -> str:
+def _require(channel: str, *, required_by: tuple[str, ...]) -> str:
+    """Skip without ``channel``, or fail when one of the ``required_by`` variables is set."""
     reason = vcan_unavailable_reason(channel)
     if reason is not None:
-        if _must_run():
+        if any(os.environ.get(name) for name in required_by):
             pytest.fail(f"vcan tier required here, but {reason}")
         pytest.skip(f"needs SocketCAN {channel}: {reason}; {HOW_TO_GET_VCAN}")
     return channel
@@ -78,13 +75,14 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
 @pytest.fixture(autouse=True)
 def vcan0() -> str:
     """The name of a usable vcan interface; skips (or fails, see the module doc) without one."""
-    return _require("vcan0")
+    return _require("vcan0", required_by=("WIREARM_IN_VCAN_VM", "WIREARM_REQUIRE_VCAN"))
 
 
 @pytest.fixture
 def vcan1() -> str:
-    """A second vcan interface, for tests about traffic between interfaces."""
-    return _require("vcan1")
+    """A second vcan interface, for tests about traffic between interfaces (native set-ups
+    often have only vcan0: there it skips; tools/run-in-vcan-vm always has it)."""
+    return _require("vcan1", required_by=("WIREARM_IN_VCAN_VM",))
 
 
 @pytest.fixture
