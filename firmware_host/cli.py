@@ -15,6 +15,7 @@ from collections.abc import Sequence
 # Order is the order of `wirearm --help`.
 COMMAND_MODULES: tuple[str, ...] = (
     "firmware_host.commands.model",
+    "firmware_host.commands.monitor",
     "firmware_host.commands.paper",
 )
 
