@@ -31,7 +31,4 @@ def _no_virtual_bus_left_open() -> Iterator[None]:
         if len(buses) > before.get(name, 0)
     }
     if leaked:
-        for buses in virtual.channels.values():
-            for bus in list(buses):
-                bus.shutdown()
-        pytest.fail(f"test left virtual CAN buses open: {leaked}")
+        pytest.fail(f"test left virtual CAN buses open (receive queues per channel): {leaked}")
