@@ -46,7 +46,7 @@ def register(subparsers: Any) -> None:
 
 def run_paper(args: argparse.Namespace) -> int:
     # Imported here: matplotlib costs ~0.5 s and no other command needs it.
-    from firmware_host.paper_figures import (  # noqa: PLC0415 (lazy: matplotlib is slow)
+    from firmware_host.paper_figures import (
         RESIDUAL_TOLERANCE_MM,
         exp1_length_table,
         format_length_table,
