@@ -57,7 +57,8 @@ def test_monitor_decodes_counts_and_rejects():
 
 
 def test_monitor_command_prints_json_and_records_a_replayable_log(tmp_path, capsys):
-    channel = f"mon-{uuid.uuid4().hex[:8]}"
+    # Digits in the name once overflowed BLF's channel field: keep a large number in it.
+    channel = f"mon-{uuid.uuid4().hex[:8]}-70000"
     record = tmp_path / "session.blf"
     args = parse(["--bus", "virtual", "--channel", channel, "--duration", "0.6", "--json",
                   "--record", str(record)])

@@ -10,6 +10,7 @@ frame rate and the latest values, and it counts rejections (unknown ID, bad CRC,
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import enum
 import json
@@ -120,7 +121,8 @@ def format_report(report: Mapping[str, Any]) -> str:
 
 
 def run_monitor(bus: can.BusABC, monitor: BusMonitor, *, duration_s: float | None,
-                refresh_s: float | None = None, listeners: tuple[can.Listener, ...] = (),
+                refresh_s: float | None = None,
+                listeners: tuple[Callable[[can.Message], None], ...] = (),
                 on_refresh: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Receive until `duration_s` (None: until Ctrl-C); return the final report."""
     start = time.monotonic()
@@ -138,6 +140,27 @@ def run_monitor(bus: can.BusABC, monitor: BusMonitor, *, duration_s: float | Non
     except KeyboardInterrupt:
         pass  # Ctrl-C ends a live session normally, with the summary
     return monitor.report(time.monotonic() - start)
+
+
+class _Recorder:
+    """A python-can file logger fed frames whose channel is a number or None.
+
+    BLF/ASC store a channel number, and python-can derives it from the digits of a channel
+    name: a virtual channel called "rig-70000" would overflow BLF's 16-bit field and stop the
+    recording. So only integer channels are kept.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self._writer = can.Logger(path)
+
+    def __call__(self, msg: can.Message) -> None:
+        if not isinstance(msg.channel, int):
+            msg = copy.copy(msg)
+            msg.channel = None
+        self._writer(msg)
+
+    def stop(self) -> None:
+        self._writer.stop()
 
 
 def register(subparsers: Any) -> None:
@@ -167,7 +190,7 @@ def run(args: argparse.Namespace) -> int:
         bus = open_bus(interface)  # no filters: the monitor wants to see everything
     except DriverError as err:
         raise UserError(str(err)) from err
-    recorder = can.Logger(args.record) if args.record else None
+    recorder = _Recorder(args.record) if args.record else None
     live = not (args.json or args.once)
     try:
         report = run_monitor(
