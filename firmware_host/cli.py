@@ -12,16 +12,14 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+from firmware_host.errors import UserError
+
 # Order is the order of `wirearm --help`.
 COMMAND_MODULES: tuple[str, ...] = (
     "firmware_host.commands.model",
     "firmware_host.commands.monitor",
     "firmware_host.commands.paper",
 )
-
-
-class UserError(Exception):
-    """A problem with what the user asked for; printed as one line, exit status 2."""
 
 
 def build_parser() -> argparse.ArgumentParser:

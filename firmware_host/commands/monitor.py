@@ -27,7 +27,7 @@ from drivers.bus import open_bus
 from drivers.config import BusConfig, FrameIds, load_bus_config
 from drivers.errors import DriverError, FrameError
 from drivers.receiver import CounterCheck
-from firmware_host.cli import UserError
+from firmware_host.errors import UserError
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "bus.yaml"
 
