@@ -19,6 +19,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "firmware_host.commands.model",
     "firmware_host.commands.monitor",
     "firmware_host.commands.paper",
+    "firmware_host.commands.sim",
 )
 
 
