@@ -16,6 +16,7 @@ ids:
   drive_command_base: 0x020   # + drive node id
   jog_id: 0x030
   target_id: 0x031
+  command_id: 0x032           # reset / run / stop: between Target and the tensions
   tension_base: 0x040         # + load-cell node id
   drive_status_base: 0x050    # + drive node id
   heartbeat_id: 0x070

@@ -18,6 +18,7 @@ import can
 from drivers.errors import FrameEncodeError, FrameError
 from drivers.health import RejectReason
 from drivers.layout import (
+    CONTROLLER_COMMAND,
     DRIVE_COMMAND,
     DRIVE_STATUS,
     ESTOP,
@@ -70,6 +71,15 @@ class TensionFlag(enum.IntFlag):
     SENSOR_FAULT = 2  # amplifier/ADC fault: the value is meaningless
 
 
+class ControllerCommandKind(enum.IntEnum):
+    """What the operator asks the executive's state machine to do."""
+
+    NONE = 0  # no request: keeps the counter alive, never becomes a command
+    RESET = 1  # leave FAULT / ESTOP (the only way out of them)
+    RUN = 2  # READY -> RUN
+    STOP = 3  # RUN -> READY
+
+
 class HeartbeatState(enum.IntEnum):
     """Suggested executive states (issue 5); the heartbeat carries any 0..255."""
 
@@ -117,6 +127,12 @@ class Jog:
 @dataclass(frozen=True)
 class Target:
     tip_angle_rad: float
+    counter: int
+
+
+@dataclass(frozen=True)
+class ControllerCommand:
+    command: ControllerCommandKind
     counter: int
 
 
@@ -220,6 +236,17 @@ def encode_target(frame_id: int, target: Target) -> can.Message:
 def decode_target(msg: can.Message) -> Target:
     v = _values(TARGET, msg)
     return Target(v["tip_angle_rad"], int(v["counter"]))
+
+
+def encode_controller_command(frame_id: int, command: ControllerCommand) -> can.Message:
+    return _message(CONTROLLER_COMMAND, frame_id,
+                    {"command": int(command.command), "counter": command.counter})
+
+
+def decode_controller_command(msg: can.Message) -> ControllerCommand:
+    v = _values(CONTROLLER_COMMAND, msg)
+    return ControllerCommand(_enum(ControllerCommandKind, CONTROLLER_COMMAND, v["command"]),
+                             int(v["counter"]))
 
 
 def encode_estop(frame_id: int, estop: EStop) -> can.Message:

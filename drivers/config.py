@@ -34,6 +34,8 @@ class IdConfig:
                                    doc="drive command id = base + drive node id")
     jog_id: int = spec(default=0x030, min=0, max=MAX_STD_ID, doc="jog (tip-angle rate)")
     target_id: int = spec(default=0x031, min=0, max=MAX_STD_ID, doc="absolute tip-angle target")
+    command_id: int = spec(default=0x032, min=0, max=MAX_STD_ID,
+                           doc="controller command (reset, run, stop)")
     tension_base: int = spec(default=0x040, min=0, max=MAX_STD_ID,
                              doc="tension id = base + load-cell node id")
     drive_status_base: int = spec(default=0x050, min=0, max=MAX_STD_ID,
@@ -125,6 +127,7 @@ class FrameIds:
         self.estop = ids.estop_id
         self.jog = ids.jog_id
         self.target = ids.target_id
+        self.command = ids.command_id
         self.heartbeat = ids.heartbeat_id
         self.truth_tip_angle = ids.truth_base
         self.truth_tip_position = ids.truth_base + 1
@@ -136,7 +139,7 @@ class FrameIds:
         """Every frame name (as in the DBC) and its ID, in priority order."""
         named = {"EStop": self.estop}
         named.update({f"DriveCommand{i + 1}": f for i, f in enumerate(self.drive_command)})
-        named.update({"Jog": self.jog, "Target": self.target})
+        named.update({"Jog": self.jog, "Target": self.target, "ControllerCommand": self.command})
         named.update({f"Tension{i + 1}": f for i, f in enumerate(self.tension)})
         named.update({f"DriveStatus{i + 1}": f for i, f in enumerate(self.drive_status)})
         named.update({"Heartbeat": self.heartbeat, "TruthTipAngle": self.truth_tip_angle,
@@ -145,7 +148,8 @@ class FrameIds:
 
     def controller_receive_ids(self) -> tuple[int, ...]:
         """What the controller listens to (its kernel filter on socketcan)."""
-        return (self.estop, self.jog, self.target, *self.tension, *self.drive_status)
+        return (self.estop, self.jog, self.target, self.command, *self.tension,
+                *self.drive_status)
 
     def plant_receive_ids(self) -> tuple[int, ...]:
         """What a simulated plant (drives + load cells) listens to."""

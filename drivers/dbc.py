@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import enum
 
-from drivers.codec import DriveControl, DriveState, HeartbeatState
+from drivers.codec import ControllerCommandKind, DriveControl, DriveState, HeartbeatState
 from drivers.config import BusConfig, FrameIds
 from drivers.layout import (
+    CONTROLLER_COMMAND,
     CRC_SIGNAL_NAME,
     DRIVE_COMMAND,
     DRIVE_STATUS,
@@ -38,6 +39,7 @@ _SIGNAL_COMMENTS = {
     "flags": "bits: 0 saturated, 1 sensor fault",
     "accepted_counter": "counter of the last DriveCommand the drive accepted",
     "deadman": "1 while the operator holds the deadman; 0 means rate 0",
+    "command": "state machine request; NONE is a no-op that only advances the counter",
     "step": "simulation step number of this truth sample",
 }
 
@@ -48,7 +50,8 @@ def _frames(ids: FrameIds) -> list[tuple[str, int, Layout, str, str]]:
     frames += [(f"DriveCommand{i + 1}", f, DRIVE_COMMAND, "Controller", f"Drive{i + 1}")
                for i, f in enumerate(ids.drive_command)]
     frames += [("Jog", ids.jog, JOG, "Operator", "Controller"),
-               ("Target", ids.target, TARGET, "Operator", "Controller")]
+               ("Target", ids.target, TARGET, "Operator", "Controller"),
+               ("ControllerCommand", ids.command, CONTROLLER_COMMAND, "Operator", "Controller")]
     frames += [(f"Tension{i + 1}", f, TENSION, f"LoadCell{i + 1}", "Controller")
                for i, f in enumerate(ids.tension)]
     frames += [(f"DriveStatus{i + 1}", f, DRIVE_STATUS, f"Drive{i + 1}", "Controller")
@@ -103,6 +106,8 @@ def render_dbc(config: BusConfig) -> str:
             lines.append(_val_line(frame_id, "control", DriveControl))
         elif layout is DRIVE_STATUS:
             lines.append(_val_line(frame_id, "state", DriveState))
+        elif layout is CONTROLLER_COMMAND:
+            lines.append(_val_line(frame_id, "command", ControllerCommandKind))
         elif layout is HEARTBEAT:
             lines.append(_val_line(frame_id, "state", HeartbeatState))
     return "\n".join(lines) + "\n"

@@ -1,4 +1,5 @@
-"""Operator input: jog (tip-angle rate with deadman), absolute target, and emergency stop."""
+"""Operator input: jog (tip-angle rate with deadman), absolute target, controller commands
+(reset, run, stop) and emergency stop."""
 
 from __future__ import annotations
 
@@ -7,7 +8,13 @@ from dataclasses import dataclass
 
 import can
 
-from drivers.codec import decode_estop, decode_jog, decode_target
+from drivers.codec import (
+    ControllerCommandKind,
+    decode_controller_command,
+    decode_estop,
+    decode_jog,
+    decode_target,
+)
 from drivers.config import BusConfig, FrameIds
 from drivers.health import Health, HealthState, RejectionCounter
 from drivers.receiver import FrameSupervisor, V, log, outside
@@ -25,10 +32,12 @@ class OperatorInput:
 
     `jog(now)` is safe by construction: a stale jog or a released deadman reads as rate 0. A
     valid e-stop frame with `stop` set latches `estop_requested` until `clear_estop()` (the
-    executive's explicit reset); a release frame alone never clears it.
+    executive's explicit reset); a release frame alone never clears it. Targets and controller
+    commands are events: `take_target()` / `take_command()` return the newest valid one once.
     """
 
-    def __init__(self, jog_id: int, target_id: int, estop_id: int, *, jog_rate_limit_rad_s: float,
+    def __init__(self, jog_id: int, target_id: int, estop_id: int, command_id: int, *,
+                 jog_rate_limit_rad_s: float,
                  target_limit_rad: float, jog_stale_after_s: float, max_counter_step: int = 2,
                  log_interval_s: float = 1.0) -> None:
         self._rejections = RejectionCounter("operator", log_interval_s=log_interval_s, logger=log)
@@ -44,21 +53,25 @@ class OperatorInput:
             "jog", jog_id, decode_jog, lambda j: j.counter,
             lambda j: _beyond("jog rate", j.tip_angle_rate_rad_s, jog_rate_limit_rad_s),
             stale_after_s=jog_stale_after_s)
-        # Targets and e-stops are events, not streams: "stale" only resets their counters.
+        # Targets, commands and e-stops are events, not streams: "stale" only resets their
+        # counters (an operator who pauses for a second may restart from any counter).
         self._target = supervise(
             "target", target_id, decode_target, lambda t: t.counter,
             lambda t: _beyond("target", t.tip_angle_rad, target_limit_rad),
             stale_after_s=1.0)
         self._estop = supervise("estop", estop_id, decode_estop, lambda e: e.counter,
                                 lambda e: None, stale_after_s=1.0)
+        self._command = supervise("command", command_id, decode_controller_command,
+                                  lambda c: c.counter, lambda c: None, stale_after_s=1.0)
         self._pending_target_rad: float | None = None
+        self._pending_command: ControllerCommandKind | None = None
         self.estop_requested = False
         self.estop_source_node: int | None = None
 
     @classmethod
     def from_config(cls, config: BusConfig) -> OperatorInput:
         ids = FrameIds(config)
-        return cls(ids.jog, ids.target, ids.estop,
+        return cls(ids.jog, ids.target, ids.estop, ids.command,
                    jog_rate_limit_rad_s=config.limits.jog_rate_limit_rad_s,
                    target_limit_rad=config.limits.target_limit_rad,
                    jog_stale_after_s=config.timing.jog_stale_after_s,
@@ -66,7 +79,8 @@ class OperatorInput:
                    log_interval_s=config.timing.log_interval_s)
 
     def receive_ids(self) -> Sequence[int]:
-        return (self._estop.frame_id, self._jog.frame_id, self._target.frame_id)
+        return (self._estop.frame_id, self._jog.frame_id, self._target.frame_id,
+                self._command.frame_id)
 
     def handle(self, msg: can.Message, now: float) -> bool:
         frame_id = msg.arbitration_id
@@ -81,6 +95,12 @@ class OperatorInput:
             if target is not None:
                 self._pending_target_rad = target.tip_angle_rad
             return target is not None
+        if frame_id == self._command.frame_id:
+            command = self._command.handle(msg, now)
+            # NONE only keeps the counter in step; it must not cancel a pending RESET.
+            if command is not None and command.command is not ControllerCommandKind.NONE:
+                self._pending_command = command.command
+            return command is not None
         return self._jog.handle(msg, now) is not None
 
     def jog(self, now: float) -> JogReading:
@@ -95,6 +115,15 @@ class OperatorInput:
         target, self._pending_target_rad = self._pending_target_rad, None
         return target
 
+    def take_command(self) -> ControllerCommandKind | None:
+        """The newest RESET / RUN / STOP received since the last call, once (never NONE).
+
+        Called once per cycle: two commands within one cycle keep only the newer (the jog tool
+        spaces its commands by a 20 ms frame period, longer than any loop period).
+        """
+        command, self._pending_command = self._pending_command, None
+        return command
+
     def clear_estop(self) -> None:
         self.estop_requested = False
         self.estop_source_node = None
@@ -102,7 +131,8 @@ class OperatorInput:
     def health(self, now: float) -> Health:
         """Freshness of the jog stream (stale is normal when nobody jogs) and all rejections."""
         return Health(self._jog.freshness(now), self._jog.last_valid_s,
-                      self._jog.accepted + self._target.accepted + self._estop.accepted,
+                      self._jog.accepted + self._target.accepted + self._estop.accepted
+                      + self._command.accepted,
                       self._rejections.counts(),
                       "estop requested" if self.estop_requested else "")
 

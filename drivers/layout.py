@@ -147,6 +147,11 @@ TARGET = Layout("Target", 6, (
     _u("counter", 36, 4),
 ), protected=True, doc="operator -> controller: absolute tip-angle target")
 
+CONTROLLER_COMMAND = Layout("ControllerCommand", 3, (
+    _u("command", 0, 8),  # ControllerCommandKind; 8 bits leave room for more commands
+    _u("counter", 12, 4),
+), protected=True, doc="operator -> controller: state machine command (reset, run, stop)")
+
 ESTOP = Layout("EStop", 3, (
     _u("source_node", 0, 8),
     _u("stop", 8, 1),
@@ -170,6 +175,6 @@ TRUTH_TIP_POSITION = Layout("TruthTipPosition", 8, (
 ), protected=False, doc="simulated plant only (debug range): true tip position")
 
 ALL_LAYOUTS: tuple[Layout, ...] = (
-    ESTOP, DRIVE_COMMAND, JOG, TARGET, TENSION, DRIVE_STATUS, HEARTBEAT,
+    ESTOP, DRIVE_COMMAND, JOG, TARGET, CONTROLLER_COMMAND, TENSION, DRIVE_STATUS, HEARTBEAT,
     TRUTH_TIP_ANGLE, TRUTH_TIP_POSITION,
 )

@@ -23,8 +23,8 @@ def test_committed_bus_yaml_loads_and_gives_the_documented_ids():
     ids = FrameIds(config)
     assert ids.named_ids() == {
         "EStop": 0x010, "DriveCommand1": 0x021, "DriveCommand2": 0x022, "Jog": 0x030,
-        "Target": 0x031, "Tension1": 0x041, "Tension2": 0x042, "DriveStatus1": 0x051,
-        "DriveStatus2": 0x052, "Heartbeat": 0x070, "TruthTipAngle": 0x780,
+        "Target": 0x031, "ControllerCommand": 0x032, "Tension1": 0x041, "Tension2": 0x042,
+        "DriveStatus1": 0x051, "DriveStatus2": 0x052, "Heartbeat": 0x070, "TruthTipAngle": 0x780,
         "TruthTipPosition": 0x781}
     assert config.bus.interface == "virtual"
 
@@ -32,7 +32,8 @@ def test_committed_bus_yaml_loads_and_gives_the_documented_ids():
 def test_priorities_estop_then_commands_then_sensors_then_heartbeat():
     ids = FrameIds(BusConfig())
     assert ids.estop < min(ids.drive_command) <= max(ids.drive_command) < ids.jog
-    assert max(*ids.drive_command, ids.jog, ids.target) < min(ids.tension)
+    assert ids.target < ids.command < min(ids.tension)
+    assert max(*ids.drive_command, ids.jog, ids.target, ids.command) < min(ids.tension)
     assert max(ids.tension + ids.drive_status) < ids.heartbeat < ids.truth_tip_angle
 
 

@@ -12,6 +12,8 @@ import pytest
 
 from drivers import codec
 from drivers.codec import (
+    ControllerCommand,
+    ControllerCommandKind,
     DriveCommand,
     DriveControl,
     DriveFault,
@@ -77,6 +79,9 @@ def random_frames(ids: FrameIds, rng: random.Random) -> list[tuple[can.Message, 
          {"tip_angle_rate_rad_s": vel / 10, "deadman": 1, "counter": counter}),
         (codec.encode_target(ids.target, Target(vel / 10, counter)),
          {"tip_angle_rad": vel / 10, "counter": counter}),
+        (codec.encode_controller_command(ids.command, ControllerCommand(
+            ControllerCommandKind(counter % 4), counter)),
+         {"command": counter % 4, "counter": counter}),
         (codec.encode_estop(ids.estop, EStop(True, 9, counter)),
          {"source_node": 9, "stop": 1, "counter": counter}),
         (codec.encode_heartbeat(ids.heartbeat, Heartbeat(5, 513, 4_000_000_000)),
@@ -119,5 +124,9 @@ def test_codec_decodes_what_cantools_encodes(db, ids, seed):
 def test_dbc_documents_the_truth_range_and_enums(db, ids):
     status = db.get_message_by_name("DriveStatus1")
     assert status.get_signal_by_name("state").choices[2] == "FAULT"
+    command = db.get_message_by_name("ControllerCommand")
+    assert command.frame_id == ids.command == 0x032
+    assert {int(k): str(v) for k, v in command.get_signal_by_name("command").choices.items()} \
+        == {0: "NONE", 1: "RESET", 2: "RUN", 3: "STOP"}
     assert "debug/truth range" in DBC_PATH.read_text(encoding="utf-8")
     assert ids.truth_tip_angle >= 0x780 > max(ids.controller_receive_ids())

@@ -33,7 +33,8 @@ DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "bus.yaml"
 
 _DECODERS: Mapping[str, Callable[[can.Message], Any]] = {
     "EStop": codec.decode_estop, "DriveCommand": codec.decode_drive_command,
-    "Jog": codec.decode_jog, "Target": codec.decode_target, "Tension": codec.decode_tension,
+    "Jog": codec.decode_jog, "Target": codec.decode_target,
+    "ControllerCommand": codec.decode_controller_command, "Tension": codec.decode_tension,
     "DriveStatus": codec.decode_drive_status, "Heartbeat": codec.decode_heartbeat,
     "TruthTipAngle": codec.decode_truth_tip_angle,
     "TruthTipPosition": codec.decode_truth_tip_position,
