@@ -1,0 +1,33 @@
+"""The real-time runner serves the same plant on a bus against the wall clock."""
+
+from __future__ import annotations
+
+from drivers.bus import open_bus
+from drivers.codec import DriveCommand, DriveControl, decode_drive_status, encode_drive_command
+from drivers.config import InterfaceConfig
+from sim.plant import Plant
+from sim.realtime import run_realtime
+from tests.test_sim_support import quiet_config
+
+
+def test_realtime_runner_ticks_on_the_wall_clock_and_answers_commands():
+    interface = InterfaceConfig(interface="virtual", channel="sim-realtime-test")
+    plant = Plant(quiet_config())
+    plant_bus = open_bus(interface)
+    controller = open_bus(interface)
+    try:
+        command_id = plant.ids.drive_command[0]
+        controller.send(encode_drive_command(command_id, DriveCommand(
+            0.0, 0.0, DriveControl.DISABLE, 0)))
+        stats = run_realtime(plant, plant_bus, duration_s=0.2)
+        assert 150 <= stats.ticks + stats.missed_ticks <= 201
+        assert stats.frames_in == 1
+        statuses = []
+        while (msg := controller.recv(timeout=0.0)) is not None:
+            if msg.arbitration_id == plant.ids.drive_status[0]:
+                statuses.append(decode_drive_status(msg))
+        assert len(statuses) >= 100
+        assert statuses[-1].accepted_counter == 0
+    finally:
+        controller.shutdown()
+        plant_bus.shutdown()
