@@ -35,9 +35,15 @@ def open_bus(config: InterfaceConfig,
 
     On socketcan the filters are installed in the kernel, so the process does not even wake for
     other traffic (error frames still arrive: python-can subscribes to all error classes). On
-    other interfaces python-can applies the same filters in software. Raises `BusOpenError`.
+    other interfaces `receive_ids` is ignored: frames for other IDs are counted as unknown by
+    the reader instead (see below). Raises `BusOpenError`.
     """
-    filters = None if receive_ids is None else exact_filters(receive_ids)
+    # Only the kernel filters for real. python-can filters other interfaces in software inside
+    # recv(), and recv(timeout=0) then returns None at the first filtered-out frame as if the
+    # bus were empty: a non-blocking drain would leave every frame behind it for later cycles
+    # (a growing backlog of stale data). There the BusReader's routing does the filtering.
+    use_kernel_filters = receive_ids is not None and config.interface == "socketcan"
+    filters = exact_filters(receive_ids) if use_kernel_filters and receive_ids else None
     kwargs: dict[str, Any] = {"receive_own_messages": config.receive_own_messages}
     if config.interface not in ("virtual", "socketcan"):
         kwargs["bitrate"] = config.bitrate  # virtual ignores it; socketcan's is set by ip link

@@ -109,13 +109,13 @@ def test_end_to_end_plant_frames_reach_the_drivers_over_the_virtual_bus(bus_pair
         IDS.drive_status[1], DriveStatus(1.25, 0.0, DriveState.ENABLED, DriveFault.NONE, 0, 0)))
     plant.send(codec.encode_tension(IDS.tension[0], Tension(4.0, TensionFlag.NONE, 0)))
     plant.send(codec.encode_drive_command(IDS.drive_command[0], codec.DriveCommand(
-        0.0, 0.0, codec.DriveControl.ENABLE, 0)))  # filtered out: not for the controller
-    assert reader.drain(now=5.0) == 2
+        0.0, 0.0, codec.DriveControl.ENABLE, 0)))  # not for the controller: counted, unused
+    assert reader.drain(now=5.0) == 3
     reading = drives[1].status()
     assert reading is not None and reading.position_rad == 1.25 and reading.received_s == 5.0
     tension = cell.reading()
     assert tension is not None and tension.tension_n == 4.0
-    assert reader.health().rejected == {}
+    assert reader.health().rejected == {RejectReason.UNKNOWN_ID: 1}
 
 
 def test_commands_of_a_cycle_go_out_in_one_call(bus_pair):
@@ -262,3 +262,19 @@ def test_random_payloads_on_a_protected_id_pass_only_with_a_matching_crc(data):
     cell = LoadCell.from_config(CONFIG, 0)
     used = cell.handle(can.Message(arbitration_id=IDS.tension[0], data=data), 0.0)
     assert not used or data[-1] == frame_crc(IDS.tension[0], data[:-1])
+
+
+def test_one_drain_takes_every_frame_behind_an_unknown_id(bus_pair):
+    # python-can's software filters make recv(timeout=0) return None at the first filtered
+    # frame; with receive_ids ignored off socketcan, nothing is left behind for later cycles.
+    controller, plant = bus_pair
+    cell = LoadCell.from_config(CONFIG, 0)
+    reader = BusReader(controller, [cell])
+    for counter in range(5):
+        plant.send(can.Message(arbitration_id=0x780, data=bytes(8), is_extended_id=False))
+        plant.send(codec.encode_tension(IDS.tension[0], Tension(1.0 + counter, TensionFlag.NONE,
+                                                                 counter)))
+    assert reader.drain(now=0.0) == 10
+    reading = cell.reading()
+    assert reading is not None and reading.tension_n == 5.0
+    assert reader.rejections.counts()[RejectReason.UNKNOWN_ID] == 5
