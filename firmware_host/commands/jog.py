@@ -1,0 +1,313 @@
+"""`wirearm jog`: keyboard teleoperation in the terminal, or a scripted jog sequence.
+
+Interactive (a terminal): Up/Down or k/j jog the tip angle while held, +/- change the rate,
+t enter an absolute target in degrees, r RESET, g RUN, s STOP, space E-STOP, q quit. Jog frames
+go out at 50 Hz all the time, with the deadman held only while a key came in the last
+`--hold-ms`; the status line shows the rate, the limits and the controller's last heartbeat.
+
+Scripted (`--sequence "wait 0.5; jog +0.3 for 1.0; target 20deg; run"` or `--script FILE`): the
+grammar is in `drivers.teleop_script`; `--dry-run` prints the frames instead of sending them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+
+from drivers.bus import BusWriter, open_bus
+from drivers.codec import ControllerCommandKind
+from drivers.config import BusConfig, FrameIds, load_bus_config
+from drivers.errors import DriverError
+from drivers.teleop_script import (
+    JOG_PERIOD_S,
+    OperatorFrames,
+    parse_jog_script,
+    scheduled_frames,
+    script_duration_s,
+)
+from drivers.teleop_sender import HeartbeatWatch, ScheduleSender, drain
+from firmware_host.errors import UserError
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "bus.yaml"
+DEFAULT_RATE_RAD_S = 0.2
+RATE_STEP_RAD_S = 0.05
+DEFAULT_HOLD_S = 0.15  # > the ~30-40 ms key-repeat interval, < the 100 ms stop requirement x2
+
+_COMMAND_KEYS = {"r": ControllerCommandKind.RESET, "g": ControllerCommandKind.RUN,
+                 "s": ControllerCommandKind.STOP}
+_TARGET_CHARS = set("0123456789.-+")
+
+
+class KeyTeleop:
+    """What the keys mean, without a terminal: keys in, frames out (tested directly).
+
+    Terminals report key presses (and auto-repeats), never releases, so "held" means "a jog
+    key arrived within `hold_s`". The first auto-repeat of a held key comes only after the
+    terminal's repeat delay (often 250-500 ms), so the very start of a hold may stutter;
+    a shorter `xset r rate` delay or a longer --hold-ms smooths it at the cost of a longer
+    coast after a tap.
+    """
+
+    def __init__(self, frames: OperatorFrames, *, rate_limit_rad_s: float,
+                 target_limit_rad: float, rate_rad_s: float = DEFAULT_RATE_RAD_S,
+                 hold_s: float = DEFAULT_HOLD_S) -> None:
+        self.frames = frames
+        self.rate_limit_rad_s = rate_limit_rad_s
+        self.target_limit_rad = target_limit_rad
+        self.rate_rad_s = min(abs(rate_rad_s), rate_limit_rad_s)
+        self.hold_s = hold_s
+        self.direction = 0  # +1 up, -1 down, 0 none
+        self.last_press_s: float | None = None
+        self.target_entry: str | None = None  # text typed after 't', until Enter / Esc
+        self.message = ""
+        self.quit = False
+
+    def jog_command(self, now: float) -> tuple[float, bool]:
+        """(rate rad/s, deadman) to send at `now`."""
+        held = (self.direction != 0 and self.last_press_s is not None
+                and now - self.last_press_s <= self.hold_s)
+        return (self.direction * self.rate_rad_s, True) if held else (0.0, False)
+
+    def tick(self, now: float) -> can.Message:
+        """This tick's Jog frame (every tick, so the controller never sees silence)."""
+        rate_rad_s, deadman = self.jog_command(now)
+        return self.frames.jog(rate_rad_s, deadman)
+
+    def key(self, key: str, now: float) -> list[can.Message]:
+        """Handle one key ("up", "down", "enter", "escape", "backspace" or a character);
+        return the event frames to send at once."""
+        if self.target_entry is not None:
+            return self._target_key(key)
+        if key in ("up", "k", "down", "j"):
+            self.direction = 1 if key in ("up", "k") else -1
+            self.last_press_s = now
+        elif key in ("+", "="):  # '=' is '+' without shift
+            self.rate_rad_s = min(self.rate_rad_s + RATE_STEP_RAD_S, self.rate_limit_rad_s)
+        elif key in ("-", "_"):
+            self.rate_rad_s = max(self.rate_rad_s - RATE_STEP_RAD_S, 0.0)
+        elif key == " ":
+            self.direction = 0
+            self.message = "E-STOP sent (r to reset)"
+            return [self.frames.estop(True)]
+        elif key in _COMMAND_KEYS:
+            command = _COMMAND_KEYS[key]
+            self.message = f"{command.name} sent"
+            return [self.frames.command(command)]
+        elif key == "t":
+            self.direction = 0  # no jogging while typing: the deadman is released
+            self.target_entry = ""
+        elif key == "q":
+            self.quit = True
+        return []
+
+    def _target_key(self, key: str) -> list[can.Message]:
+        entry = self.target_entry or ""
+        if key == "escape":
+            self.target_entry, self.message = None, "target cancelled"
+        elif key == "backspace":
+            self.target_entry = entry[:-1]
+        elif key == "enter":
+            self.target_entry = None
+            try:
+                target_rad = math.radians(float(entry))
+            except ValueError:
+                self.message = f"not a number of degrees: {entry!r}"
+                return []
+            if not abs(target_rad) <= self.target_limit_rad:
+                self.message = (f"target {entry} deg beyond "
+                                f"+-{math.degrees(self.target_limit_rad):.1f} deg")
+                return []
+            self.message = f"target {float(entry):g} deg sent"
+            return [self.frames.target(target_rad)]
+        elif len(key) == 1 and key in _TARGET_CHARS:
+            self.target_entry = entry + key
+        return []
+
+    def status_line(self, now: float, heartbeat: HeartbeatWatch) -> str:
+        rate_rad_s, deadman = self.jog_command(now)
+        jog = f"JOG {rate_rad_s:+.2f} rad/s" if deadman else "deadman released"
+        if self.target_entry is not None:
+            return f"target (deg, Enter/Esc): {self.target_entry}_"
+        return (f"rate {self.rate_rad_s:.2f} rad/s (limit {self.rate_limit_rad_s:g}) | {jog} | "
+                f"target limit +-{math.degrees(self.target_limit_rad):.0f} deg | "
+                f"{describe_heartbeat(heartbeat, now)} | {self.message}")
+
+
+def describe_heartbeat(watch: HeartbeatWatch, now: float) -> str:
+    age_s = watch.age_s(now)
+    if watch.latest is None or age_s is None:
+        return "no heartbeat"
+    code = watch.latest.fault_code
+    fault = f"fault {code}" + (f" {_fault_name(code)}" if code else "")
+    return f"{watch.state_name()} {fault} ({age_s:.1f} s ago)"
+
+
+def _fault_name(code: int) -> str:
+    # The executive owns the fault codes; a jog tool without it still shows the number.
+    try:
+        from firmware_host.state_machine import FaultReason
+
+        return FaultReason(code).name
+    except (ImportError, ValueError):
+        return ""
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser(
+        "jog", help="keyboard teleop, or a scripted jog sequence, over CAN",
+        description=__doc__.split("\n\n")[0] if __doc__ else None)
+    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="bus.yaml")
+    parser.add_argument("--bus", help="python-can interface (virtual, socketcan, ...)")
+    parser.add_argument("--channel", help="channel (can0, vcan0, a virtual channel name)")
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument("--script", type=Path, metavar="FILE", help="jog script, one step a line")
+    source.add_argument("--sequence", metavar="STEPS",
+                        help='e.g. "wait 0.5; jog +0.3 for 1.0; target 20deg; reset; run"')
+    parser.add_argument("--dry-run", action="store_true",
+                        help="print the script's frames (time, id, data) instead of sending")
+    parser.add_argument("--rate", type=float, default=DEFAULT_RATE_RAD_S,
+                        help="interactive: initial jog rate, rad/s")
+    parser.add_argument("--hold-ms", type=float, default=DEFAULT_HOLD_S * 1e3,
+                        help="interactive: deadman held this long after a key (ms)")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = load_bus_config(args.config)
+    text = _script_text(args)
+    if text is None:
+        if args.dry_run:
+            raise UserError("--dry-run needs --script or --sequence")
+        return _interactive(config, args)
+    try:
+        steps = parse_jog_script(text, config.limits)
+    except ValueError as err:
+        raise UserError(f"bad jog script: {err}") from err
+    schedule = scheduled_frames(steps, OperatorFrames(FrameIds(config)))
+    if args.dry_run:
+        names = {frame_id: name for name, frame_id in FrameIds(config).named_ids().items()}
+        for t, msg in schedule:
+            print(f"{t:8.3f} s  0x{msg.arbitration_id:03X} {names[msg.arbitration_id]:<17} "
+                  f"{msg.data.hex(' ')}")
+        return 0
+    bus = _open(config, args)
+    watch = HeartbeatWatch(FrameIds(config).heartbeat)
+    try:
+        print(f"jog: {len(steps)} steps, {script_duration_s(steps):.2f} s", flush=True)
+        report = ScheduleSender(bus, send_timeout_s=config.bus.send_timeout_s,
+                                heartbeat=watch).run(schedule)
+    finally:
+        bus.shutdown()
+    print(f"jog: sent {report.frames_sent}/{report.frames_scheduled} frames in "
+          f"{report.duration_s:.2f} s (max lateness {report.max_lateness_s * 1e3:.1f} ms); "
+          f"last heartbeat: {describe_heartbeat(watch, time.monotonic())}")
+    return 0 if report.frames_sent == report.frames_scheduled else 1
+
+
+def _script_text(args: argparse.Namespace) -> str | None:
+    if args.sequence is not None:
+        return str(args.sequence)
+    if args.script is None:
+        return None
+    try:
+        return Path(args.script).read_text(encoding="utf-8")
+    except OSError as err:
+        raise UserError(f"cannot read jog script {args.script}: {err.strerror}") from err
+
+
+def _open(config: BusConfig, args: argparse.Namespace) -> can.BusABC:
+    interface = dataclasses.replace(config.bus, interface=args.bus or config.bus.interface,
+                                    channel=args.channel or config.bus.channel)
+    try:  # only heartbeats come back: the tool shows the controller's state, nothing else
+        return open_bus(interface, receive_ids=[FrameIds(config).heartbeat])
+    except DriverError as err:
+        raise UserError(str(err)) from err
+
+
+def _interactive(config: BusConfig, args: argparse.Namespace) -> int:
+    if not (sys.stdin.isatty() and sys.stdout.isatty()):
+        raise UserError("interactive jog needs a terminal; use --script or --sequence")
+    if args.hold_ms <= 0 or not math.isfinite(args.rate):
+        raise UserError("--hold-ms must be positive and --rate a number")
+    import curses
+
+    teleop = KeyTeleop(OperatorFrames(FrameIds(config)),
+                       rate_limit_rad_s=config.limits.jog_rate_limit_rad_s,
+                       target_limit_rad=config.limits.target_limit_rad,
+                       rate_rad_s=args.rate, hold_s=args.hold_ms / 1e3)
+    bus = _open(config, args)
+    try:
+        curses.wrapper(lambda screen: _ui(screen, bus, teleop, config))
+    finally:
+        bus.shutdown()
+    return 0
+
+
+_CURSES_KEYS = {"KEY_UP": "up", "KEY_DOWN": "down", "KEY_BACKSPACE": "backspace",
+                "KEY_ENTER": "enter", "\n": "enter", "\r": "enter", "\x1b": "escape",
+                "\x7f": "backspace", "\b": "backspace"}
+
+
+def _ui(screen: Any, bus: can.BusABC, teleop: KeyTeleop, config: BusConfig) -> None:
+    import curses
+
+    screen.nodelay(True)
+    screen.keypad(True)
+    writer = BusWriter(bus, send_timeout_s=config.bus.send_timeout_s)
+    watch = HeartbeatWatch(FrameIds(config).heartbeat)
+    help_line = ("Up/Down or k/j jog  +/- rate  t target  r reset  g run  s stop  "
+                 "SPACE e-stop  q quit")
+    next_tick = time.monotonic()
+    try:
+        while not teleop.quit:
+            now = time.monotonic()
+            events: list[can.Message] = []
+            while (key := _read_key(screen)) is not None:
+                events += teleop.key(key, now)
+            writer.send_all([*events, teleop.tick(now)], now)
+            drain(bus, watch, now)
+            _draw(screen, curses, help_line, teleop.status_line(now, watch))
+            next_tick += JOG_PERIOD_S  # absolute deadlines: the 50 Hz stream does not drift
+            time.sleep(max(0.0, next_tick - time.monotonic()))
+    finally:
+        # Release the deadman on the way out: silence while jogging would be a JOG_LOST fault.
+        teleop.direction = 0
+        writer.send_all([teleop.tick(time.monotonic())], time.monotonic())
+
+
+def _read_key(screen: Any) -> str | None:
+    import curses
+
+    try:
+        key = screen.get_wch()
+    except curses.error:  # no key pending (nodelay)
+        return None
+    name = key if isinstance(key, str) else _keyname(key)
+    return _CURSES_KEYS.get(name, name.lower() if len(name) == 1 else name)
+
+
+def _keyname(code: int) -> str:
+    import curses
+
+    try:
+        return curses.keyname(code).decode("ascii", "replace")
+    except ValueError:
+        return ""
+
+
+def _draw(screen: Any, curses: Any, help_line: str, status: str) -> None:
+    width = max(screen.getmaxyx()[1] - 1, 1)
+    screen.erase()
+    try:
+        screen.addstr(0, 0, help_line[:width])
+        screen.addstr(1, 0, status[:width], curses.A_BOLD)
+    except curses.error:
+        pass  # a terminal too small to draw in is not a reason to stop the jog stream
+    screen.refresh()
