@@ -31,7 +31,7 @@ from drivers.teleop_script import (
 )
 from drivers.teleop_sender import HeartbeatWatch, ScheduleSender
 from firmware_host import cli
-from firmware_host.commands.jog import KeyTeleop, describe_heartbeat
+from firmware_host.commands.jog import KeyTeleop, describe_heartbeat, run_teleop
 from tests.test_drivers_command import crc8_sae_j1850_bitwise
 
 CONFIG = BusConfig()
@@ -299,7 +299,8 @@ def test_rate_keys_clamp_to_the_bus_limit_and_zero():
     for _ in range(100):
         teleop.key("-", 0.0)
     assert teleop.rate_rad_s == 0.0
-    assert "limit 2" in teleop.status_line(0.0, HeartbeatWatch(IDS.heartbeat))
+    line = teleop.status_line(0.0, HeartbeatWatch(IDS.heartbeat))
+    assert line == "rate 0.00/2 rad/s | released | tgt +-180 deg | hb no heartbeat"
 
 
 def test_command_estop_and_quit_keys():
@@ -332,6 +333,66 @@ def test_target_entry_in_degrees_with_limits_backspace_and_escape():
     for key in ("t", "1", "escape", "q"):
         teleop.key(key, 0.0)
     assert teleop.target_entry is None and teleop.quit
+
+
+class FakeScreen:
+    """The curses calls the teleop loop makes; `keys[tick]` arrive at that tick."""
+
+    def __init__(self, keys: dict[int, list[str | int]]) -> None:
+        self.keys = keys
+        self.tick = 0
+        self.pending: list[str | int] = []
+        self.drawn: list[str] = []
+
+    def nodelay(self, flag: bool) -> None: ...
+
+    def keypad(self, flag: bool) -> None: ...
+
+    def get_wch(self) -> str | int:
+        import curses
+
+        if not self.pending:
+            raise curses.error("no input")
+        return self.pending.pop(0)
+
+    def getmaxyx(self) -> tuple[int, int]:
+        return (24, 80)
+
+    def erase(self) -> None: ...
+
+    def addstr(self, row: int, col: int, text: str, attribute: int = 0) -> None:
+        self.drawn.append(text)
+
+    def refresh(self) -> None:
+        self.tick += 1
+        self.pending += self.keys.get(self.tick, [])
+
+
+def test_teleop_loop_streams_50_hz_and_releases_the_deadman_on_quit():
+    import curses
+
+    clock = SimClock(start_s=0.0)
+    bus = RecordingBus(clock)
+    # Key events arrive before the loop's next tick: up (arrow code) at tick 1 and 5, 'g' at 3.
+    screen = FakeScreen({1: [curses.KEY_UP], 3: ["g"], 5: ["k"], 30: ["q"]})
+    screen.pending = []
+    teleop = make_teleop()
+    run_teleop(screen, bus, teleop, HeartbeatWatch(IDS.heartbeat), clock=clock.time,
+               sleep=clock.sleep)
+    bus.shutdown()
+    jog_frames = [(t, codec.decode_jog(m)) for t, m in bus.sent if m.arbitration_id == IDS.jog]
+    assert [t for t, _ in jog_frames[:-1]] == pytest.approx(
+        [k * JOG_PERIOD_S for k in range(len(jog_frames) - 1)])
+    held = [round(t / JOG_PERIOD_S) for t, j in jog_frames if j.deadman]
+    # Pressed at ticks 1 and 5; each press holds for 150 ms = 7 ticks after it.
+    assert held == list(range(1, 13))
+    assert all(j.tip_angle_rate_rad_s == pytest.approx(0.2) for t, j in jog_frames if j.deadman)
+    assert [j.counter for _, j in jog_frames] == [k % 16 for k in range(len(jog_frames))]
+    assert not jog_frames[-1][1].deadman  # the release sent on the way out
+    commands = [(round(t / JOG_PERIOD_S), codec.decode_controller_command(m).command)
+                for t, m in bus.sent if m.arbitration_id == IDS.command]
+    assert commands == [(3, ControllerCommandKind.RUN)]
+    assert any("RUN sent" in text for text in screen.drawn)
 
 
 # -- the command line --------------------------------------------------------------------------

@@ -16,6 +16,7 @@ import dataclasses
 import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -131,13 +132,14 @@ class KeyTeleop:
         return []
 
     def status_line(self, now: float, heartbeat: HeartbeatWatch) -> str:
-        rate_rad_s, deadman = self.jog_command(now)
-        jog = f"JOG {rate_rad_s:+.2f} rad/s" if deadman else "deadman released"
+        """Rate, limits and heartbeat in one line that fits 80 columns; `message` goes below."""
         if self.target_entry is not None:
-            return f"target (deg, Enter/Esc): {self.target_entry}_"
-        return (f"rate {self.rate_rad_s:.2f} rad/s (limit {self.rate_limit_rad_s:g}) | {jog} | "
-                f"target limit +-{math.degrees(self.target_limit_rad):.0f} deg | "
-                f"{describe_heartbeat(heartbeat, now)} | {self.message}")
+            return f"target (deg, Enter sends, Esc cancels): {self.target_entry}_"
+        rate_rad_s, deadman = self.jog_command(now)
+        jog = f"JOG {rate_rad_s:+.2f}" if deadman else "released"
+        return (f"rate {self.rate_rad_s:.2f}/{self.rate_limit_rad_s:g} rad/s | {jog} | "
+                f"tgt +-{math.degrees(self.target_limit_rad):.0f} deg | "
+                f"hb {describe_heartbeat(heartbeat, now)}")
 
 
 def describe_heartbeat(watch: HeartbeatWatch, now: float) -> str:
@@ -244,42 +246,45 @@ def _interactive(config: BusConfig, args: argparse.Namespace) -> int:
                        rate_rad_s=args.rate, hold_s=args.hold_ms / 1e3)
     bus = _open(config, args)
     try:
-        curses.wrapper(lambda screen: _ui(screen, bus, teleop, config))
+        curses.wrapper(lambda screen: run_teleop(
+            screen, bus, teleop, HeartbeatWatch(FrameIds(config).heartbeat),
+            send_timeout_s=config.bus.send_timeout_s))
     finally:
         bus.shutdown()
     return 0
 
 
-_CURSES_KEYS = {"KEY_UP": "up", "KEY_DOWN": "down", "KEY_BACKSPACE": "backspace",
-                "KEY_ENTER": "enter", "\n": "enter", "\r": "enter", "\x1b": "escape",
-                "\x7f": "backspace", "\b": "backspace"}
+_CHAR_KEYS = {"\n": "enter", "\r": "enter", "\x1b": "escape", "\x7f": "backspace",
+              "\b": "backspace"}
 
 
-def _ui(screen: Any, bus: can.BusABC, teleop: KeyTeleop, config: BusConfig) -> None:
+def run_teleop(screen: Any, bus: can.BusABC, teleop: KeyTeleop, watch: HeartbeatWatch, *,
+               send_timeout_s: float = 0.0, clock: Callable[[], float] = time.monotonic,
+               sleep: Callable[[float], None] = time.sleep) -> None:
+    """The 50 Hz teleop loop on a curses `screen` until 'q' (clock and sleep injectable)."""
     import curses
 
     screen.nodelay(True)
     screen.keypad(True)
-    writer = BusWriter(bus, send_timeout_s=config.bus.send_timeout_s)
-    watch = HeartbeatWatch(FrameIds(config).heartbeat)
+    writer = BusWriter(bus, send_timeout_s=send_timeout_s)
     help_line = ("Up/Down or k/j jog  +/- rate  t target  r reset  g run  s stop  "
                  "SPACE e-stop  q quit")
-    next_tick = time.monotonic()
+    next_tick = clock()
     try:
         while not teleop.quit:
-            now = time.monotonic()
+            now = clock()
             events: list[can.Message] = []
             while (key := _read_key(screen)) is not None:
                 events += teleop.key(key, now)
             writer.send_all([*events, teleop.tick(now)], now)
             drain(bus, watch, now)
-            _draw(screen, curses, help_line, teleop.status_line(now, watch))
+            _draw(screen, curses, (help_line, teleop.status_line(now, watch), teleop.message))
             next_tick += JOG_PERIOD_S  # absolute deadlines: the 50 Hz stream does not drift
-            time.sleep(max(0.0, next_tick - time.monotonic()))
+            sleep(max(0.0, next_tick - clock()))
     finally:
         # Release the deadman on the way out: silence while jogging would be a JOG_LOST fault.
         teleop.direction = 0
-        writer.send_all([teleop.tick(time.monotonic())], time.monotonic())
+        writer.send_all([teleop.tick(clock())], clock())
 
 
 def _read_key(screen: Any) -> str | None:
@@ -289,25 +294,19 @@ def _read_key(screen: Any) -> str | None:
         key = screen.get_wch()
     except curses.error:  # no key pending (nodelay)
         return None
-    name = key if isinstance(key, str) else _keyname(key)
-    return _CURSES_KEYS.get(name, name.lower() if len(name) == 1 else name)
+    if isinstance(key, str):
+        return _CHAR_KEYS.get(key, key.lower())
+    special = {curses.KEY_UP: "up", curses.KEY_DOWN: "down", curses.KEY_ENTER: "enter",
+               curses.KEY_BACKSPACE: "backspace"}
+    return special.get(key, "")  # other function keys mean nothing here
 
 
-def _keyname(code: int) -> str:
-    import curses
-
-    try:
-        return curses.keyname(code).decode("ascii", "replace")
-    except ValueError:
-        return ""
-
-
-def _draw(screen: Any, curses: Any, help_line: str, status: str) -> None:
+def _draw(screen: Any, curses: Any, lines: tuple[str, str, str]) -> None:
     width = max(screen.getmaxyx()[1] - 1, 1)
     screen.erase()
     try:
-        screen.addstr(0, 0, help_line[:width])
-        screen.addstr(1, 0, status[:width], curses.A_BOLD)
+        for row, (text, attribute) in enumerate(zip(lines, (0, curses.A_BOLD, 0), strict=True)):
+            screen.addstr(row, 0, text[:width], attribute)
     except curses.error:
         pass  # a terminal too small to draw in is not a reason to stop the jog stream
     screen.refresh()
