@@ -3,7 +3,8 @@
 Layers: `layout` (the bit table) -> `codec` (pure encode/decode, shared with `sim/`) ->
 `receiver` (counter, plausibility, freshness) -> `drive`, `loadcell`, `jog` (one device each) ->
 `dispatch.BusReader` (drain and route) and `bus.BusWriter` (send a cycle at once). Only
-`bus.open_bus` opens a bus.
+`bus.open_bus` opens a bus. The operator side: `teleop_script` (pure jog-script parser and 50 Hz
+frame schedule) and `teleop_sender` (sends a schedule on an injectable clock).
 """
 
 from drivers.bus import BusWriter, exact_filters, open_bus
