@@ -1,0 +1,111 @@
+"""Control-loop parameters (`configs/control.yaml`): rates, gains, limits, watchdogs, jog."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from controller.config.schema import load_yaml, spec
+
+SAFE_ACTIONS = ("hold", "pretension")
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """Everything the control law and the executive need besides the arm itself."""
+
+    loop_rate_hz: float = spec(default=500.0, unit="Hz", min=10.0, max=5000.0,
+                               doc="fixed control rate (500 Hz: 39 % bus load, docs/bus.md)")
+    tension_bandwidth_hz: float = spec(default=3.0, unit="Hz", min=0.1, max=100.0,
+                                       doc="closed-loop bandwidth of the tension PI")
+    proportional_ratio: float = spec(default=0.0, min=0.0, max=1.0,
+                                     doc="P gain as a fraction of the model compliance")
+    tension_filter_hz: float = spec(default=30.0, unit="Hz", min=0.1, max=10000.0,
+                                    doc="low-pass on the load-cell tensions before the PI")
+    tip_feedback_enabled: bool = spec(default=True,
+                                      doc="outer loop on the wire-kinematic tip estimate")
+    tip_feedback_bandwidth_hz: float = spec(default=0.5, unit="Hz", min=0.01, max=10.0,
+                                            doc="outer loop bandwidth (below the tension loop)")
+    tip_correction_limit_rad: float = spec(default=0.8, unit="rad", min=0.0, max=3.0,
+                                           doc="largest correction of the model's tip target")
+    feedforward_enabled: bool = spec(default=True, doc="pulley feedforward from the statics")
+    feedback_enabled: bool = spec(default=True, doc="PI correction on load-cell tensions")
+    min_tension_n: float = spec(default=0.5, unit="N", min=0.0, max=100.0,
+                                doc="never command less: a slack wire loses the arm")
+    max_tension_n: float = spec(default=15.0, unit="N", min=0.1, max=1000.0,
+                                doc="never command more (wire and actuator safety)")
+    over_tension_fault_n: float = spec(default=18.0, unit="N", min=0.1, max=1000.0,
+                                       doc="a measured tension above this is a fault")
+    pulley_travel_rad: float = spec(default=3.0, unit="rad", min=0.01, max=100.0,
+                                    doc="pulley commands stay within +- this of the zero")
+    pulley_velocity_limit_rad_s: float = spec(default=6.0, unit="rad/s", min=0.01,
+                                              max=1000.0, doc="command rate limit")
+    max_correction_rad: float = spec(default=0.5, unit="rad", min=0.0, max=100.0,
+                                     doc="largest feedback correction (anti-windup clamp)")
+    pretension_ramp_n_per_s: float = spec(default=4.0, unit="N/s", min=0.01, max=1000.0,
+                                          doc="tension ramp rate during pretension")
+    pretension_take_up_rad_s: float = spec(default=0.3, unit="rad/s", min=0.001, max=100.0,
+                                           doc="pulley speed that takes up a slack wire")
+    pretension_tolerance_n: float = spec(default=0.1, unit="N", min=0.001, max=10.0,
+                                         doc="pretension done when both wires are this close")
+    pretension_settle_s: float = spec(default=0.2, unit="s", min=0.0, max=10.0,
+                                      doc="... for this long")
+    pretension_timeout_s: float = spec(default=10.0, unit="s", min=0.1, max=600.0,
+                                       doc="pretension that takes longer is a fault")
+    device_wait_timeout_s: float = spec(default=5.0, unit="s", min=0.1, max=600.0,
+                                        doc="devices not all heard within this: fault")
+    sensor_stale_s: float = spec(default=0.02, unit="s", min=0.001, max=10.0,
+                                 doc="load-cell or drive status older than this is stale")
+    overrun_fault_streak: int = spec(default=20, min=1, max=100000,
+                                     doc="this many overrunning cycles in a row: fault")
+    jog_max_rate_rad_s: float = spec(default=0.5, unit="rad/s", min=0.0, max=10.0,
+                                     doc="tip-angle jog rate clamp")
+    jog_max_accel_rad_s2: float = spec(default=5.0, unit="rad/s^2", min=0.01, max=1000.0,
+                                       doc="jog rate slew limit (stops within 100 ms)")
+    jog_timeout_s: float = spec(default=0.05, unit="s", min=0.001, max=10.0,
+                                doc="no jog frame for this long: the target stops")
+    target_min_rad: float = spec(default=-1.9, unit="rad", min=-6.3, max=6.3,
+                                 doc="lowest tip-angle target (also clamped to reachable)")
+    target_max_rad: float = spec(default=1.9, unit="rad", min=-6.3, max=6.3,
+                                 doc="highest tip-angle target (also clamped to reachable)")
+    known_tip_fex_n: float = spec(default=0.0, unit="N", min=-100.0, max=100.0,
+                                  doc="tip load the feedforward assumes, x")
+    known_tip_fey_n: float = spec(default=0.0, unit="N", min=-100.0, max=100.0,
+                                  doc="tip load the feedforward assumes, y")
+    known_tip_me_nm: float = spec(default=0.0, unit="N*m", min=-10.0, max=10.0,
+                                  doc="tip couple the feedforward assumes")
+    safe_action: str = spec(default="pretension", choices=SAFE_ACTIONS,
+                            doc="on fault: hold the pulleys, or ramp both wires to pretension")
+    heartbeat_rate_hz: float = spec(default=10.0, unit="Hz", min=0.1, max=1000.0)
+    auto_run: bool = spec(default=True, doc="go from READY to RUN without a command")
+
+    def validate(self) -> list[tuple[str, object, str]]:
+        problems: list[tuple[str, object, str]] = []
+        if self.min_tension_n >= self.max_tension_n:
+            problems.append(("min_tension_n", self.min_tension_n,
+                             f"must be below max_tension_n = {self.max_tension_n}"))
+        if self.over_tension_fault_n <= self.max_tension_n:
+            problems.append(("over_tension_fault_n", self.over_tension_fault_n,
+                             f"must be above max_tension_n = {self.max_tension_n}"))
+        if self.target_min_rad >= self.target_max_rad:
+            problems.append(("target_min_rad", self.target_min_rad,
+                             f"must be below target_max_rad = {self.target_max_rad}"))
+        if self.sensor_stale_s < 2.0 / self.loop_rate_hz:
+            problems.append(("sensor_stale_s", self.sensor_stale_s,
+                             f"must be at least two loop periods ({2.0 / self.loop_rate_hz:g} s)"))
+        if self.tip_feedback_bandwidth_hz > 0.5 * self.tension_bandwidth_hz:
+            problems.append(("tip_feedback_bandwidth_hz", self.tip_feedback_bandwidth_hz,
+                             "must be at most half of tension_bandwidth_hz = "
+                             f"{self.tension_bandwidth_hz:g} (cascade)"))
+        if self.tension_bandwidth_hz > self.loop_rate_hz / 10.0:
+            problems.append(("tension_bandwidth_hz", self.tension_bandwidth_hz,
+                             f"must be at most loop_rate_hz / 10 = {self.loop_rate_hz / 10:g}"))
+        return problems
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.loop_rate_hz
+
+
+def load_control_config(path: str | Path) -> ControlConfig:
+    return load_yaml(ControlConfig, path)

@@ -1,0 +1,57 @@
+"""The tip angle from the wires: a kinematic estimate and the slow outer loop that uses it.
+
+Tension control alone leaves the shape to the statics, and the real arm's statics differ from
+the model (routing friction, stiffness, an unknown tip weight). The wire geometry does not: the
+two wires' path lengths differ by dP1 - dP2 = -2 d sum sin(theta_i / 2), whatever the loads.
+With the pulley positions and tensions measured, that difference gives the tip angle to a few
+per cent (the error of d), and a slow integrator on the tip target makes the arm reach it. The
+inner tension loop still tracks the tensions this asks for.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from controller.config import ArmConfig
+from controller.kinematics import FloatArray, wire_length_change_m
+
+
+def tip_angle_from_wires(reel_in_m: FloatArray, tension_n: FloatArray, theta_near_rad: FloatArray,
+                         arm: ArmConfig) -> float:
+    """Tip angle (rad) implied by the measured reel-ins s_j (m) and tensions T_j (N).
+
+    The wires' in-arm length changes are dP_j = -s_j + T_j l/(E A). Their difference is
+    linearised about a nearby shape `theta_near_rad` (N,) (the model's): a change of the
+    differential length by x moves the tip angle by x / (-d mean cos(theta/2)).
+    """
+    path = -np.asarray(reel_in_m) + np.asarray(tension_n) * arm.wire_compliance_m_per_n
+    near = wire_length_change_m(theta_near_rad, arm)
+    slope = -arm.wire_spacing_m * float(np.mean(np.cos(0.5 * theta_near_rad)))
+    near_angle = arm.base_angle_rad + float(np.sum(theta_near_rad))
+    return near_angle + float((path[0] - path[1]) - (near[0] - near[1])) / slope
+
+
+class TipAngleLoop:
+    """Integral correction of the tip target from the estimated tip angle.
+
+    bandwidth_hz well below the tension loop's (the cascade needs the inner loop settled);
+    limit_rad bounds how far the model may be overruled.
+    """
+
+    def __init__(self, bandwidth_hz: float, limit_rad: float) -> None:
+        self.gain_per_s = 2.0 * math.pi * bandwidth_hz
+        self.limit_rad = limit_rad
+        self.correction_rad = 0.0
+
+    def reset(self) -> None:
+        self.correction_rad = 0.0
+
+    def update(self, target_rad: float, estimate_rad: float, dt: float,
+               hold: bool = False) -> float:
+        """The corrected target. `hold` freezes the integrator (invalid data, saturation)."""
+        if not hold and math.isfinite(estimate_rad):
+            self.correction_rad += self.gain_per_s * (target_rad - estimate_rad) * dt
+            self.correction_rad = max(-self.limit_rad, min(self.limit_rad, self.correction_rad))
+        return target_rad + self.correction_rad

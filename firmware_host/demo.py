@@ -1,0 +1,240 @@
+"""The closed-loop demo: controller and simulated plant together on the embedded virtual bus.
+
+Two clocks, one scenario. Lock-step: plant and controller advance on one simulated clock in
+this thread (deterministic, as fast as the machine allows). Real time: the plant runs in a
+thread on the wall clock, the pendant script in another, and the controller on absolute
+deadlines in this one, all on one python-can virtual channel, as they would on `vcan0`.
+
+The scenario: pretension, a scripted jog sequence (up, down, an absolute target, down), and a
+tip weight hung part-way that the controller's feedforward does not know about.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from controller.config import ArmConfig
+from controller.control_config import ControlConfig
+from drivers import BusConfig
+from drivers.bus import open_bus
+from drivers.config import FrameIds, InterfaceConfig
+from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_frames
+from drivers.teleop_sender import ScheduleSender
+from firmware_host.executive import CycleReport, Executive
+from firmware_host.lockstep import LockstepLoop
+from firmware_host.realtime import apply_realtime_settings, restore_gc, run_loop
+from firmware_host.state_machine import State
+from firmware_host.telemetry import TelemetryWriter
+from firmware_host.timing import CycleTiming, RealClock
+from sim.config import SimConfig, TipLoadStep
+from sim.faults import FaultSpec
+from sim.plant import Plant
+from sim.realtime import run_realtime
+
+DEMO_SCRIPT = """
+wait 2.5
+jog 0.3 for 2.0
+wait 0.5
+jog -0.25 for 2.0
+wait 1.0
+target 40deg
+wait 2.5
+jog -0.3 for 1.5
+wait 1.0
+"""
+DEMO_WEIGHT = TipLoadStep(at_s=6.0, fex_n=0.0, fey_n=-0.1, me_nm=0.0)
+_channels = itertools.count()
+
+
+@dataclass(frozen=True)
+class DemoSettings:
+    duration_s: float = 14.0
+    lockstep: bool = False
+    faults: tuple[FaultSpec, ...] = ()
+    script: str = DEMO_SCRIPT
+    tip_weight: TipLoadStep | None = DEMO_WEIGHT
+    realtime_settings: bool = False
+
+
+@dataclass
+class Sample:
+    """One cycle as the summary needs it."""
+
+    time_s: float
+    state: State
+    desired_n: tuple[float, float]
+    measured_n: tuple[float | None, float | None]
+    target_rad: float
+    truth_rad: float
+
+
+@dataclass
+class DemoResult:
+    samples: list[Sample] = field(default_factory=list)
+    fault_times: list[tuple[float, str]] = field(default_factory=list)
+    timing: CycleTiming | None = None
+    realtime_report: list[str] = field(default_factory=list)
+    telemetry_dropped: int = 0
+
+
+def plant_config(sim_config: SimConfig, settings: DemoSettings) -> SimConfig:
+    """The plant's config with the demo's tip weight added to its scenario."""
+    if settings.tip_weight is None:
+        return sim_config
+    scenario = dataclasses.replace(
+        sim_config.scenario, tip_loads=(*sim_config.scenario.tip_loads, settings.tip_weight))
+    return dataclasses.replace(sim_config, scenario=scenario)
+
+
+def run_demo(settings: DemoSettings, arm: ArmConfig, control: ControlConfig,
+             bus_config: BusConfig, sim_config: SimConfig,
+             telemetry: TelemetryWriter | None = None,
+             on_cycle: Callable[[CycleReport, float], None] | None = None) -> DemoResult:
+    """Run the scenario; `on_cycle(report, truth_tip_angle_rad)` after every cycle."""
+    steps = parse_jog_script(settings.script, bus_config.limits)
+    frames = list(scheduled_frames(steps, OperatorFrames(FrameIds(bus_config))))
+    config = plant_config(sim_config, settings)
+    result = DemoResult()
+    if settings.lockstep:
+        _run_lockstep(settings, arm, control, bus_config, config, frames, telemetry, result,
+                      on_cycle)
+    else:
+        _run_realtime(settings, arm, control, bus_config, config, frames, telemetry, result,
+                      on_cycle)
+    if telemetry is not None:
+        result.telemetry_dropped = telemetry.dropped
+    return result
+
+
+def _collector(result: DemoResult, truth: Callable[[], float],
+               on_cycle: Callable[[CycleReport, float], None] | None
+               ) -> Callable[[CycleReport], None]:
+    previous: list[State] = []
+
+    def collect(report: CycleReport) -> None:
+        truth_rad = truth()
+        output = report.output
+        desired = output.desired_tension_n if output is not None else (math.nan, math.nan)
+        target = output.target_tip_angle_rad if output is not None else math.nan
+        result.samples.append(Sample(report.time_s, report.state, desired, report.tension_n,
+                                     target, truth_rad))
+        if report.state in (State.FAULT, State.ESTOP) and (not previous or
+                                                          previous[-1] is not report.state):
+            result.fault_times.append((report.time_s, report.fault.name))
+        previous[:] = [report.state]
+        if on_cycle is not None:
+            on_cycle(report, truth_rad)
+
+    return collect
+
+
+def _run_lockstep(settings: DemoSettings, arm: ArmConfig, control: ControlConfig,
+                  bus_config: BusConfig, config: SimConfig,
+                  frames: Sequence[tuple[float, object]], telemetry: TelemetryWriter | None,
+                  result: DemoResult,
+                  on_cycle: Callable[[CycleReport, float], None] | None) -> None:
+    with LockstepLoop(arm, control, bus_config, config, faults=settings.faults or None,
+                      operator_frames=frames,  # type: ignore[arg-type]
+                      telemetry=telemetry) as loop:
+        collect = _collector(result, lambda: loop.plant.truth().tip.angle_rad, on_cycle)
+        loop.run(settings.duration_s, lambda report, _truth: collect(report))
+
+
+def _run_realtime(settings: DemoSettings, arm: ArmConfig, control: ControlConfig,
+                  bus_config: BusConfig, config: SimConfig,
+                  frames: Sequence[tuple[float, object]], telemetry: TelemetryWriter | None,
+                  result: DemoResult,
+                  on_cycle: Callable[[CycleReport, float], None] | None) -> None:
+    interface = InterfaceConfig(interface="virtual", channel=f"wirearm-demo-{next(_channels)}")
+    buses = [open_bus(interface) for _ in range(3)]
+    plant_bus, controller_bus, pendant_bus = buses
+    stop = threading.Event()
+    try:
+        plant = Plant(config, bus_config, faults=settings.faults or None)
+        executive = Executive(controller_bus, arm, control, bus_config, telemetry=telemetry,
+                              truth_tip_angle=lambda: plant.truth().tip.angle_rad)
+        threads = [
+            threading.Thread(target=run_realtime, args=(plant, plant_bus),
+                             kwargs={"duration_s": settings.duration_s + 0.5, "stop": stop},
+                             name="plant", daemon=True),
+            threading.Thread(target=ScheduleSender(pendant_bus).run,
+                             args=(frames,), name="pendant", daemon=True),
+        ]
+        for thread in threads:
+            thread.start()
+        if settings.realtime_settings:
+            result.realtime_report = apply_realtime_settings().lines()
+        collect = _collector(result, lambda: plant.truth().tip.angle_rad, on_cycle)
+        try:
+            result.timing = run_loop(executive, RealClock(), control.period_s,
+                                     duration_s=settings.duration_s, on_cycle=collect)
+        finally:
+            if settings.realtime_settings:
+                restore_gc()
+            stop.set()
+            for thread in threads:
+                thread.join(timeout=5.0)
+    finally:
+        stop.set()
+        for bus in buses:
+            bus.shutdown()
+    # Real time: both clocks start together, so plant and controller times agree to ~1 ms.
+    origin = result.samples[0].time_s - control.period_s if result.samples else 0.0
+    for sample in result.samples:
+        sample.time_s -= origin
+    result.fault_times = [(t - origin, name) for t, name in result.fault_times]
+
+
+def summarize(result: DemoResult, settings: DemoSettings) -> dict[str, object]:
+    """The `wirearm demo --json` object (a public contract: see docs/controller.md)."""
+    running = [s for s in result.samples if s.state is State.RUN]
+    tension_error = np.array([[d - (m if m is not None else math.nan)
+                               for d, m in zip(s.desired_n, s.measured_n, strict=True)]
+                              for s in running]).reshape(-1, 2)
+    tip_error = np.array([s.target_rad - s.truth_rad for s in running])
+    measured = [m for s in result.samples for m in s.measured_n if m is not None]
+    summary: dict[str, object] = {
+        "mode": "lockstep" if settings.lockstep else "realtime",
+        "duration_s": settings.duration_s,
+        "cycles": len(result.samples),
+        "run_cycles": len(running),
+        "missed_deadlines": int(result.timing.missed_deadlines) if result.timing else 0,
+        "final_state": result.samples[-1].state.name if result.samples else "STARTUP",
+        "tension_rms_error_n": _rms_columns(tension_error),
+        "tip_angle_rms_error_rad": _rms(tip_error),
+        "tip_angle_max_error_rad": float(np.max(np.abs(tip_error))) if tip_error.size else None,
+        "max_tension_n": max(measured) if measured else None,
+        "telemetry_dropped": result.telemetry_dropped,
+    }
+    if result.timing is not None:
+        summary.update({key: _finite(value) for key, value in result.timing.summary().items()
+                        if key.endswith("_us")})
+    if result.realtime_report:
+        summary["realtime_settings"] = result.realtime_report
+    if settings.faults:
+        start_s = min(fault.start_s for fault in settings.faults)
+        after = [(t, name) for t, name in result.fault_times if t >= start_s - 1e-9]
+        summary["fault_injected"] = [str(fault) for fault in settings.faults]
+        summary["fault_reason"] = after[0][1] if after else None
+        summary["fault_detected_after_ms"] = (1e3 * (after[0][0] - start_s)) if after else None
+    return summary
+
+
+def _rms(values: np.ndarray) -> float | None:
+    finite = values[np.isfinite(values)]
+    return float(np.sqrt(np.mean(finite**2))) if finite.size else None
+
+
+def _rms_columns(values: np.ndarray) -> list[float | None]:
+    return [_rms(values[:, column]) for column in range(values.shape[1])]
+
+
+def _finite(value: float) -> float | None:
+    return value if math.isfinite(value) else None

@@ -1,0 +1,299 @@
+"""The executive: read -> update -> write against absolute deadlines, with the state machine.
+
+One `cycle(now, dt)` is: drain the bus into the drivers, take a health snapshot, let the
+watchdog and the state machine decide, run the pure control law in the mode the state asks for,
+and send every command frame of the cycle together. Any exception inside a cycle is caught at
+the cycle boundary: the executive goes to FAULT (CONTROL_ERROR), commands the safe action and
+keeps running and logging (a fault changes state, not the process).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import can
+
+from controller.config import ArmConfig
+from controller.control_config import ControlConfig
+from controller.control_law import ControlInput, ControlOutput, Mode, TensionController
+from controller.teleop import TargetGenerator
+from drivers import BusConfig, BusReader, BusWriter, LoadCell, OperatorInput, make_drives
+from drivers.codec import ControllerCommandKind, DriveState, Heartbeat, encode_heartbeat
+from drivers.config import FrameIds
+from drivers.health import HealthState
+from firmware_host.state_machine import Event, FaultReason, State, StateMachine
+from firmware_host.telemetry import TelemetryWriter
+from firmware_host.watchdog import DeviceSnapshot, Watchdog
+
+log = logging.getLogger("firmware_host.executive")
+
+_TRACKING_STATES = (State.READY, State.RUN)
+_SUPERVISED_STATES = (State.PRETENSION, State.READY, State.RUN)
+_COMMAND_EVENTS = {
+    ControllerCommandKind.RESET: Event.RESET,
+    ControllerCommandKind.RUN: Event.RUN,
+    ControllerCommandKind.STOP: Event.STOP,
+}
+ENABLE_GRACE_S = 0.1  # a drive reports ENABLED within a few status frames of the enable
+
+
+@dataclass
+class CycleReport:
+    """What one cycle did, for telemetry and status lines."""
+
+    time_s: float
+    state: State
+    fault: FaultReason
+    output: ControlOutput | None
+    tension_n: tuple[float | None, float | None]
+    pulley_angle_rad: tuple[float | None, float | None]
+
+
+class Executive:
+    """Owns the drivers, the control law, the target generator and the state machine."""
+
+    def __init__(self, bus: can.BusABC, arm: ArmConfig, control: ControlConfig,
+                 bus_config: BusConfig, *, telemetry: TelemetryWriter | None = None,
+                 truth_tip_angle: Callable[[], float] | None = None) -> None:
+        self.bus = bus
+        self.control = control
+        self.ids = FrameIds(bus_config)
+        self.drives = make_drives(bus_config)
+        self.load_cells = [LoadCell.from_config(bus_config, index) for index in range(2)]
+        self.operator = OperatorInput.from_config(bus_config)
+        self.reader = BusReader(bus, [*self.drives, *self.load_cells, self.operator],
+                                log_interval_s=bus_config.timing.log_interval_s)
+        self.writer = BusWriter(bus, send_timeout_s=bus_config.bus.send_timeout_s,
+                                log_interval_s=bus_config.timing.log_interval_s)
+        self.controller = TensionController(arm, control)
+        low, high = self.controller.reachable_tip_angle_rad
+        self.targets = TargetGenerator(low, high, control.jog_max_rate_rad_s,
+                                       control.jog_max_accel_rad_s2,
+                                       self.controller.reference_tip_angle_rad)
+        self.watchdog = Watchdog(control)
+        self.machine = StateMachine()
+        self.telemetry = telemetry
+        self.truth_tip_angle = truth_tip_angle
+        self.cycle_count = 0
+        self.overrun_streak = 0
+        self.missed_deadlines = 0
+        self.last_report: CycleReport | None = None
+        self._pretension_ok_since: float | None = None
+        self._next_heartbeat_s = -math.inf
+        self._pending: list[Event] = []
+
+    # -- operator requests (from the command line, a test, or a CAN command) -------------------
+    def request(self, event: Event) -> None:
+        """Queue RUN, STOP or RESET for the next cycle (applied at the cycle boundary)."""
+        if event not in (Event.RUN, Event.STOP, Event.RESET):
+            raise ValueError(f"only RUN, STOP and RESET can be requested, got {event}")
+        self._pending.append(event)
+
+    def startup(self, now: float) -> None:
+        """Once before the loop: drive start-up sequences, then wait for the devices."""
+        for drive in self.drives:
+            drive.startup(self.bus)
+        self.machine.fire(Event.START, now)
+
+    # -- the cycle ---------------------------------------------------------------------------
+    def cycle(self, now: float, dt: float, lateness_s: float = 0.0,
+              compute_s: float = 0.0) -> CycleReport:
+        """One read -> update -> write cycle at time `now` (s) with period `dt` (s)."""
+        output: ControlOutput | None = None
+        try:
+            self.reader.drain(now)
+            snapshot = self._snapshot(now)
+            self._supervise(snapshot, now)
+            output = self._control(now, dt)
+            frames = self._command_frames(output, now)
+        except Exception:  # the cycle boundary: a fault changes state, not the process
+            log.exception("cycle %d failed; going to FAULT", self.cycle_count)
+            self.machine.fire(Event.FAULT, now, FaultReason.CONTROL_ERROR)
+            frames = self._safe_frames(now)
+        frames.extend(self._heartbeat(now))
+        self.writer.send_all(frames, now)
+        report = CycleReport(now, self.machine.state, self.machine.fault_reason, output,
+                             self._tensions(), self._positions())
+        self._record(report, lateness_s, compute_s)
+        self.last_report = report
+        self.cycle_count += 1
+        return report
+
+    def _snapshot(self, now: float) -> DeviceSnapshot:
+        jog = self.operator.jog(now)
+        return DeviceSnapshot(
+            load_cells=(self.load_cells[0].health(now), self.load_cells[1].health(now)),
+            drives=(self.drives[0].health(now), self.drives[1].health(now)),
+            tension_n=self._tensions(),
+            bus_off=self.reader.bus_off,
+            jog_fresh=jog.fresh,
+            jog_deadman=jog.deadman,
+            overrun_streak=self.overrun_streak,
+            drive_states=(self._drive_state(0), self._drive_state(1)),
+        )
+
+    def _drive_state(self, index: int) -> DriveState | None:
+        status = self.drives[index].status()
+        return None if status is None else status.state
+
+    def _supervise(self, snapshot: DeviceSnapshot, now: float) -> None:
+        """Apply requests, e-stop and watchdogs, then the state's own progress condition."""
+        command = self.operator.take_command()
+        if command is not None:
+            self._pending.append(_COMMAND_EVENTS[command])
+        for event in self._pending:
+            self._apply_request(event, now)
+        self._pending.clear()
+        machine = self.machine
+        if self.operator.estop_requested and machine.state is not State.ESTOP:
+            machine.fire(Event.ESTOP, now)
+        if machine.state in _SUPERVISED_STATES:
+            enabled_by_now = (machine.state is not State.PRETENSION
+                              or machine.time_in_state(now) > ENABLE_GRACE_S)
+            reason = self.watchdog.check(snapshot, tracking=machine.state in _TRACKING_STATES,
+                                         drives_enabled=enabled_by_now)
+            if reason is not FaultReason.NONE:
+                machine.fire(Event.FAULT, now, reason)
+                log.error("FAULT: %s", reason.name)
+        state = machine.state
+        if state is State.WAIT_DEVICES:
+            self._wait_devices(snapshot, now)
+        elif state is State.PRETENSION:
+            self._check_pretension(now)
+        elif state is State.READY and self.control.auto_run:
+            machine.fire(Event.RUN, now)
+
+    def _apply_request(self, event: Event, now: float) -> None:
+        if event is Event.RESET and self.machine.state in (State.FAULT, State.ESTOP):
+            self.operator.clear_estop()
+            self.watchdog.reset()
+            self.controller.reset()
+            for drive in self.drives:
+                drive.request_fault_reset()
+        self.machine.fire(event, now)
+
+    def _wait_devices(self, snapshot: DeviceSnapshot, now: float) -> None:
+        if self.watchdog.devices_present(snapshot):
+            self._pretension_ok_since = None
+            self.machine.fire(Event.DEVICES_READY, now)
+        elif self.machine.time_in_state(now) > self.control.device_wait_timeout_s:
+            self.machine.fire(Event.FAULT, now, FaultReason.DEVICE_TIMEOUT)
+
+    def _check_pretension(self, now: float) -> None:
+        tensions = self._tensions()
+        target = self.controller.pretension_n
+        close = all(t is not None and abs(t - target) <= self.control.pretension_tolerance_n
+                    for t in tensions)
+        if not close:
+            self._pretension_ok_since = None
+        elif self._pretension_ok_since is None:
+            self._pretension_ok_since = now
+        elif now - self._pretension_ok_since >= self.control.pretension_settle_s:
+            self.controller.take_zero()
+            self.targets.reset(self.controller.reference_tip_angle_rad)
+            self.machine.fire(Event.PRETENSIONED, now)
+            return
+        if self.machine.time_in_state(now) > self.control.pretension_timeout_s:
+            self.machine.fire(Event.FAULT, now, FaultReason.PRETENSION_TIMEOUT)
+
+    def _control(self, now: float, dt: float) -> ControlOutput | None:
+        state = self.machine.state
+        if state in (State.STARTUP, State.WAIT_DEVICES):
+            return None
+        if state is State.RUN:
+            goal = self.operator.take_target()
+            if goal is not None:
+                self.targets.set_goal(goal)
+            self.targets.update(self.operator.jog(now).tip_angle_rate_rad_s, dt)
+        if state in (State.FAULT, State.ESTOP):
+            mode = Mode.RETURN_TO_ZERO if self.control.safe_action == "pretension" else Mode.HOLD
+            if not self.controller.zeroed and mode is Mode.RETURN_TO_ZERO:
+                mode = Mode.HOLD
+        elif state is State.PRETENSION:
+            mode = Mode.PRETENSION
+        else:
+            mode = Mode.TRACK
+        positions = self._positions()
+        if any(p is None for p in positions) and not self.controller.has_command:
+            return None
+        measured = tuple(0.0 if p is None else p for p in positions)
+        tensions = self._tensions()
+        valid = all(h.health(now).state is HealthState.FRESH for h in self.load_cells)
+        inputs = ControlInput(
+            mode=mode,
+            target_tip_angle_rad=self.targets.target_rad,
+            tension_n=(tensions[0] or 0.0, tensions[1] or 0.0),
+            tension_valid=valid and all(t is not None for t in tensions),
+            pulley_angle_rad=(measured[0], measured[1]),
+        )
+        return self.controller.update(inputs, dt)
+
+    def _command_frames(self, output: ControlOutput | None, now: float) -> list[can.Message]:
+        if output is None:
+            return self._safe_frames(now)
+        enable = self.machine.state not in (State.STARTUP, State.WAIT_DEVICES)
+        frames: list[can.Message] = []
+        for index, drive in enumerate(self.drives):
+            frames.extend(drive.poll(now))
+            frames.extend(drive.command_frames(output.pulley_command_rad[index],
+                                               output.pulley_velocity_rad_s[index],
+                                               enable, now))
+        return frames
+
+    def _safe_frames(self, now: float) -> list[can.Message]:
+        """Hold each drive where it is (or was last commanded), disabled before pretension."""
+        enable = self.controller.zeroed
+        frames: list[can.Message] = []
+        held = self.controller.last_command_rad
+        for index, drive in enumerate(self.drives):
+            status = drive.status()
+            if held is not None:
+                position = held[index]
+            else:
+                position = status.position_rad if status is not None else 0.0
+            frames.extend(drive.poll(now))
+            frames.extend(drive.command_frames(position, 0.0, enable, now))
+        return frames
+
+    def _heartbeat(self, now: float) -> list[can.Message]:
+        if now < self._next_heartbeat_s:
+            return []
+        self._next_heartbeat_s = now + 1.0 / self.control.heartbeat_rate_hz
+        beat = Heartbeat(int(self.machine.state), int(self.machine.fault_reason),
+                         self.cycle_count & 0xFFFFFFFF)
+        return [encode_heartbeat(self.ids.heartbeat, beat)]
+
+    # -- measurements ------------------------------------------------------------------------
+    def _tensions(self) -> tuple[float | None, float | None]:
+        readings = [cell.reading() for cell in self.load_cells]
+        values = [None if r is None else r.tension_n for r in readings]
+        return values[0], values[1]
+
+    def _positions(self) -> tuple[float | None, float | None]:
+        statuses = [drive.status() for drive in self.drives]
+        values = [None if s is None else s.position_rad for s in statuses]
+        return values[0], values[1]
+
+    def _record(self, report: CycleReport, lateness_s: float, compute_s: float) -> None:
+        if self.telemetry is None:
+            return
+        nan = math.nan
+        output = report.output
+        truth = self.truth_tip_angle() if self.truth_tip_angle is not None else nan
+        tension = tuple(nan if t is None else t for t in report.tension_n)
+        position = tuple(nan if p is None else p for p in report.pulley_angle_rad)
+        if output is None:
+            target, model_tip = nan, nan
+            desired = command = feedforward = correction = (nan, nan)
+        else:
+            target, model_tip = output.target_tip_angle_rad, output.model_tip_angle_rad
+            desired, command = output.desired_tension_n, output.pulley_command_rad
+            feedforward, correction = output.feedforward_rad, output.correction_rad
+        self.telemetry.record((
+            report.time_s, lateness_s, compute_s, report.state.name, int(report.fault),
+            target, model_tip, truth, *desired, *tension, *command, *position,
+            *feedforward, *correction, self.missed_deadlines,
+        ))

@@ -1,0 +1,104 @@
+"""The executive and the simulated plant on one simulated clock (deterministic, fast).
+
+Each control period: the plant advances to the cycle's time (receiving the commands the
+controller sent last cycle, and sending its status and tension frames), operator frames due by
+then go out from a pendant node, then the executive runs one cycle at that time. The frames all
+travel over python-can virtual buses, so the controller's receive path is the hardware one.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from types import TracebackType
+
+import can
+
+from controller.config import ArmConfig
+from controller.control_config import ControlConfig
+from drivers import BusConfig
+from drivers.bus import open_bus
+from drivers.config import InterfaceConfig
+from firmware_host.executive import CycleReport, Executive
+from firmware_host.telemetry import TelemetryWriter
+from sim.config import SimConfig
+from sim.faults import FaultSpec
+from sim.lockstep import LockstepBus
+from sim.plant import Plant
+from sim.truth import Truth
+
+OperatorFrames = Sequence[tuple[float, can.Message]]
+_channel_numbers = itertools.count()
+
+
+@dataclass
+class LockstepRun:
+    """Everything a closed-loop lock-step run produced, cycle by cycle."""
+
+    reports: list[CycleReport] = field(default_factory=list)
+    truths: list[Truth] = field(default_factory=list)
+
+
+class LockstepLoop:
+    """Executive + plant + an operator pendant, stepped one control period at a time."""
+
+    def __init__(self, arm: ArmConfig, control: ControlConfig, bus_config: BusConfig,
+                 sim_config: SimConfig, *, faults: Sequence[FaultSpec] | None = None,
+                 operator_frames: OperatorFrames = (),
+                 telemetry: TelemetryWriter | None = None) -> None:
+        self.plant = Plant(sim_config, bus_config, faults=faults)
+        channel = f"wirearm-loop-{next(_channel_numbers)}"
+        self.sim = LockstepBus(self.plant, channel=channel)
+        try:
+            self._pendant = open_bus(InterfaceConfig(interface="virtual", channel=channel))
+        except Exception:
+            self.sim.close()
+            raise
+        self.executive = Executive(self.sim.controller_bus, arm, control, bus_config,
+                                   telemetry=telemetry,
+                                   truth_tip_angle=lambda: self.plant.truth().tip.angle_rad)
+        self.period_s = control.period_s
+        self._operator = sorted(operator_frames, key=lambda item: item[0])
+        self._next_operator = 0
+        self.cycle_index = 0
+        self.executive.startup(0.0)
+
+    def send_operator(self, frame: can.Message) -> None:
+        """Send one frame from the pendant now (tests: e-stop, commands)."""
+        self._pendant.send(frame)
+
+    def step(self) -> tuple[CycleReport, Truth]:
+        """One control period: plant to t, due operator frames, then one executive cycle."""
+        self.cycle_index += 1
+        now = self.cycle_index * self.period_s
+        truth = self.sim.advance_to(now)
+        while (self._next_operator < len(self._operator)
+               and self._operator[self._next_operator][0] <= now + 1e-12):
+            self._pendant.send(self._operator[self._next_operator][1])
+            self._next_operator += 1
+        report = self.executive.cycle(now, self.period_s)
+        return report, truth
+
+    def run(self, duration_s: float,
+            on_cycle: Callable[[CycleReport, Truth], None] | None = None) -> LockstepRun:
+        result = LockstepRun()
+        cycles = round(duration_s / self.period_s)
+        for _ in range(cycles):
+            report, truth = self.step()
+            result.reports.append(report)
+            result.truths.append(truth)
+            if on_cycle is not None:
+                on_cycle(report, truth)
+        return result
+
+    def close(self) -> None:
+        self._pendant.shutdown()
+        self.sim.close()
+
+    def __enter__(self) -> LockstepLoop:
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, error: BaseException | None,
+                 trace: TracebackType | None) -> None:
+        self.close()

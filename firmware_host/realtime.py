@@ -1,0 +1,106 @@
+"""Real-time mode: optional OS real-time settings and the wall-clock loop around the executive."""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import os
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from firmware_host.executive import CycleReport, Executive
+from firmware_host.timing import Clock, CycleTiming, DeadlineSchedule
+
+MCL_CURRENT = 1
+MCL_FUTURE = 2
+FIFO_PRIORITY = 80
+
+
+@dataclass
+class RealtimeReport:
+    """What was applied and what was refused (and why), one line each."""
+
+    applied: list[str] = field(default_factory=list)
+    refused: list[str] = field(default_factory=list)
+
+    def lines(self) -> list[str]:
+        return [f"applied: {a}" for a in self.applied] + [f"not applied: {r}"
+                                                          for r in self.refused]
+
+
+def apply_realtime_settings(cpu: int | None = None, priority: int = FIFO_PRIORITY,
+                            lock_memory: bool = True) -> RealtimeReport:
+    """SCHED_FIFO for the calling thread, mlockall, CPU affinity, frozen GC; each reported.
+
+    None of them is required: a loop without them still runs, with worse lateness, and the
+    report says which ones the OS refused (typically: not root, no CAP_SYS_NICE/IPC_LOCK, or
+    a container's RT budget of zero).
+    """
+    report = RealtimeReport()
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        report.applied.append(f"SCHED_FIFO priority {priority}")
+    except (PermissionError, OSError, AttributeError) as err:
+        report.refused.append(f"SCHED_FIFO ({err})")
+    if lock_memory:
+        _mlockall(report)
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {cpu})
+            report.applied.append(f"CPU affinity {{{cpu}}}")
+        except (OSError, ValueError) as err:
+            report.refused.append(f"CPU affinity {cpu} ({err})")
+    # Everything allocated so far (modules, config, the model) moves out of the GC's reach, and
+    # the loop runs without collections: a full collection costs milliseconds.
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    report.applied.append("gc.freeze() and no collection in the loop")
+    return report
+
+
+def _mlockall(report: RealtimeReport) -> None:
+    name = ctypes.util.find_library("c")
+    if name is None:
+        report.refused.append("mlockall (no libc found)")
+        return
+    libc = ctypes.CDLL(name, use_errno=True)
+    if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+        report.applied.append("mlockall(MCL_CURRENT | MCL_FUTURE)")
+    else:
+        report.refused.append(f"mlockall ({os.strerror(ctypes.get_errno())})")
+
+
+def restore_gc() -> None:
+    gc.enable()
+    gc.unfreeze()
+
+
+def run_loop(executive: Executive, clock: Clock, period_s: float, *,
+             duration_s: float | None = None, stop: threading.Event | None = None,
+             on_cycle: Callable[[CycleReport], None] | None = None) -> CycleTiming:
+    """Run the executive at a fixed rate on absolute deadlines until duration or stop.
+
+    Each cycle gets the wall time at its start (for freshness), its lateness and the previous
+    cycle's compute time (telemetry). Overruns are counted by the schedule; the executive
+    sees the streak (its watchdog faults on a long one).
+    """
+    schedule = DeadlineSchedule(clock, period_s)
+    start_s = schedule.deadline_s
+    executive.startup(start_s)
+    compute_s = 0.0
+    while not (stop is not None and stop.is_set()):
+        deadline = schedule.wait_next()
+        if duration_s is not None and deadline - start_s > duration_s + 1e-9:
+            break
+        begin = clock.now()
+        executive.overrun_streak = schedule.timing.overrun_streak
+        executive.missed_deadlines = schedule.timing.missed_deadlines
+        report = executive.cycle(begin, period_s, begin - deadline, compute_s)
+        compute_s = clock.now() - begin
+        schedule.record_compute(compute_s)
+        if on_cycle is not None:
+            on_cycle(report)
+    return schedule.timing

@@ -1,0 +1,85 @@
+"""Per-cycle telemetry, written to CSV by a thread off the loop.
+
+The loop only does `queue.put_nowait(tuple)`: formatting and file I/O happen on the writer
+thread. If the writer falls behind and the queue is full, the record is dropped and counted
+(`dropped`), never waited for. The CSV header is the column list below (a public format:
+`wirearm plot` and other tools read it).
+"""
+
+from __future__ import annotations
+
+import csv
+import queue
+import threading
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from types import TracebackType
+
+COLUMNS: tuple[str, ...] = (
+    "time_s", "lateness_s", "compute_s", "state", "fault_code",
+    "target_tip_angle_rad", "model_tip_angle_rad", "truth_tip_angle_rad",
+    "desired_tension1_n", "desired_tension2_n", "measured_tension1_n", "measured_tension2_n",
+    "pulley_command1_rad", "pulley_command2_rad", "pulley_position1_rad", "pulley_position2_rad",
+    "feedforward1_rad", "feedforward2_rad", "correction1_rad", "correction2_rad",
+    "missed_deadlines",
+)
+
+Record = tuple[float | int | str, ...]
+
+
+class TelemetryWriter:
+    """Background CSV writer with a bounded queue and drop counting."""
+
+    def __init__(self, path: str | Path, queue_size: int = 65536) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._queue: queue.Queue[Record | None] = queue.Queue(maxsize=queue_size)
+        self.dropped = 0
+        self.written = 0
+        self._thread = threading.Thread(target=self._run, name="telemetry", daemon=True)
+        self._thread.start()
+
+    def record(self, values: Record) -> None:
+        """Called from the loop: never blocks."""
+        try:
+            self._queue.put_nowait(values)
+        except queue.Full:
+            self.dropped += 1
+
+    def _run(self) -> None:
+        with self.path.open("w", newline="", encoding="utf-8") as handle:
+            writer = csv.writer(handle)
+            writer.writerow(COLUMNS)
+            while True:
+                item = self._queue.get()
+                if item is None:
+                    break
+                writer.writerow(item)
+                self.written += 1
+
+    def close(self) -> None:
+        """Flush everything queued and stop the thread."""
+        self._queue.put(None)
+        self._thread.join()
+
+    def __enter__(self) -> TelemetryWriter:
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, value: BaseException | None,
+                 traceback: TracebackType | None) -> None:
+        self.close()
+
+
+def read_telemetry(path: str | Path) -> dict[str, list[float]]:
+    """Columns of a telemetry CSV as float lists (state as its numeric value)."""
+    with Path(path).open(newline="", encoding="utf-8") as handle:
+        rows: Iterator[list[str]] = csv.reader(handle)
+        header: Sequence[str] = next(rows)
+        missing = [c for c in ("time_s", "state") if c not in header]
+        if missing:
+            raise ValueError(f"{path} is not a wirearm telemetry CSV (no column {missing[0]})")
+        columns: dict[str, list[float]] = {name: [] for name in header}
+        for row in rows:
+            for name, text in zip(header, row, strict=True):
+                columns[name].append(float(text) if text else float("nan"))
+    return columns

@@ -1,0 +1,109 @@
+"""Clocks and the absolute-deadline cycle schedule.
+
+`next += period; sleep_until(next)` (ros2_control's sleeping policy): a relative sleep would
+drift by the cycle's own compute time. An overrun skips the missed periods (counted) instead of
+bursting to catch up. In CPython we sleep to ~200 us before the deadline and spin the rest:
+the kernel's sleep granularity is coarse, and spinning a whole period would trip RT throttling.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+SPIN_MARGIN_S = 200e-6
+
+
+class Clock(Protocol):
+    """Monotonic seconds, and a way to wait for an absolute time."""
+
+    def now(self) -> float: ...
+
+    def sleep_until(self, deadline_s: float) -> None: ...
+
+
+class RealClock:
+    """`time.monotonic` with sleep-then-spin waiting."""
+
+    def __init__(self, spin_margin_s: float = SPIN_MARGIN_S) -> None:
+        self.spin_margin_s = spin_margin_s
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    def sleep_until(self, deadline_s: float) -> None:
+        remaining = deadline_s - time.monotonic()
+        if remaining > self.spin_margin_s:
+            time.sleep(remaining - self.spin_margin_s)
+        while time.monotonic() < deadline_s:
+            pass
+
+
+@dataclass
+class CycleTiming:
+    """Per-cycle lateness and compute time, and missed-deadline accounting."""
+
+    period_s: float
+    cycles: int = 0
+    missed_deadlines: int = 0   # periods skipped because a cycle overran
+    overrun_streak: int = 0     # consecutive cycles that overran
+    lateness_s: list[float] = field(default_factory=list)
+    compute_s: list[float] = field(default_factory=list)
+
+    def summary(self) -> dict[str, float]:
+        """Medians, p99 and max in microseconds (NaN before the first cycle)."""
+        return {
+            **_stats_us("lateness", self.lateness_s),
+            **_stats_us("compute", self.compute_s),
+            "cycles": float(self.cycles),
+            "missed_deadlines": float(self.missed_deadlines),
+        }
+
+
+def _stats_us(name: str, samples: list[float]) -> dict[str, float]:
+    if not samples:
+        return {f"{name}_median_us": math.nan, f"{name}_p99_us": math.nan,
+                f"{name}_max_us": math.nan}
+    values = np.asarray(samples) * 1e6
+    return {f"{name}_median_us": float(np.median(values)),
+            f"{name}_p99_us": float(np.percentile(values, 99)),
+            f"{name}_max_us": float(np.max(values))}
+
+
+class DeadlineSchedule:
+    """Absolute deadlines at a fixed period, with overrun detection and skipping."""
+
+    def __init__(self, clock: Clock, period_s: float, start_s: float | None = None) -> None:
+        if not period_s > 0.0:
+            raise ValueError(f"period_s must be positive, got {period_s!r}")
+        self.clock = clock
+        self.period_s = period_s
+        self.deadline_s = clock.now() if start_s is None else start_s
+        self.timing = CycleTiming(period_s)
+
+    def wait_next(self) -> float:
+        """Wait for the next deadline; return the cycle's nominal start time.
+
+        If the previous cycle ran past this deadline, the periods it covered are counted as
+        missed and skipped, so the loop keeps its phase instead of bursting.
+        """
+        self.deadline_s += self.period_s
+        now = self.clock.now()
+        if now > self.deadline_s:
+            missed = int((now - self.deadline_s) // self.period_s) + 1
+            self.timing.missed_deadlines += missed
+            self.timing.overrun_streak += 1
+            self.deadline_s += missed * self.period_s
+        else:
+            self.timing.overrun_streak = 0
+        self.clock.sleep_until(self.deadline_s)
+        self.timing.lateness_s.append(self.clock.now() - self.deadline_s)
+        self.timing.cycles += 1
+        return self.deadline_s
+
+    def record_compute(self, seconds: float) -> None:
+        self.timing.compute_s.append(seconds)

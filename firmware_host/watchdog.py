@@ -1,0 +1,102 @@
+"""Watchdogs: turn device health and measurements into at most one fault reason per cycle.
+
+Detection bounds (documented in docs/controller.md), with P the loop period:
+- stale load cell or drive status: `sensor_stale_s` after the last valid frame, plus <= 1 P;
+- drive fault / load-cell fault flag / a drive no longer ENABLED: the first valid frame
+  that reports it, plus <= 1 P (drives get `ENABLE_GRACE_S` to take the enable);
+- over-tension: the first valid tension above the limit, plus <= 1 P;
+- slack (broken) wire while tracking: `slack_cycles` periods below half the minimum tension;
+- jog stream lost while the deadman was held: `jog_stale_after_s` (< 100 ms), plus <= 1 P;
+- overrun streak: `overrun_fault_streak` consecutive overrunning cycles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from controller.control_config import ControlConfig
+from drivers.codec import DriveState
+from drivers.health import Health, HealthState
+from firmware_host.state_machine import FaultReason
+
+SLACK_CYCLES = 10
+
+
+@dataclass(frozen=True)
+class DeviceSnapshot:
+    """What the watchdog looks at in one cycle."""
+
+    load_cells: tuple[Health, Health]
+    drives: tuple[Health, Health]
+    tension_n: tuple[float | None, float | None]
+    bus_off: bool
+    jog_fresh: bool
+    jog_deadman: bool
+    overrun_streak: int
+    drive_states: tuple[DriveState | None, DriveState | None]
+
+
+class Watchdog:
+    """Stateful only where a fault needs persistence (slack count, jogging memory)."""
+
+    def __init__(self, control: ControlConfig) -> None:
+        self.control = control
+        self._slack_cycles = 0
+        self._was_jogging = False
+
+    def reset(self) -> None:
+        self._slack_cycles = 0
+        self._was_jogging = False
+
+    def devices_present(self, snapshot: DeviceSnapshot) -> bool:
+        """All four devices send valid, fresh, unfaulted data and both drives have finished
+        starting (a drive only takes the enable transition once it is DISABLED)."""
+        fresh = all(h.state is HealthState.FRESH for h in (*snapshot.load_cells, *snapshot.drives))
+        ready = all(s in (DriveState.DISABLED, DriveState.ENABLED) for s in snapshot.drive_states)
+        return fresh and ready
+
+    def check(self, snapshot: DeviceSnapshot, tracking: bool,
+              drives_enabled: bool = False) -> FaultReason:
+        """The first fault found this cycle (in order of severity), or NONE.
+
+        `drives_enabled`: the drives should by now report ENABLED (a drive that disabled
+        itself, e.g. on its own watchdog or an e-stop from elsewhere, is a drive fault).
+        """
+        if snapshot.bus_off:
+            return FaultReason.BUS_OFF
+        for health, state in zip(snapshot.drives, snapshot.drive_states, strict=True):
+            if health.state is HealthState.FAULTED:
+                return FaultReason.DRIVE_FAULT
+            if health.state is HealthState.STALE:
+                return FaultReason.DRIVE_STALE
+            if drives_enabled and state is not DriveState.ENABLED:
+                return FaultReason.DRIVE_FAULT
+        for health in snapshot.load_cells:
+            if health.state is HealthState.FAULTED:
+                return FaultReason.LOADCELL_FAULT
+            if health.state is HealthState.STALE:
+                return FaultReason.LOADCELL_STALE
+        tensions = [t for t in snapshot.tension_n if t is not None]
+        if any(t > self.control.over_tension_fault_n for t in tensions):
+            return FaultReason.OVER_TENSION
+        if self._slack(tensions, tracking):
+            return FaultReason.SLACK_WIRE
+        if self._jog_lost(snapshot):
+            return FaultReason.JOG_LOST
+        if snapshot.overrun_streak >= self.control.overrun_fault_streak:
+            return FaultReason.OVERRUN_STREAK
+        return FaultReason.NONE
+
+    def _slack(self, tensions: list[float], tracking: bool) -> bool:
+        slack = tracking and any(t < 0.5 * self.control.min_tension_n for t in tensions)
+        self._slack_cycles = self._slack_cycles + 1 if slack else 0
+        return self._slack_cycles >= SLACK_CYCLES
+
+    def _jog_lost(self, snapshot: DeviceSnapshot) -> bool:
+        """Frames stopped while the deadman was held: the pendant (or its link) died.
+
+        A released deadman on a live stream is a normal stop, not a fault.
+        """
+        lost = self._was_jogging and not snapshot.jog_fresh
+        self._was_jogging = snapshot.jog_fresh and snapshot.jog_deadman
+        return lost
