@@ -10,8 +10,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from controller.config.schema import load_yaml, spec
+from drivers.cia402_codec import cia402_frame_ids
+from drivers.odrive_codec import odrive_frame_ids
 
-DRIVE_PROTOCOLS = ("wirearm",)  # issue 7 adds "cia402" and "odrive"
+DRIVE_PROTOCOLS = ("wirearm", "cia402", "odrive")
+REPO_ROOT = Path(__file__).resolve().parent.parent
 MAX_STD_ID = 0x7FF
 
 
@@ -49,6 +52,38 @@ class IdConfig:
 class DriveConfig:
     node_id: int = spec(min=1, max=15, doc="drive node id (low nibble of its frame ids)")
     protocol: str = spec(default="wirearm", choices=DRIVE_PROTOCOLS, doc="drive back-end")
+    # Back-end settings (cia402, odrive); the wirearm protocol ignores them.
+    gear_ratio: float = spec(default=1.0, min=0.001, max=1000.0,
+                             doc="motor revolutions per pulley revolution (cia402, odrive)")
+    counts_per_rev: int = spec(default=16384, min=4, max=1 << 24,
+                               doc="drive increments per motor revolution (cia402)")
+    eds: str = spec(default="configs/cia402_servo.eds",
+                    doc="the drive's EDS file, relative to the repository root (cia402)")
+    cycle_period_s: float = spec(default=0.002, unit="s", min=0.0001, max=0.1,
+                                 doc="the control loop period: SYNC period, 0x1006 (cia402)")
+    heartbeat_period_s: float = spec(
+        default=0.02, unit="s", min=0.001, max=10.0,
+        doc="the drive's heartbeat period (cia402: written to 0x1017; odrive: "
+            "axis.config.can.heartbeat_msg_rate_ms, set over USB)")
+    heartbeat_timeout_s: float = spec(
+        default=0.1, unit="s", min=0.002, max=30.0,
+        doc="no heartbeat this long: drive FAULTED (cia402, odrive); > heartbeat_period_s")
+    watchdog_timeout_s: float = spec(
+        default=0.05, unit="s", min=0.0, max=10.0,
+        doc="drive-side setpoint watchdog (cia402: RPDO deadline 0x1400:05, 0 = off; "
+            "odrive: axis.config.watchdog_timeout, set over USB)")
+
+    def eds_path(self) -> Path:
+        path = Path(self.eds)
+        return path if path.is_absolute() else REPO_ROOT / path
+
+    def protocol_frame_ids(self) -> dict[str, int]:
+        """The frame ids this drive's own protocol uses (empty for wirearm: in `FrameIds`)."""
+        if self.protocol == "cia402":
+            return cia402_frame_ids(self.node_id)
+        if self.protocol == "odrive":
+            return odrive_frame_ids(self.node_id)
+        return {}
 
 
 @dataclass(frozen=True)
@@ -116,6 +151,34 @@ class BusConfig:
             if frame_id in truth and not name.startswith("Truth"):
                 problems.append(("ids.truth_base", hex(self.ids.truth_base),
                                  f"truth range must not contain {name} (0x{frame_id:03x})"))
+        problems.extend(self._drive_problems(ids))
+        return problems
+
+    def _drive_problems(self, ids: dict[str, int]) -> list[tuple[str, object, str]]:
+        """Back-end settings, and the drives' protocol ids against every other id in use."""
+        problems: list[tuple[str, object, str]] = []
+        # Our own frames, minus the DriveCommand/DriveStatus of drives that do not speak them.
+        used = {frame_id: name for name, frame_id in ids.items()
+                if not any(name == f"Drive{kind}{i + 1}" for kind in ("Command", "Status")
+                           for i, d in enumerate(self.drives) if d.protocol != "wirearm")}
+        shared = {"NMT", "SYNC"}  # CANopen broadcast objects: one per bus, shared by all nodes
+        for index, drive in enumerate(self.drives):
+            key = f"drives[{index}]"
+            for name, frame_id in drive.protocol_frame_ids().items():
+                other = used.get(frame_id)
+                label = f"drive{index + 1} {name}"
+                if other is not None and not (name in shared and other.endswith(name)):
+                    problems.append((f"{key}.node_id", drive.node_id,
+                                     f"{drive.protocol} {name} 0x{frame_id:03x} is already "
+                                     f"used by {other}"))
+                used.setdefault(frame_id, label)
+            if drive.protocol == "wirearm":
+                continue
+            if drive.heartbeat_timeout_s <= drive.heartbeat_period_s:
+                problems.append((f"{key}.heartbeat_timeout_s", drive.heartbeat_timeout_s,
+                                 f"must exceed heartbeat_period_s ({drive.heartbeat_period_s})"))
+            if drive.protocol == "cia402" and not drive.eds_path().is_file():
+                problems.append((f"{key}.eds", drive.eds, f"no such file: {drive.eds_path()}"))
         return problems
 
 
@@ -134,6 +197,14 @@ class FrameIds:
         self.drive_command = tuple(ids.drive_command_base + d.node_id for d in config.drives)
         self.drive_status = tuple(ids.drive_status_base + d.node_id for d in config.drives)
         self.tension = tuple(ids.tension_base + n for n in config.load_cell_node_ids)
+        # Frames of cia402/odrive drives that we receive, and that their drives receive.
+        protocol = [d.protocol_frame_ids() for d in config.drives]
+        self.protocol_to_controller = tuple(sorted({
+            f for p in protocol for name, f in p.items()
+            if name in _TO_CONTROLLER}))
+        self.protocol_to_drives = tuple(sorted({
+            f for p in protocol for name, f in p.items()
+            if name not in _TO_CONTROLLER}))
 
     def named_ids(self) -> dict[str, int]:
         """Every frame name (as in the DBC) and its ID, in priority order."""
@@ -149,11 +220,16 @@ class FrameIds:
     def controller_receive_ids(self) -> tuple[int, ...]:
         """What the controller listens to (its kernel filter on socketcan)."""
         return (self.estop, self.jog, self.target, self.command, *self.tension,
-                *self.drive_status)
+                *self.drive_status, *self.protocol_to_controller)
 
     def plant_receive_ids(self) -> tuple[int, ...]:
         """What a simulated plant (drives + load cells) listens to."""
-        return (self.estop, *self.drive_command, self.heartbeat)
+        return (self.estop, *self.drive_command, self.heartbeat, *self.protocol_to_drives)
+
+
+# Protocol frame names (drivers.cia402_codec / odrive_codec) that travel drive -> controller.
+_TO_CONTROLLER = frozenset({"EMCY", "TPDO1", "TPDO2", "SDO response", "Heartbeat",
+                            "HEARTBEAT", "GET_ENCODER_ESTIMATES"})
 
 
 def load_bus_config(path: str | Path) -> BusConfig:

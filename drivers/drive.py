@@ -167,11 +167,26 @@ class WirearmDrive(MotorDrive):
 
 
 def make_drives(config: BusConfig) -> list[MotorDrive]:
-    """The configured drives, each with the back-end its `protocol` names."""
+    """The configured drives, each with the back-end its `protocol` names.
+
+    Of the CiA 402 drives, the last one produces the bus's SYNC (one per cycle, after every
+    RPDO of the cycle: the executive asks the drives for their frames in order).
+    """
+    # Imported here: the back-end modules build on this one (MotorDrive, DriveReading).
+    from drivers.cia402 import Cia402Drive, cia402_settings
+    from drivers.odrive import OdriveDrive, odrive_settings
+
+    cia402 = [i for i, d in enumerate(config.drives) if d.protocol == "cia402"]
     drives: list[MotorDrive] = []
     for index, drive in enumerate(config.drives):
+        name = f"drive{index + 1}"
         if drive.protocol == "wirearm":
             drives.append(WirearmDrive.from_config(config, index))
+        elif drive.protocol == "cia402":
+            drives.append(Cia402Drive(name, cia402_settings(config, index),
+                                      produces_sync=index == cia402[-1]))
+        elif drive.protocol == "odrive":
+            drives.append(OdriveDrive(name, odrive_settings(config, index)))
         else:  # the schema only admits known protocols; this guards a half-added one
             raise ValueError(f"drive protocol {drive.protocol!r} has no back-end yet")
     return drives

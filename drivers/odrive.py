@@ -1,0 +1,270 @@
+"""`OdriveDrive`: one ODrive axis over CAN Simple behind `MotorDrive`.
+
+Cyclic from the ODrive: Heartbeat (axis error and state, every `heartbeat_period_s` =
+`axis.config.can.heartbeat_msg_rate_ms`) and Get_Encoder_Estimates (every
+`axis.config.can.encoder_msg_rate_ms`, set it to the loop period or faster).
+
+To the ODrive, only when something is to be done:
+- on enable: Set_Controller_Mode (POSITION, PASSTHROUGH) once, then Set_Input_Pos with the
+  measured position and Set_Axis_State(CLOSED_LOOP_CONTROL), repeated at most every
+  `STATE_REQUEST_RETRY_S` until the heartbeat shows closed loop; never while an axis error is
+  latched (the error needs `request_fault_reset` = Clear_Errors first);
+- in closed loop: one Set_Input_Pos per cycle with the setpoint and its velocity feed-forward
+  (torque feed-forward 0);
+- on disable: Set_Axis_State(IDLE); `request_estop`: Estop.
+
+Watchdog: the ODrive's own `axis.config.enable_watchdog = True` and
+`axis.config.watchdog_timeout = watchdog_timeout_s` (set over USB with odrivetool and
+`save_configuration()`, like the CAN node id and message rates; CAN Simple has no stable way
+to write them). Every command to the axis feeds it, and the only command we send cyclically is
+Set_Input_Pos carrying the control law's setpoint of that cycle: there is no keep-alive timer,
+so a hung loop stops the feed and the ODrive idles with WATCHDOG_TIMER_EXPIRED.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import can
+
+from drivers.codec import DriveFault, DriveState
+from drivers.config import BusConfig
+from drivers.drive import DriveReading, MotorDrive
+from drivers.errors import FrameError
+from drivers.health import Health, HealthState, RejectionCounter
+from drivers.odrive_codec import (
+    AxisError,
+    AxisState,
+    Cmd,
+    ControlMode,
+    EncoderEstimates,
+    InputMode,
+    InputPos,
+    OdriveHeartbeat,
+    decode_encoder_estimates,
+    decode_heartbeat,
+    describe_axis_error,
+    encode_clear_errors,
+    encode_estop,
+    encode_set_axis_state,
+    encode_set_controller_mode,
+    encode_set_input_pos,
+    frame_id,
+    rad_from_turns,
+    turns_from_rad,
+)
+from drivers.receiver import FrameSupervisor, outside
+
+STATE_REQUEST_RETRY_S = 0.1  # a lost Set_Axis_State is repeated, but not every cycle
+
+_FAULT_OF_ERROR = (
+    (AxisError.DC_BUS_OVER_CURRENT | AxisError.CURRENT_LIMIT_VIOLATION | AxisError.DRV_FAULT,
+     DriveFault.OVERCURRENT),
+    (AxisError.MOTOR_OVER_TEMP | AxisError.INVERTER_OVER_TEMP, DriveFault.OVERTEMPERATURE),
+    (AxisError.DC_BUS_UNDER_VOLTAGE, DriveFault.UNDERVOLTAGE),
+    (AxisError.WATCHDOG_TIMER_EXPIRED, DriveFault.COMMAND_TIMEOUT),
+    (AxisError.POSITION_LIMIT_VIOLATION | AxisError.SPINOUT_DETECTED,
+     DriveFault.FOLLOWING_ERROR),
+)
+
+
+@dataclass(frozen=True)
+class OdriveSettings:
+    node_id: int
+    gear_ratio: float  # motor turns per pulley turn
+    heartbeat_timeout_s: float
+    position_limit_rad: float
+    velocity_limit_rad_s: float
+    stale_after_s: float
+    log_interval_s: float = 1.0
+
+
+@dataclass(frozen=True)
+class OdriveFeedback:
+    position_rad: float
+    velocity_rad_s: float
+
+
+def drive_fault_of_axis_error(error: int) -> DriveFault:
+    fault = DriveFault.NONE
+    for bits, flag in _FAULT_OF_ERROR:
+        if error & bits:
+            fault |= flag
+    return fault
+
+
+class OdriveDrive(MotorDrive):
+    """One ODrive axis (each axis is its own CAN node)."""
+
+    def __init__(self, name: str, settings: OdriveSettings) -> None:
+        self.name = name
+        self.settings = settings
+        self.node_id = settings.node_id
+        self.rejections = RejectionCounter(name, log_interval_s=settings.log_interval_s)
+        self._encoder = FrameSupervisor(
+            name, frame_id(self.node_id, Cmd.GET_ENCODER_ESTIMATES), self._decode_encoder,
+            None, self._implausible, stale_after_s=settings.stale_after_s, max_counter_step=2,
+            log_interval_s=settings.log_interval_s, rejections=self.rejections)
+        self._heartbeat_id = frame_id(self.node_id, Cmd.HEARTBEAT)
+        self.heartbeat: OdriveHeartbeat | None = None
+        self._heartbeat_s: float | None = None
+        self._mode_sent = False
+        self._closed_loop_requested_s: float | None = None
+        self._idle_requested_s: float | None = None
+        self._reset_requested = False
+        self._estop_requested = False
+        self.setpoints_sent = 0
+
+    # -- receive --------------------------------------------------------------------------------
+    def receive_ids(self) -> Sequence[int]:
+        return (self._heartbeat_id, self._encoder.frame_id)
+
+    def _decode_encoder(self, msg: can.Message) -> OdriveFeedback:
+        estimates: EncoderEstimates = decode_encoder_estimates(msg)
+        gear = self.settings.gear_ratio
+        return OdriveFeedback(rad_from_turns(estimates.position_turns, gear),
+                              rad_from_turns(estimates.velocity_turns_s, gear))
+
+    def _implausible(self, feedback: OdriveFeedback) -> str | None:
+        s = self.settings
+        if outside(feedback.position_rad, s.position_limit_rad):
+            return f"position {feedback.position_rad:g} rad beyond {s.position_limit_rad:g}"
+        if outside(feedback.velocity_rad_s, s.velocity_limit_rad_s):
+            return f"velocity {feedback.velocity_rad_s:g} rad/s beyond {s.velocity_limit_rad_s:g}"
+        return None
+
+    def handle(self, msg: can.Message, now: float) -> bool:
+        if msg.arbitration_id == self._heartbeat_id:
+            try:
+                self.heartbeat = decode_heartbeat(msg)
+            except FrameError as err:
+                self.rejections.reject(err.reason, now, msg, err.detail)
+                return False
+            self._heartbeat_s = now
+            if self.heartbeat.axis_state is AxisState.CLOSED_LOOP_CONTROL or self.axis_error:
+                self._closed_loop_requested_s = None  # request answered (or refused)
+            return True
+        return self._encoder.handle(msg, now) is not None
+
+    # -- transmit -------------------------------------------------------------------------------
+    @property
+    def axis_state(self) -> AxisState | None:
+        return None if self.heartbeat is None else self.heartbeat.axis_state
+
+    @property
+    def axis_error(self) -> int:
+        return 0 if self.heartbeat is None else int(self.heartbeat.axis_error)
+
+    def command_frames(self, position_rad: float, velocity_rad_s: float, enable: bool,
+                       now: float) -> list[can.Message]:
+        """The frames of this cycle (often just Set_Input_Pos); FrameEncodeError (a ValueError)
+        if the velocity feed-forward does not fit Vel_FF."""
+        node, gear = self.node_id, self.settings.gear_ratio
+        frames: list[can.Message] = []
+        if self._estop_requested:
+            self._estop_requested = False
+            frames.append(encode_estop(node))
+        if self._reset_requested:
+            self._reset_requested = False
+            self._closed_loop_requested_s = None
+            frames.append(encode_clear_errors(node))
+        closed_loop = self.axis_state is AxisState.CLOSED_LOOP_CONTROL
+        if enable:
+            self._idle_requested_s = None
+            if closed_loop or self._closed_loop_requested_s is not None:
+                # Real setpoints only: this is what feeds the ODrive's watchdog.
+                setpoint = InputPos(turns_from_rad(position_rad, gear),
+                                    turns_from_rad(velocity_rad_s, gear), 0.0)
+                if not closed_loop:
+                    setpoint = self._hold_setpoint() or setpoint
+                frames.append(encode_set_input_pos(node, setpoint))
+                self.setpoints_sent += 1
+            if not closed_loop and self._may_request(self._closed_loop_requested_s, now):
+                frames.extend(self._closed_loop_request(now))
+        elif closed_loop and self._may_request(self._idle_requested_s, now):
+            self._closed_loop_requested_s = None
+            self._idle_requested_s = now
+            frames.append(encode_set_axis_state(node, AxisState.IDLE))
+        return frames
+
+    def _may_request(self, last_s: float | None, now: float) -> bool:
+        if self.axis_error or self.heartbeat is None:
+            return False  # latched error: only Clear_Errors (request_fault_reset) helps
+        return last_s is None or now - last_s >= STATE_REQUEST_RETRY_S
+
+    def _hold_setpoint(self) -> InputPos | None:
+        latest = self._encoder.latest
+        if latest is None:
+            return None
+        return InputPos(turns_from_rad(latest.position_rad, self.settings.gear_ratio), 0.0, 0.0)
+
+    def _closed_loop_request(self, now: float) -> list[can.Message]:
+        frames: list[can.Message] = []
+        if not self._mode_sent:
+            frames.append(encode_set_controller_mode(self.node_id, ControlMode.POSITION,
+                                                     InputMode.PASSTHROUGH))
+            self._mode_sent = True
+        hold = self._hold_setpoint()
+        if hold is not None and self._closed_loop_requested_s is None:
+            # The axis enters closed loop at the measured position, not at a stale input_pos.
+            frames.append(encode_set_input_pos(self.node_id, hold))
+        frames.append(encode_set_axis_state(self.node_id, AxisState.CLOSED_LOOP_CONTROL))
+        self._closed_loop_requested_s = now
+        return frames
+
+    def request_fault_reset(self) -> None:
+        self._reset_requested = True
+
+    def request_estop(self) -> None:
+        """Send ODrive's Estop with the next frames (the axis latches ESTOP_REQUESTED)."""
+        self._estop_requested = True
+
+    # -- what the controller sees ---------------------------------------------------------------
+    def _drive_state(self) -> DriveState:
+        if self.axis_error:
+            return DriveState.FAULT
+        state = self.axis_state
+        if state is AxisState.CLOSED_LOOP_CONTROL:
+            return DriveState.ENABLED
+        if state is AxisState.IDLE:
+            return DriveState.DISABLED
+        return DriveState.STARTING  # undefined, start-up or calibration sequences
+
+    def status(self) -> DriveReading | None:
+        latest, received_s = self._encoder.latest, self._encoder.last_valid_s
+        if latest is None or received_s is None:
+            return None
+        return DriveReading(latest.position_rad, latest.velocity_rad_s, self._drive_state(),
+                            drive_fault_of_axis_error(self.axis_error), received_s, 0)
+
+    def health(self, now: float) -> Health:
+        state, detail = self._health_state(now)
+        return Health(state, self._encoder.last_valid_s, self._encoder.accepted,
+                      self.rejections.counts(), detail)
+
+    def _health_state(self, now: float) -> tuple[HealthState, str]:
+        if self._heartbeat_s is not None:
+            age_s = now - self._heartbeat_s
+            if age_s > self.settings.heartbeat_timeout_s:
+                return HealthState.FAULTED, f"heartbeat lost ({age_s:.3f} s since the last)"
+        if self._encoder.freshness(now) is HealthState.STALE:
+            return HealthState.STALE, ""
+        if self.heartbeat is None:
+            return HealthState.STALE, "no heartbeat yet"
+        if self.axis_error:
+            return HealthState.FAULTED, f"axis error {describe_axis_error(self.axis_error)}"
+        return HealthState.FRESH, ""
+
+
+def odrive_settings(config: BusConfig, index: int) -> OdriveSettings:
+    """The settings of drive `index` (0 or 1) of a bus configuration."""
+    drive = config.drives[index]
+    return OdriveSettings(
+        node_id=drive.node_id, gear_ratio=drive.gear_ratio,
+        heartbeat_timeout_s=drive.heartbeat_timeout_s,
+        position_limit_rad=config.limits.pulley_position_limit_rad,
+        velocity_limit_rad_s=config.limits.pulley_velocity_limit_rad_s,
+        stale_after_s=config.timing.drive_stale_after_s,
+        log_interval_s=config.timing.log_interval_s)
+
