@@ -26,6 +26,7 @@ from sim.devices import SimDrive, SimLoadCell
 from sim.equilibrium import CoupledArm, Equilibrium, wire_stiffness_n_per_m
 from sim.faults import FaultKind, FaultSpec
 from sim.friction import RoutingFriction
+from sim.protocols import make_protocol_devices
 from sim.truth import Truth, truth_frames
 
 
@@ -56,10 +57,13 @@ class Plant:
     def __init__(self, config: SimConfig, bus_config: BusConfig | None = None, *,
                  faults: Sequence[FaultSpec] | None = None, start_s: float = 0.0) -> None:
         self.config = config
-        self.ids = FrameIds(bus_config or BusConfig())
+        bus_config = bus_config or BusConfig()
+        self.ids = FrameIds(bus_config)
         self.faults = tuple(config.scenario.fault_specs() if faults is None else faults)
         seeds = np.random.SeedSequence(config.seed).spawn(3)
         self.drives = [SimDrive(config.drives, status_id) for status_id in self.ids.drive_status]
+        # The firmware in front of each motor for cia402/odrive drives (None: our protocol).
+        self.protocol_devices = make_protocol_devices(bus_config, self.drives, start_s)
         self.cells = [SimLoadCell(config.load_cells, i, frame_id, np.random.default_rng(seeds[i]))
                       for i, frame_id in enumerate(self.ids.tension)]
         self._bus_rng = np.random.default_rng(seeds[2])
@@ -90,9 +94,16 @@ class Plant:
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
             return False
         frame_id = msg.arbitration_id
+        # Broadcasts (NMT, SYNC) reach every emulated drive that listens to them.
+        used = [device.handle(msg, now_s) for device in self.protocol_devices
+                if device is not None and frame_id in device.receive_ids()]
+        if used:
+            return any(used)
         if frame_id in self.ids.drive_command:
-            drive = self.drives[self.ids.drive_command.index(frame_id)]
-            return drive.handle(msg, now_s)
+            index = self.ids.drive_command.index(frame_id)
+            if self.protocol_devices[index] is not None:
+                return False  # that motor speaks another protocol
+            return self.drives[index].handle(msg, now_s)
         if frame_id == self.ids.estop:
             return self._handle_estop(msg)
         return False  # heartbeats and anything else: nothing to do
@@ -119,6 +130,9 @@ class Plant:
             t = self.time_s + dt_s * k / substeps
             for drive in self.drives:
                 drive.advance(dt_s / substeps, t)
+        for device in self.protocol_devices:
+            if device is not None:
+                device.advance(now_s)
         self.time_s = now_s
         self.steps += 1
         self._equilibrium = self._solve(self._equilibrium.theta_rad, now_s)
@@ -180,7 +194,12 @@ class Plant:
         """The frames due by now_s (status, tension, truth), with bus faults applied."""
         device_frames: list[can.Message] = []
         if self._status.due(now_s):
-            device_frames.extend(d.status_frame(now_s) for d in self.drives)
+            for drive, device in zip(self.drives, self.protocol_devices, strict=True):
+                device_frames.extend([drive.status_frame(now_s)] if device is None
+                                     else device.status_frames(now_s))
+        for device in self.protocol_devices:
+            if device is not None:
+                device_frames.extend(device.outgoing(now_s))
         if self._tension.due(now_s):
             for index, cell in enumerate(self.cells):
                 if not self._fault_active(FaultKind.LOADCELL_SILENT, now_s, index):
