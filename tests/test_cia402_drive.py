@@ -1,0 +1,200 @@
+"""Cia402Drive against the emulated CiA 402 slaves: start-up, state machine, PDOs, SYNC,
+heartbeat loss, EMCY and fault reset."""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+import can
+import pytest
+
+from drivers.cia402 import Cia402Drive, cia402_settings
+from drivers.cia402_codec import NmtState, Tpdo1, encode_heartbeat, encode_tpdo1
+from drivers.cia402_startup import MODE_CSP, MODE_PROFILE_POSITION
+from drivers.cia402_states import State402
+from drivers.codec import DriveFault, DriveState
+from drivers.health import HealthState
+from sim.cia402_slave import Cia402Slave
+from sim.protocols import StartupBus
+from tests.protocol_helpers import DriveLoop, bus_config, quiet_sim
+
+CONFIG = bus_config("cia402", (1, 2))
+EDS = Path(__file__).resolve().parent.parent / "configs" / "cia402_servo.eds"
+
+
+def sdo_writes(frames: list[can.Message], node_id: int) -> list[tuple[int, int, int]]:
+    """(index, subindex, value) of every expedited SDO download request to `node_id`."""
+    writes = []
+    for frame in frames:
+        data = bytes(frame.data)
+        if frame.arbitration_id == 0x600 + node_id and data[0] & 0xE3 == 0x23:
+            size = 4 - ((data[0] >> 2) & 3)
+            index, sub = struct.unpack_from("<HB", data, 1)
+            writes.append((index, sub, int.from_bytes(data[4:4 + size], "little")))
+    return writes
+
+
+class _SilentPlant:
+    time_s = 0.0
+
+    def handle(self, msg: can.Message, now_s: float) -> bool:
+        return False
+
+    def outgoing(self, now_s: float) -> list[can.Message]:
+        return []
+
+
+def test_startup_sequence_maps_pdos_sets_heartbeat_mode_and_goes_operational() -> None:
+    from sim.plant import Plant
+
+    plant = Plant(quiet_sim(), CONFIG)
+    drive = Cia402Drive("drive1", cia402_settings(CONFIG, 0), produces_sync=False)
+    with StartupBus(plant) as bus:
+        drive.startup(bus)
+    assert drive.startup_error is None and drive.mode == MODE_CSP
+    frames = bus.sent
+    assert (frames[0].arbitration_id, bytes(frames[0].data)) == (0x000, b"\x80\x01")
+    assert (frames[-1].arbitration_id, bytes(frames[-1].data)) == (0x000, b"\x01\x01")
+    writes = sdo_writes(frames, 1)
+    # RPDO1: disabled while remapped, controlword + target position, on every SYNC, 50 ms
+    # deadline, re-enabled at 0x201
+    rpdo = [w for w in writes if w[0] in (0x1400, 0x1600)]
+    assert rpdo == [(0x1400, 1, 0x80000201), (0x1400, 2, 1), (0x1400, 5, 50), (0x1600, 0, 0),
+                    (0x1600, 1, 0x60400010), (0x1600, 2, 0x607A0020), (0x1600, 0, 2),
+                    (0x1400, 1, 0x00000201)]
+    assert (0x1A00, 1, 0x60410010) in writes and (0x1A00, 2, 0x60640020) in writes
+    assert (0x1A01, 1, 0x606C0020) in writes and (0x1801, 2, 1) in writes
+    assert (0x1401, 1, 0x80000301) in writes  # the unused PDOs are switched off
+    assert (0x1017, 0, 20) in writes and (0x1006, 0, 2000) in writes
+    assert (0x1005, 0, 0x80) in writes and (0x6060, 0, MODE_CSP) in writes
+    assert plant.protocol_devices[0] is not None
+    slave = plant.protocol_devices[0]
+    assert isinstance(slave, Cia402Slave) and slave.operational
+    drive.startup(bus)  # idempotent: a configured drive is not configured again
+
+
+def test_profile_position_is_the_fallback_without_csp() -> None:
+    from sim.plant import Plant
+
+    plant = Plant(quiet_sim(), CONFIG)
+    motor = plant.drives[0]
+    slave = Cia402Slave(motor, 1, EDS, counts_per_rev=16384, gear_ratio=1.0,
+                        supported_modes=0x01)
+    plant.protocol_devices[0] = slave
+    drive = Cia402Drive("drive1", cia402_settings(CONFIG, 0), produces_sync=False)
+    with StartupBus(plant) as bus:
+        drive.startup(bus)
+    assert drive.mode == MODE_PROFILE_POSITION
+    assert (0x6060, 0, MODE_CSP) not in sdo_writes(bus.sent, 1)  # 0x6502 said no CSP
+
+
+def test_a_failed_startup_is_a_fault_not_an_exception() -> None:
+    settings = cia402_settings(CONFIG, 0)
+    from dataclasses import replace
+
+    drive = Cia402Drive("drive1", replace(settings, sdo_timeout_s=0.01), produces_sync=False)
+    with StartupBus(_SilentPlant()) as bus:
+        drive.startup(bus)
+    health = drive.health(0.0)
+    assert health.state is HealthState.FAULTED
+    assert "start-up failed at device type 0x1000" in health.detail
+
+
+def test_enable_walks_the_state_machine_and_rpdo_bytes_are_exact() -> None:
+    with DriveLoop(CONFIG) as loop:
+        loop.run(12)
+        drive = loop.drives[0]
+        assert isinstance(drive, Cia402Drive)
+        words = [struct.unpack_from("<H", bytes(f.data))[0] for frames in loop.sent
+                 for f in frames if f.arbitration_id == 0x201]
+        # no TPDO yet -> 0x00; then shutdown, switch on, enable operation, hold
+        assert words[:5] == [0x0000, 0x0006, 0x0007, 0x000F, 0x000F]
+        assert drive.state402() is State402.OPERATION_ENABLED
+        status = drive.status()
+        assert status is not None and status.state is DriveState.ENABLED
+        frames = loop.cycle((0.25, -0.5))
+        ids = [f.arbitration_id for f in frames]
+        assert ids == [0x201, 0x202, 0x080]  # RPDOs first, then the one SYNC
+        # 0.25 rad * 16384 / 2 pi = 651.9 -> 652 increments
+        assert bytes(frames[0].data) == bytes.fromhex("0f00") + struct.pack("<i", 652)
+        assert bytes(frames[1].data) == bytes.fromhex("0f00") + struct.pack("<i", -1304)
+        assert frames[2].dlc == 0
+        loop.run(100, lambda k: (0.25, -0.5))
+        status = drive.status()
+        assert status is not None and status.position_rad == pytest.approx(0.25, abs=1e-3)
+        assert drive.health(loop.now_s).state is HealthState.FRESH
+
+
+def test_sync_once_per_cycle_and_none_without_a_cycle() -> None:
+    with DriveLoop(CONFIG) as loop:
+        loop.run(50)
+        syncs = [sum(f.arbitration_id == 0x080 for f in frames) for frames in loop.sent]
+        assert syncs == [1] * 50
+        loop.sim.deliver()  # the last cycle's frames reach the plant
+        slaves = loop.plant.protocol_devices
+        counts = [s.syncs for s in slaves if isinstance(s, Cia402Slave)]
+        assert counts == [50, 50]  # both slaves saw every SYNC once
+        for _ in range(5):
+            loop.cycle(send=False)  # a loop that does not run sends no SYNC
+        assert [s.syncs for s in slaves if isinstance(s, Cia402Slave)] == [50, 50]
+
+
+def test_missing_rpdos_trip_the_drive_deadline_and_reset_recovers() -> None:
+    with DriveLoop(CONFIG) as loop:
+        loop.run(20)
+        for _ in range(40):  # 80 ms without SYNC/RPDO: beyond the 50 ms RPDO deadline
+            loop.cycle(send=False)
+        loop.run(3)
+        drive = loop.drives[0]
+        health = drive.health(loop.now_s)
+        assert health.state is HealthState.FAULTED
+        assert "EMCY 0x8250 (RPDO timeout)" in health.detail
+        status = drive.status()
+        assert status is not None and status.faults & DriveFault.COMMAND_TIMEOUT
+        drive.request_fault_reset()
+        loop.drives[1].request_fault_reset()
+        loop.run(15)
+        assert drive.health(loop.now_s).state is HealthState.FRESH
+        assert drive.status() is not None and drive.status().state is DriveState.ENABLED  # type: ignore[union-attr]
+
+
+def test_emcy_from_a_motor_fault_faults_the_drive_until_reset() -> None:
+    with DriveLoop(CONFIG) as loop:
+        loop.run(20)
+        loop.plant.drives[1].raise_fault(DriveFault.OVERCURRENT)
+        loop.run(3)
+        drive = loop.drives[1]
+        assert isinstance(drive, Cia402Drive)
+        health = drive.health(loop.now_s)
+        assert health.state is HealthState.FAULTED
+        assert health.detail == "EMCY 0x2310 (continuous over-current), register 0x03"
+        assert drive.state402() is State402.FAULT
+        assert drive.health(loop.now_s).state is HealthState.FAULTED
+        loop.run(5)
+        assert drive.state402() is State402.FAULT  # enable alone does not clear a fault
+        drive.request_fault_reset()
+        loop.run(15)
+        assert drive.state402() is State402.OPERATION_ENABLED
+        assert drive.health(loop.now_s).state is HealthState.FRESH
+        assert loop.drives[0].health(loop.now_s).state is HealthState.FRESH
+
+
+def test_heartbeat_loss_and_a_rebooted_node_are_faults() -> None:
+    settings = cia402_settings(CONFIG, 0)
+    drive = Cia402Drive("drive1", settings, produces_sync=False)
+    assert drive.health(0.0).state is HealthState.STALE
+    tpdo = encode_tpdo1(1, Tpdo1(0x0637, 0))
+    drive.handle(encode_heartbeat(1, NmtState.OPERATIONAL), 0.0)
+    t = 0.0
+    while t < 0.2:  # TPDOs keep coming, the heartbeat does not
+        t = round(t + 0.002, 9)
+        assert drive.handle(tpdo, t)
+        if t < settings.heartbeat_timeout_s:
+            assert drive.health(t).state is HealthState.FRESH
+    health = drive.health(t)
+    assert health.state is HealthState.FAULTED and "heartbeat lost" in health.detail
+    drive.handle(encode_heartbeat(1, NmtState.BOOT_UP), t)
+    assert drive.health(t).detail == "NMT state BOOT_UP"
+    drive.handle(encode_heartbeat(1, NmtState.OPERATIONAL), t)
+    assert drive.health(t).state is HealthState.FRESH
