@@ -1,0 +1,146 @@
+"""ODrive CAN Simple: exact bytes, and OdriveDrive against the emulated ODrive nodes."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import can
+import pytest
+
+from drivers.codec import DriveFault, DriveState
+from drivers.errors import FrameEncodeError
+from drivers.health import HealthState
+from drivers.odrive import OdriveDrive
+from drivers.odrive_codec import (
+    AxisError,
+    AxisState,
+    ControlMode,
+    EncoderEstimates,
+    InputMode,
+    InputPos,
+    OdriveHeartbeat,
+    decode_encoder_estimates,
+    decode_heartbeat,
+    decode_set_input_pos,
+    describe_axis_error,
+    encode_clear_errors,
+    encode_encoder_estimates,
+    encode_estop,
+    encode_heartbeat,
+    encode_set_axis_state,
+    encode_set_controller_mode,
+    encode_set_input_pos,
+    rad_from_turns,
+    turns_from_rad,
+)
+from sim.odrive_node import OdriveNode
+from tests.protocol_helpers import DriveLoop, bus_config
+
+CONFIG = bus_config("odrive", (10, 11), gear_ratio=2.0)
+
+
+@pytest.mark.parametrize(("frame", "frame_id", "data"), [
+    (encode_estop(1), 0x022, ""),
+    (encode_set_axis_state(1, AxisState.CLOSED_LOOP_CONTROL), 0x027, "08000000"),
+    (encode_set_axis_state(10, AxisState.IDLE), 0x147, "01000000"),
+    (encode_set_controller_mode(1, ControlMode.POSITION, InputMode.PASSTHROUGH), 0x02B,
+     "03000000 01000000"),
+    (encode_set_input_pos(1, InputPos(1.5, 2.0, -0.25)), 0x02C, "0000c03f d007 06ff"),
+    (encode_clear_errors(1), 0x038, "00"),
+    (encode_heartbeat(1, OdriveHeartbeat(AxisError.WATCHDOG_TIMER_EXPIRED, AxisState.IDLE,
+                                         0, True)), 0x021, "00000001 01 00 01 00"),
+    (encode_encoder_estimates(1, EncoderEstimates(-2.0, 0.5)), 0x029, "000000c0 0000003f"),
+])
+def test_frames_are_exact_bytes(frame: can.Message, frame_id: int, data: str) -> None:
+    assert frame.arbitration_id == frame_id
+    assert bytes(frame.data) == bytes.fromhex(data.replace(" ", ""))
+
+
+def test_round_trips_units_and_ranges() -> None:
+    setpoint = decode_set_input_pos(encode_set_input_pos(3, InputPos(-7.25, -1.234, 0.5)))
+    assert setpoint == InputPos(-7.25, pytest.approx(-1.234), 0.5)
+    beat = decode_heartbeat(encode_heartbeat(3, OdriveHeartbeat(
+        AxisError.ESTOP_REQUESTED, AxisState.CLOSED_LOOP_CONTROL, 0, False)))
+    assert beat.axis_state is AxisState.CLOSED_LOOP_CONTROL
+    assert decode_encoder_estimates(encode_encoder_estimates(3, EncoderEstimates(1.0, -1.0)))
+    assert turns_from_rad(math.pi, 2.0) == pytest.approx(1.0)  # half a pulley turn, 2:1
+    assert rad_from_turns(1.0, 2.0) == pytest.approx(math.pi)
+    with pytest.raises(FrameEncodeError):
+        encode_set_input_pos(1, InputPos(0.0, 40.0, 0.0))  # Vel_FF is int16 x 0.001 rev/s
+    assert describe_axis_error(0x3000000) == "WATCHDOG_TIMER_EXPIRED|ESTOP_REQUESTED"
+
+
+def test_enable_goes_closed_loop_and_sends_one_setpoint_per_cycle() -> None:
+    with DriveLoop(CONFIG) as loop:
+        loop.run(3)
+        first = loop.sent[0]
+        # mode once, the measured position as input_pos, then the closed-loop request
+        assert [f.arbitration_id for f in first[:3]] == [0x14B, 0x14C, 0x147]
+        loop.run(20)
+        drive = loop.drives[0]
+        assert isinstance(drive, OdriveDrive)
+        assert drive.axis_state is AxisState.CLOSED_LOOP_CONTROL
+        frames = loop.cycle((1.0, -1.0))
+        assert [f.arbitration_id for f in frames] == [0x14C, 0x16C]
+        # 1 rad pulley * 2:1 / 2 pi = 0.31831 motor turns
+        assert bytes(frames[0].data)[:4] == struct.pack("<f", 1.0 / math.pi)
+        loop.run(150, lambda k: (1.0, -1.0))
+        status = drive.status()
+        assert status is not None and status.state is DriveState.ENABLED
+        assert status.position_rad == pytest.approx(1.0, abs=1e-3)
+        assert drive.health(loop.now_s).state is HealthState.FRESH
+
+
+def test_disabled_sends_nothing_cyclic_so_only_setpoints_feed_the_watchdog() -> None:
+    with DriveLoop(CONFIG) as loop:
+        loop.run(25)
+        loop.run(3, enable=False)  # Set_Axis_State(IDLE), once
+        loop.run(20, enable=False)
+        assert all(frames == [] for frames in loop.sent[-20:])
+        node = loop.plant.protocol_devices[0]
+        assert isinstance(node, OdriveNode) and node.axis_state is AxisState.IDLE
+
+
+def test_a_stopped_loop_trips_the_odrive_watchdog_and_clear_errors_recovers() -> None:
+    with DriveLoop(CONFIG) as loop:
+        loop.run(25)
+        for _ in range(40):  # 80 ms without setpoints: beyond the 50 ms watchdog
+            loop.cycle(send=False)
+        loop.run(15)
+        drive = loop.drives[0]
+        health = drive.health(loop.now_s)
+        assert health.state is HealthState.FAULTED
+        assert health.detail == "axis error WATCHDOG_TIMER_EXPIRED"
+        status = drive.status()
+        assert status is not None and status.state is DriveState.FAULT
+        assert status.faults & DriveFault.COMMAND_TIMEOUT
+        loop.run(20)  # enable alone does not re-arm a latched error
+        assert drive.health(loop.now_s).state is HealthState.FAULTED
+        for d in loop.drives:
+            d.request_fault_reset()
+        loop.run(40)
+        assert drive.health(loop.now_s).state is HealthState.FRESH
+        assert drive.status() is not None and drive.status().state is DriveState.ENABLED  # type: ignore[union-attr]
+
+
+def test_estop_and_motor_faults_latch_axis_errors() -> None:
+    with DriveLoop(CONFIG) as loop:
+        loop.run(25)
+        estop_drive, faulty = loop.drives
+        assert isinstance(estop_drive, OdriveDrive)
+        estop_drive.request_estop()
+        loop.plant.drives[1].raise_fault(DriveFault.OVERCURRENT)
+        loop.run(15)
+        assert estop_drive.health(loop.now_s).detail == "axis error ESTOP_REQUESTED"
+        assert faulty.health(loop.now_s).detail == "axis error DC_BUS_OVER_CURRENT"
+
+
+def test_heartbeat_loss_is_a_fault() -> None:
+    with DriveLoop(CONFIG) as loop:
+        loop.run(25)
+        drive = loop.drives[0]
+        t = loop.now_s
+        assert drive.health(t).state is HealthState.FRESH
+        assert drive.health(t + 0.2).state is HealthState.FAULTED
+        assert "heartbeat lost" in drive.health(t + 0.2).detail
