@@ -59,7 +59,8 @@ def test_frames_are_exact_bytes(frame: can.Message, frame_id: int, data: str) ->
 
 def test_round_trips_units_and_ranges() -> None:
     setpoint = decode_set_input_pos(encode_set_input_pos(3, InputPos(-7.25, -1.234, 0.5)))
-    assert setpoint == InputPos(-7.25, pytest.approx(-1.234), 0.5)
+    assert (setpoint.position_turns, setpoint.torque_ff_nm) == (-7.25, 0.5)
+    assert setpoint.velocity_ff_turns_s == pytest.approx(-1.234)
     beat = decode_heartbeat(encode_heartbeat(3, OdriveHeartbeat(
         AxisError.ESTOP_REQUESTED, AxisState.CLOSED_LOOP_CONTROL, 0, False)))
     assert beat.axis_state is AxisState.CLOSED_LOOP_CONTROL
