@@ -159,8 +159,10 @@ class OdriveNode:
         if self.heartbeat_period_s > 0.0 and now_s + 1e-9 >= self._next_heartbeat_s:
             self._next_heartbeat_s = max(self._next_heartbeat_s + self.heartbeat_period_s,
                                          now_s)
+            # Until the motor has powered up the axis runs its start-up sequence.
+            state = self.axis_state if self.link.ready else AxisState.STARTUP_SEQUENCE
             frames.append(encode_heartbeat(self.node_id, OdriveHeartbeat(
-                self.axis_error, self.axis_state, self.procedure_result, True)))
+                self.axis_error, state, self.procedure_result, True)))
         return frames
 
     def status_frames(self, now_s: float) -> list[can.Message]:
