@@ -16,10 +16,13 @@ from firmware_host.errors import UserError
 
 # Order is the order of `wirearm --help`.
 COMMAND_MODULES: tuple[str, ...] = (
+    "firmware_host.commands.demo",
+    "firmware_host.commands.run",
     "firmware_host.commands.jog",
     "firmware_host.commands.model",
     "firmware_host.commands.monitor",
     "firmware_host.commands.paper",
+    "firmware_host.commands.plot",
     "firmware_host.commands.sim",
 )
 

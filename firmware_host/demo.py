@@ -1,9 +1,10 @@
 """The closed-loop demo: controller and simulated plant together on the embedded virtual bus.
 
-Two clocks, one scenario. Lock-step: plant and controller advance on one simulated clock in
-this thread (deterministic, as fast as the machine allows). Real time: the plant runs in a
-thread on the wall clock, the pendant script in another, and the controller on absolute
-deadlines in this one, all on one python-can virtual channel, as they would on `vcan0`.
+Two clocks, one scenario, all frames over python-can virtual buses. Lock-step: plant and
+controller advance on one simulated clock (deterministic, as fast as the machine allows). Real
+time: the controller runs on absolute wall-clock deadlines and the plant is co-simulated in the
+same thread up to the wall clock before each cycle. (Plant and controller as separate processes
+need a real bus: `wirearm sim` and `wirearm run` on vcan0, the vcan test tier.)
 
 The scenario: pretension, a scripted jog sequence (up, down, an absolute target, down), and a
 tip weight hung part-way that the controller's feedforward does not know about.
@@ -12,9 +13,8 @@ tip weight hung part-way that the controller's feedforward does not know about.
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import math
-import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -23,20 +23,16 @@ import numpy as np
 from controller.config import ArmConfig
 from controller.control_config import ControlConfig
 from drivers import BusConfig
-from drivers.bus import open_bus
-from drivers.config import FrameIds, InterfaceConfig
+from drivers.config import FrameIds
 from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_frames
-from drivers.teleop_sender import ScheduleSender
-from firmware_host.executive import CycleReport, Executive
+from firmware_host.executive import CycleReport
 from firmware_host.lockstep import LockstepLoop
 from firmware_host.realtime import apply_realtime_settings, restore_gc, run_loop
 from firmware_host.state_machine import State
 from firmware_host.telemetry import TelemetryWriter
-from firmware_host.timing import CycleTiming, RealClock
+from firmware_host.timing import CycleTiming, StallFreezingClock
 from sim.config import SimConfig, TipLoadStep
 from sim.faults import FaultSpec
-from sim.plant import Plant
-from sim.realtime import run_realtime
 
 DEMO_SCRIPT = """
 wait 2.5
@@ -50,7 +46,6 @@ jog -0.3 for 1.5
 wait 1.0
 """
 DEMO_WEIGHT = TipLoadStep(at_s=6.0, fex_n=0.0, fey_n=-0.1, me_nm=0.0)
-_channels = itertools.count()
 
 
 @dataclass(frozen=True)
@@ -82,6 +77,7 @@ class DemoResult:
     timing: CycleTiming | None = None
     realtime_report: list[str] = field(default_factory=list)
     telemetry_dropped: int = 0
+    stalls: tuple[int, float, float] | None = None  # count, total s, longest s (real time)
 
 
 def plant_config(sim_config: SimConfig, settings: DemoSettings) -> SimConfig:
@@ -152,44 +148,33 @@ def _run_realtime(settings: DemoSettings, arm: ArmConfig, control: ControlConfig
                   frames: Sequence[tuple[float, object]], telemetry: TelemetryWriter | None,
                   result: DemoResult,
                   on_cycle: Callable[[CycleReport, float], None] | None) -> None:
-    interface = InterfaceConfig(interface="virtual", channel=f"wirearm-demo-{next(_channels)}")
-    buses = [open_bus(interface) for _ in range(3)]
-    plant_bus, controller_bus, pendant_bus = buses
-    stop = threading.Event()
-    try:
-        plant = Plant(config, bus_config, faults=settings.faults or None)
-        executive = Executive(controller_bus, arm, control, bus_config, telemetry=telemetry,
-                              truth_tip_angle=lambda: plant.truth().tip.angle_rad)
-        threads = [
-            threading.Thread(target=run_realtime, args=(plant, plant_bus),
-                             kwargs={"duration_s": settings.duration_s + 0.5, "stop": stop},
-                             name="plant", daemon=True),
-            threading.Thread(target=ScheduleSender(pendant_bus).run,
-                             args=(frames,), name="pendant", daemon=True),
-        ]
-        for thread in threads:
-            thread.start()
+    """The controller on absolute wall-clock deadlines; before each cycle the plant and the
+    pendant catch up to the wall clock in the same thread (no GIL contention, and a stall of
+    the machine stalls both alike, as a stalled bus would).
+
+    The plant ticks once per control period here, not at its configured (finer) grid: one
+    plant tick costs about as much as a controller cycle, and two of them per cycle leave no
+    headroom on a 2-core machine. Its drives still integrate in their own sub-steps.
+    """
+    if config.step_period_s < control.period_s:
+        config = dataclasses.replace(config, step_period_s=control.period_s)
+    with LockstepLoop(arm, control, bus_config, config, faults=settings.faults or None,
+                      operator_frames=frames,  # type: ignore[arg-type]
+                      telemetry=telemetry) as loop:
         if settings.realtime_settings:
             result.realtime_report = apply_realtime_settings().lines()
-        collect = _collector(result, lambda: plant.truth().tip.angle_rad, on_cycle)
+        collect = _collector(result, lambda: loop.plant.truth().tip.angle_rad, on_cycle)
+        # Our loop reads the clock at least once a period; a gap of ten periods is a stall.
+        clock = StallFreezingClock(time.monotonic(), max_gap_s=10.0 * control.period_s)
+        loop.advance_world(clock.now())  # drive start-up sequences against the plant
         try:
-            result.timing = run_loop(executive, RealClock(), control.period_s,
-                                     duration_s=settings.duration_s, on_cycle=collect)
+            result.timing = run_loop(loop.executive, clock, control.period_s,
+                                     duration_s=settings.duration_s, on_cycle=collect,
+                                     before_cycle=loop.advance_world)
         finally:
             if settings.realtime_settings:
                 restore_gc()
-            stop.set()
-            for thread in threads:
-                thread.join(timeout=5.0)
-    finally:
-        stop.set()
-        for bus in buses:
-            bus.shutdown()
-    # Real time: both clocks start together, so plant and controller times agree to ~1 ms.
-    origin = result.samples[0].time_s - control.period_s if result.samples else 0.0
-    for sample in result.samples:
-        sample.time_s -= origin
-    result.fault_times = [(t - origin, name) for t, name in result.fault_times]
+            result.stalls = (clock.stalls, clock.frozen_s, clock.longest_stall_s)
 
 
 def summarize(result: DemoResult, settings: DemoSettings) -> dict[str, object]:
@@ -216,6 +201,10 @@ def summarize(result: DemoResult, settings: DemoSettings) -> dict[str, object]:
     if result.timing is not None:
         summary.update({key: _finite(value) for key, value in result.timing.summary().items()
                         if key.endswith("_us")})
+    if result.stalls is not None:
+        count, total_s, longest_s = result.stalls
+        summary.update({"process_stalls": count, "process_stall_total_ms": 1e3 * total_s,
+                        "process_stall_max_ms": 1e3 * longest_s})
     if result.realtime_report:
         summary["realtime_settings"] = result.realtime_report
     if settings.faults:

@@ -98,6 +98,17 @@ class Executive:
             drive.startup(self.bus)
         self.machine.fire(Event.START, now)
 
+    def shutdown(self, now: float) -> None:
+        """Leaving the loop: hold both pulleys, disabled (the drives brake), once."""
+        frames: list[can.Message] = []
+        held = self.controller.last_command_rad
+        for index, drive in enumerate(self.drives):
+            status = drive.status()
+            position = held[index] if held is not None else (
+                status.position_rad if status is not None else 0.0)
+            frames.extend(drive.command_frames(position, 0.0, False, now))
+        self.writer.send_all(frames, now)
+
     # -- the cycle ---------------------------------------------------------------------------
     def cycle(self, now: float, dt: float, lateness_s: float = 0.0,
               compute_s: float = 0.0) -> CycleReport:

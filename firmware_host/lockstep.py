@@ -1,4 +1,5 @@
-"""The executive and the simulated plant on one simulated clock (deterministic, fast).
+"""The executive and the simulated plant in one thread: on a simulated clock (deterministic,
+fast), or paced by the wall clock for the real-time demo (`advance_world` + `run_loop`).
 
 Each control period: the plant advances to the cycle's time (receiving the commands the
 controller sent last cycle, and sending its status and tension frames), operator frames due by
@@ -21,11 +22,13 @@ from drivers import BusConfig
 from drivers.bus import open_bus
 from drivers.config import InterfaceConfig
 from firmware_host.executive import CycleReport, Executive
+from firmware_host.state_machine import State
 from firmware_host.telemetry import TelemetryWriter
 from sim.config import SimConfig
 from sim.faults import FaultSpec
 from sim.lockstep import LockstepBus
 from sim.plant import Plant
+from sim.protocols import start_drives
 from sim.truth import Truth
 
 OperatorFrames = Sequence[tuple[float, can.Message]]
@@ -62,21 +65,32 @@ class LockstepLoop:
         self._operator = sorted(operator_frames, key=lambda item: item[0])
         self._next_operator = 0
         self.cycle_index = 0
-        self.executive.startup(0.0)
 
     def send_operator(self, frame: can.Message) -> None:
         """Send one frame from the pendant now (tests: e-stop, commands)."""
         self._pendant.send(frame)
 
-    def step(self) -> tuple[CycleReport, Truth]:
-        """One control period: plant to t, due operator frames, then one executive cycle."""
-        self.cycle_index += 1
-        now = self.cycle_index * self.period_s
+    def advance_world(self, now: float) -> Truth:
+        """Everything but the controller up to `now`: the plant (which first receives the
+        commands sent so far) and the pendant's frames that are due."""
+        if self.executive.machine.state is State.STARTUP:
+            # Blocking start-up sequences (CiA 402 SDO) need a plant that answers at once:
+            # start_drives runs them against it before the executive's own startup (a no-op
+            # for drives already configured).
+            start_drives(self.plant, self.executive.drives)
+            self.executive.startup(now)
         truth = self.sim.advance_to(now)
         while (self._next_operator < len(self._operator)
                and self._operator[self._next_operator][0] <= now + 1e-12):
             self._pendant.send(self._operator[self._next_operator][1])
             self._next_operator += 1
+        return truth
+
+    def step(self) -> tuple[CycleReport, Truth]:
+        """One control period on the simulated clock: the world to t, then one cycle."""
+        self.cycle_index += 1
+        now = self.cycle_index * self.period_s
+        truth = self.advance_world(now)
         report = self.executive.cycle(now, self.period_s)
         return report, truth
 

@@ -11,6 +11,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from firmware_host.executive import CycleReport, Executive
+from firmware_host.state_machine import State
 from firmware_host.timing import Clock, CycleTiming, DeadlineSchedule
 
 MCL_CURRENT = 1
@@ -80,21 +81,26 @@ def restore_gc() -> None:
 
 def run_loop(executive: Executive, clock: Clock, period_s: float, *,
              duration_s: float | None = None, stop: threading.Event | None = None,
-             on_cycle: Callable[[CycleReport], None] | None = None) -> CycleTiming:
+             on_cycle: Callable[[CycleReport], None] | None = None,
+             before_cycle: Callable[[float], object] | None = None) -> CycleTiming:
     """Run the executive at a fixed rate on absolute deadlines until duration or stop.
 
     Each cycle gets the wall time at its start (for freshness), its lateness and the previous
     cycle's compute time (telemetry). Overruns are counted by the schedule; the executive
-    sees the streak (its watchdog faults on a long one).
+    sees the streak (its watchdog faults on a long one). `before_cycle(now)` runs first in each
+    cycle (the demo advances its co-simulated plant there).
     """
     schedule = DeadlineSchedule(clock, period_s)
     start_s = schedule.deadline_s
-    executive.startup(start_s)
+    if executive.machine.state is State.STARTUP:
+        executive.startup(start_s)
     compute_s = 0.0
     while not (stop is not None and stop.is_set()):
         deadline = schedule.wait_next()
         if duration_s is not None and deadline - start_s > duration_s + 1e-9:
             break
+        if before_cycle is not None:
+            before_cycle(clock.now())
         begin = clock.now()
         executive.overrun_streak = schedule.timing.overrun_streak
         executive.missed_deadlines = schedule.timing.missed_deadlines

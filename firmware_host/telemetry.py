@@ -15,6 +15,8 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from types import TracebackType
 
+from firmware_host.state_machine import State
+
 COLUMNS: tuple[str, ...] = (
     "time_s", "lateness_s", "compute_s", "state", "fault_code",
     "target_tip_angle_rad", "model_tip_angle_rad", "truth_tip_angle_rad",
@@ -70,8 +72,14 @@ class TelemetryWriter:
         self.close()
 
 
+def _number(column: str, text: str) -> float:
+    if column == "state":
+        return float(State[text].value)
+    return float(text) if text else float("nan")
+
+
 def read_telemetry(path: str | Path) -> dict[str, list[float]]:
-    """Columns of a telemetry CSV as float lists (state as its numeric value)."""
+    """Columns of a telemetry CSV as float lists (the state name as its numeric value)."""
     with Path(path).open(newline="", encoding="utf-8") as handle:
         rows: Iterator[list[str]] = csv.reader(handle)
         header: Sequence[str] = next(rows)
@@ -81,5 +89,5 @@ def read_telemetry(path: str | Path) -> dict[str, list[float]]:
         columns: dict[str, list[float]] = {name: [] for name in header}
         for row in rows:
             for name, text in zip(header, row, strict=True):
-                columns[name].append(float(text) if text else float("nan"))
+                columns[name].append(_number(name, text))
     return columns

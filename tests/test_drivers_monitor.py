@@ -15,8 +15,8 @@ from drivers import codec
 from drivers.bus import open_bus
 from drivers.codec import EStop, Heartbeat, Tension, TensionFlag
 from drivers.config import BusConfig, FrameIds, InterfaceConfig
-from firmware_host.errors import UserError
 from firmware_host.commands import monitor
+from firmware_host.errors import UserError
 
 CONFIG = BusConfig()
 IDS = FrameIds(CONFIG)

@@ -1,0 +1,95 @@
+"""`wirearm run`: the controller against real drives and load cells (or vcan0 + `wirearm sim`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import threading
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from drivers import BusOpenError, open_bus
+from drivers.config import FrameIds
+from firmware_host.commands.common import add_bus_arguments, add_config_arguments, load_loop_configs
+from firmware_host.errors import UserError
+from firmware_host.executive import CycleReport, Executive
+from firmware_host.realtime import apply_realtime_settings, restore_gc, run_loop
+from firmware_host.telemetry import TelemetryWriter
+from firmware_host.timing import RealClock
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser("run", help="run the controller on a CAN bus")
+    add_bus_arguments(parser, default_interface=None)
+    add_config_arguments(parser)
+    parser.add_argument("--duration", type=float, metavar="S",
+                        help="stop after S seconds (default: until Ctrl-C)")
+    parser.add_argument("--log", type=Path, default=Path("out/run/telemetry.csv"),
+                        metavar="CSV", help="telemetry log (default: out/run/telemetry.csv)")
+    parser.add_argument("--rt", action="store_true",
+                        help="apply SCHED_FIFO, mlockall and gc.freeze where permitted")
+    parser.add_argument("--json", action="store_true",
+                        help="print a JSON summary (timing, final state) at the end")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        raise UserError(f"--duration must be a positive number of seconds, got {args.duration}")
+    configs = load_loop_configs(args)
+    try:
+        bus = open_bus(configs.bus.bus, FrameIds(configs.bus).controller_receive_ids())
+    except BusOpenError as err:
+        raise UserError(str(err)) from err
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        del signum, frame
+        stop.set()
+
+    previous = signal.signal(signal.SIGINT, on_signal)
+    try:
+        with TelemetryWriter(args.log) as telemetry:
+            executive = Executive(bus, configs.arm, configs.control, configs.bus,
+                                  telemetry=telemetry)
+            if args.rt:
+                for line in apply_realtime_settings().lines():
+                    print(line, file=sys.stderr)
+            try:
+                timing = run_loop(executive, RealClock(), configs.control.period_s,
+                                  duration_s=args.duration, stop=stop,
+                                  on_cycle=_status_printer(configs.control.period_s))
+            finally:
+                if args.rt:
+                    restore_gc()
+                executive.shutdown(RealClock().now())
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        bus.shutdown()
+    sys.stderr.write("\n")
+    summary = {"cycles": timing.cycles, "missed_deadlines": timing.missed_deadlines,
+               "final_state": executive.machine.state.name,
+               "fault_reason": executive.machine.fault_reason.name,
+               "telemetry_path": str(args.log), "telemetry_dropped": telemetry.dropped,
+               **{k: v for k, v in timing.summary().items() if k.endswith("_us")}}
+    print(json.dumps(summary) if args.json else
+          "\n".join(f"{key}: {value}" for key, value in summary.items()))
+    return 0
+
+
+def _status_printer(period_s: float) -> Any:
+    every = max(1, round(0.25 / period_s))
+
+    def show(report: CycleReport) -> None:
+        if round(report.time_s / period_s) % every:
+            return
+        tensions = " ".join("--" if t is None else f"{t:5.2f}" for t in report.tension_n)
+        sys.stderr.write(f"\r{report.state.name:12s} fault {report.fault.name:18s} "
+                         f"T {tensions} N")
+        sys.stderr.flush()
+
+    return show
