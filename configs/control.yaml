@@ -23,7 +23,7 @@ device_wait_timeout_s: 5.0
 sensor_stale_s: 0.02
 overrun_fault_streak: 20
 jog_max_rate_rad_s: 0.5
-jog_max_accel_rad_s2: 5.0
+jog_max_accel_rad_s2: 8.0      # from the 0.5 rad/s limit to rest in 62 ms (< 100 ms)
 jog_timeout_s: 0.05
 target_min_rad: -1.9
 target_max_rad: 1.9

@@ -60,7 +60,7 @@ class ControlConfig:
                                      doc="this many overrunning cycles in a row: fault")
     jog_max_rate_rad_s: float = spec(default=0.5, unit="rad/s", min=0.0, max=10.0,
                                      doc="tip-angle jog rate clamp")
-    jog_max_accel_rad_s2: float = spec(default=5.0, unit="rad/s^2", min=0.01, max=1000.0,
+    jog_max_accel_rad_s2: float = spec(default=8.0, unit="rad/s^2", min=0.01, max=1000.0,
                                        doc="jog rate slew limit (stops within 100 ms)")
     jog_timeout_s: float = spec(default=0.05, unit="s", min=0.001, max=10.0,
                                 doc="no jog frame for this long: the target stops")

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import can
@@ -20,7 +20,15 @@ from controller.config import ArmConfig
 from controller.control_config import ControlConfig
 from controller.control_law import ControlInput, ControlOutput, Mode, TensionController
 from controller.teleop import TargetGenerator
-from drivers import BusConfig, BusReader, BusWriter, LoadCell, OperatorInput, make_drives
+from drivers import (
+    BusConfig,
+    BusReader,
+    BusWriter,
+    LoadCell,
+    MotorDrive,
+    OperatorInput,
+    make_drives,
+)
 from drivers.codec import ControllerCommandKind, DriveState, Heartbeat, encode_heartbeat
 from drivers.config import FrameIds
 from drivers.health import HealthState
@@ -57,11 +65,12 @@ class Executive:
 
     def __init__(self, bus: can.BusABC, arm: ArmConfig, control: ControlConfig,
                  bus_config: BusConfig, *, telemetry: TelemetryWriter | None = None,
-                 truth_tip_angle: Callable[[], float] | None = None) -> None:
+                 truth_tip_angle: Callable[[], float] | None = None,
+                 drives: Sequence[MotorDrive] | None = None) -> None:
         self.bus = bus
         self.control = control
         self.ids = FrameIds(bus_config)
-        self.drives = make_drives(bus_config)
+        self.drives = list(drives) if drives is not None else make_drives(bus_config)
         self.load_cells = [LoadCell.from_config(bus_config, index) for index in range(2)]
         self.operator = OperatorInput.from_config(bus_config)
         self.reader = BusReader(bus, [*self.drives, *self.load_cells, self.operator],

@@ -18,7 +18,7 @@ import can
 
 from controller.config import ArmConfig
 from controller.control_config import ControlConfig
-from drivers import BusConfig
+from drivers import BusConfig, MotorDrive
 from drivers.bus import open_bus
 from drivers.config import InterfaceConfig
 from firmware_host.executive import CycleReport, Executive
@@ -49,9 +49,11 @@ class LockstepLoop:
     def __init__(self, arm: ArmConfig, control: ControlConfig, bus_config: BusConfig,
                  sim_config: SimConfig, *, faults: Sequence[FaultSpec] | None = None,
                  operator_frames: OperatorFrames = (),
-                 telemetry: TelemetryWriter | None = None) -> None:
+                 telemetry: TelemetryWriter | None = None,
+                 drives: Sequence[MotorDrive] | None = None) -> None:
         self.plant = Plant(sim_config, bus_config, faults=faults)
         channel = f"wirearm-loop-{next(_channel_numbers)}"
+        self.channel = channel
         self.sim = LockstepBus(self.plant, channel=channel)
         try:
             self._pendant = open_bus(InterfaceConfig(interface="virtual", channel=channel))
@@ -59,7 +61,7 @@ class LockstepLoop:
             self.sim.close()
             raise
         self.executive = Executive(self.sim.controller_bus, arm, control, bus_config,
-                                   telemetry=telemetry,
+                                   telemetry=telemetry, drives=drives,
                                    truth_tip_angle=lambda: self.plant.truth().tip.angle_rad)
         self.period_s = control.period_s
         self._operator = sorted(operator_frames, key=lambda item: item[0])

@@ -1,0 +1,246 @@
+"""The closed loop in lock-step: executive + simulated plant + pendant on one simulated clock.
+
+Deterministic (seeded plant noise, no wall clock). Bounds quoted here are the ones documented in
+docs/controller.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from drivers.codec import (
+    ControllerCommand,
+    ControllerCommandKind,
+    EStop,
+    encode_controller_command,
+    encode_estop,
+)
+from firmware_host.state_machine import FaultReason, State
+from tests.loop_support import CONTROL, IDS, PERIOD_S, SIM, Trace, make_loop, no_weight, run
+
+MOVE_SCRIPT = ("wait 2.5; jog 0.3 for 1.5; wait 0.5; jog -0.3 for 1.5; wait 0.5; "
+               "target 20deg; wait 1")
+
+
+def _rms(values: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(values**2)))
+
+
+def _tracking_errors(trace: Trace) -> tuple[np.ndarray, np.ndarray]:
+    running = [(r, t) for r, t in zip(trace.reports, trace.truths, strict=True)
+               if r.state is State.RUN]
+    tension = np.array([[d - (np.nan if m is None else m)
+                         for d, m in zip(r.output.desired_tension_n, r.tension_n, strict=True)]
+                        for r, _ in running if r.output is not None])
+    tip = np.array([r.output.target_tip_angle_rad - t.tip.angle_rad
+                    for r, t in running if r.output is not None])
+    return tension, tip
+
+
+def test_start_up_reaches_run_at_the_pretension() -> None:
+    with make_loop() as loop:
+        trace = run(loop, 3.0)
+    order = [r.state for r in trace.reports]
+    firsts = [order.index(s) for s in (State.WAIT_DEVICES, State.PRETENSION, State.READY,
+                                       State.RUN)]
+    assert firsts == sorted(firsts)
+    last = trace.reports[-1]
+    assert last.state is State.RUN and last.output is not None
+    measured = [t for t in last.tension_n if t is not None]
+    assert len(measured) == 2 and min(measured) == pytest.approx(2.0, abs=0.1)
+    assert np.allclose(measured, last.output.desired_tension_n, atol=0.1)
+    assert (State.RUN.value, 0) in trace.heartbeats
+
+
+def test_tension_step_settles_without_large_overshoot() -> None:
+    control = dataclasses.replace(CONTROL, tip_feedback_enabled=False)
+    with make_loop(control=control, sim=no_weight()) as loop:
+        before = run(loop, 2.5)
+        assert loop.executive.machine.state is State.RUN
+        loop.executive.targets.reset(loop.executive.targets.target_rad + 0.3)
+        after = run(loop, 1.5)
+    start = before.reports[-1].tension_n[0]
+    desired = np.array([r.output.desired_tension_n[0] for r in after.reports if r.output])
+    measured = np.array([r.tension_n[0] for r in after.reports], dtype=float)
+    smooth = np.convolve(measured, np.ones(5) / 5, mode="valid")  # 10 ms: load-cell noise
+    final = desired[-1]
+    step = final - start
+    assert step > 0.5 and np.ptp(desired[5:]) < 1e-3   # one clean step of T1
+    overshoot = (smooth.max() - final) / step
+    outside = np.nonzero(np.abs(smooth - final) > 0.1 * step)[0]
+    settle_s = (outside[-1] + 1) * PERIOD_S if outside.size else 0.0
+    assert overshoot < 0.15, overshoot
+    assert settle_s < 0.5, settle_s
+
+
+def test_feedback_cuts_the_tension_error_five_fold_and_tracks_the_tip() -> None:
+    errors = {}
+    for feedback in (False, True):
+        control = dataclasses.replace(CONTROL, feedback_enabled=feedback)
+        with make_loop(control=control, sim=no_weight(), script=MOVE_SCRIPT) as loop:
+            trace = run(loop, 8.5)
+        tension, tip = _tracking_errors(trace)
+        errors[feedback] = (_rms(tension), _rms(tip), float(np.max(np.abs(tip))),
+                            trace.reports[-1].state)
+    assert errors[True][3] is State.RUN
+    assert errors[False][0] >= 5.0 * errors[True][0], errors
+    # The tip is not measured: its error against the plant's truth is bounded, not zero.
+    assert errors[True][1] < 0.15 and errors[True][2] < 0.3, errors
+
+
+def test_jog_moves_the_target_at_the_clamped_rate_and_stops_on_release() -> None:
+    with make_loop(script="wait 2.5; jog 1.5 for 1.0; wait 1.0") as loop:
+        trace = run(loop, 4.5)
+    targets = np.array([r.output.target_tip_angle_rad if r.output else np.nan
+                        for r in trace.reports])
+    rates = np.diff(targets) / PERIOD_S
+    assert np.nanmax(rates) == pytest.approx(CONTROL.jog_max_rate_rad_s, rel=1e-6)
+    # Released at 3.5 s (plus the 2.5 s of the script's start offset is the same clock).
+    released = round(3.52 / PERIOD_S)
+    moving = np.nonzero(np.abs(rates[released:]) > 1e-9)[0]
+    assert moving.size == 0 or moving[-1] * PERIOD_S <= 0.1
+    assert trace.reports[-1].state is State.RUN
+
+
+def test_jog_at_the_reach_limit_stops_there() -> None:
+    with make_loop(script="wait 2.5; jog 0.5 for 6.0") as loop:
+        trace = run(loop, 8.5)
+        high = loop.executive.controller.reachable_tip_angle_rad[1]
+    final = trace.reports[-1].output
+    assert final is not None and final.target_tip_angle_rad == pytest.approx(high)
+    assert trace.reports[-1].state is State.RUN
+
+
+FAULTS = [
+    # (fault, expected reason, detection bound in s after the fault starts)
+    ("loadcell-silent@3", FaultReason.LOADCELL_STALE, CONTROL.sensor_stale_s + 2 * PERIOD_S),
+    ("bad-crc@3", FaultReason.LOADCELL_STALE, CONTROL.sensor_stale_s + 2 * PERIOD_S),
+    ("wire-break@3", FaultReason.SLACK_WIRE, 0.05),
+    ("motor-fault@3", FaultReason.DRIVE_FAULT, 2 * PERIOD_S),
+    ("sensor-saturation@3", FaultReason.LOADCELL_FAULT, 2 * PERIOD_S),
+    ("silent-bus@3", FaultReason.DRIVE_STALE, CONTROL.sensor_stale_s + 2 * PERIOD_S),
+    ("drop-frames@3:fraction=1", FaultReason.DRIVE_STALE, CONTROL.sensor_stale_s + 2 * PERIOD_S),
+    ("delay-frames@3:delay=0.1", FaultReason.DRIVE_STALE, CONTROL.sensor_stale_s + 2 * PERIOD_S),
+]
+
+
+@pytest.mark.parametrize(("fault", "reason", "bound_s"), FAULTS)
+def test_injected_fault_is_detected_in_bound_and_latched(fault: str, reason: FaultReason,
+                                                         bound_s: float) -> None:
+    with make_loop(faults=[fault]) as loop:
+        trace = run(loop, 4.0)
+        zero = loop.executive.controller.pulley_zero_rad
+    fault_at = trace.first_time(State.FAULT)
+    assert fault_at is not None
+    assert trace.reports[-1].state is State.FAULT
+    assert loop.executive.machine.fault_reason is reason
+    assert 0.0 <= fault_at - 3.0 <= bound_s + 1e-9, fault_at - 3.0
+    assert (State.FAULT.value, reason.value) in trace.heartbeats
+    # Safe action (configured: back to the pretension zero), rate limited.
+    last = trace.reports[-1].output
+    assert last is not None and zero is not None
+    assert np.allclose(last.pulley_command_rad, zero, atol=1e-9)
+
+
+def test_stuck_motor_is_a_drive_fault() -> None:
+    sim = dataclasses.replace(SIM, drives=dataclasses.replace(SIM.drives,
+                                                              following_error_limit_rad=0.02))
+    with make_loop(faults=["stuck-motor@2.6"], sim=sim, script="wait 2.5; jog 0.4 for 2") as loop:
+        trace = run(loop, 4.5)
+    assert trace.reports[-1].state is State.FAULT
+    assert loop.executive.machine.fault_reason is FaultReason.DRIVE_FAULT
+
+
+def test_only_an_explicit_reset_leaves_fault_and_the_arm_comes_back() -> None:
+    with make_loop(faults=["loadcell-silent@3:duration=0.2"]) as loop:
+        trace = run(loop, 5.0)          # the load cell is back at 3.2 s
+        assert trace.reports[-1].state is State.FAULT
+        loop.send_operator(encode_controller_command(
+            IDS.command, ControllerCommand(ControllerCommandKind.RESET, 0)))
+        after = run(loop, 4.0)
+    assert all(r.state is State.FAULT for r in trace.reports if r.time_s > 3.1)
+    states = [r.state for r in after.reports]
+    assert State.PRETENSION in states and states[-1] is State.RUN
+    assert loop.executive.machine.fault_reason is FaultReason.NONE
+
+
+def test_estop_frame_stops_and_reset_recovers() -> None:
+    with make_loop() as loop:
+        run(loop, 2.5)
+        loop.send_operator(encode_estop(IDS.estop, EStop(True, 9, 0)))
+        stopped = run(loop, 0.5)
+        loop.send_operator(encode_estop(IDS.estop, EStop(False, 9, 1)))
+        still = run(loop, 0.5)
+        loop.send_operator(encode_controller_command(
+            IDS.command, ControllerCommand(ControllerCommandKind.RESET, 0)))
+        after = run(loop, 4.0)
+    assert stopped.reports[1].state is State.ESTOP
+    assert all(r.state is State.ESTOP for r in still.reports)  # a release alone is no reset
+    assert (State.ESTOP.value, FaultReason.ESTOP.value) in stopped.heartbeats
+    assert after.reports[-1].state is State.RUN
+
+
+def test_jog_stream_lost_while_jogging_faults_within_100_ms() -> None:
+    from drivers.teleop_script import OperatorFrames
+
+    frames = OperatorFrames(IDS)
+    with make_loop() as loop:
+        run(loop, 2.5)
+        trace = Trace()
+        for cycle in range(250):  # jog frames every 20 ms for 0.5 s, then the pendant dies
+            if cycle % 10 == 0:
+                loop.send_operator(frames.jog(0.3, True))
+            run(loop, PERIOD_S, trace)
+        last_frame_s = trace.reports[240].time_s
+        run(loop, 0.5, trace)
+    fault_at = trace.first_time(State.FAULT)
+    assert fault_at is not None and fault_at - last_frame_s <= 0.1
+    assert loop.executive.machine.fault_reason is FaultReason.JOG_LOST
+    targets = [r.output.target_tip_angle_rad for r in trace.reports
+               if r.output is not None and r.time_s >= last_frame_s + 0.1]
+    assert max(targets) - min(targets) == 0.0   # the target stopped
+
+
+def test_an_exception_in_the_cycle_faults_and_the_loop_keeps_running() -> None:
+    import can
+
+    from drivers import WirearmDrive, make_drives
+    from tests.loop_support import BUS
+
+    class FailingDrive(WirearmDrive):
+        calls = 0
+
+        def command_frames(self, position_rad: float, velocity_rad_s: float, enable: bool,
+                           now: float) -> list[can.Message]:
+            FailingDrive.calls += 1
+            if FailingDrive.calls == 1500:
+                raise RuntimeError("injected driver bug")
+            return super().command_frames(position_rad, velocity_rad_s, enable, now)
+
+    drives = make_drives(BUS)
+    failing = FailingDrive.from_config(BUS, 0)
+    with make_loop(drives=[failing, drives[1]]) as loop:
+        trace = run(loop, 4.0)
+    assert loop.executive.machine.fault_reason is FaultReason.CONTROL_ERROR
+    assert trace.reports[-1].state is State.FAULT
+    assert len(trace.reports) == round(4.0 / PERIOD_S)  # every cycle ran
+    assert trace.heartbeats[-1] == (State.FAULT.value, FaultReason.CONTROL_ERROR.value)
+
+
+def test_devices_that_never_answer_time_out() -> None:
+    control = dataclasses.replace(CONTROL, device_wait_timeout_s=0.5)
+    with make_loop(control=control, faults=["silent-bus@0"]) as loop:
+        trace = run(loop, 1.0)
+    assert loop.executive.machine.fault_reason is FaultReason.DEVICE_TIMEOUT
+    fault_at = trace.first_time(State.FAULT)
+    assert fault_at is not None and fault_at <= 0.5 + 2 * PERIOD_S
+
+
+def test_pretension_that_cannot_finish_times_out() -> None:
+    control = dataclasses.replace(CONTROL, pretension_timeout_s=1.5)
+    with make_loop(control=control, faults=["wire-break@0:device=2"]) as loop:
+        run(loop, 2.0)
+    assert loop.executive.machine.fault_reason is FaultReason.PRETENSION_TIMEOUT

@@ -1,0 +1,244 @@
+"""Pure pieces of the loop: state table, target generator, schedule, control law, telemetry."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controller.config import ArmConfig
+from controller.config.schema import ConfigError, load_section
+from controller.control_config import ControlConfig, load_control_config
+from controller.control_law import ControlInput, ControlOutput, Mode, TensionController
+from controller.inverse import Target
+from controller.kinematics import pulley_reel_in_m, wire_length_change_m
+from controller.teleop import TargetGenerator
+from controller.tip_observer import tip_angle_from_wires
+from firmware_host.state_machine import TRANSITIONS, Event, FaultReason, State, StateMachine
+from firmware_host.telemetry import COLUMNS, TelemetryWriter, read_telemetry
+from firmware_host.timing import DeadlineSchedule
+from tests.conftest import REPO
+
+CONTROL = load_control_config(REPO / "configs" / "control.yaml")
+
+
+# -- state machine ------------------------------------------------------------------------------
+def test_fault_and_estop_are_left_only_by_reset() -> None:
+    for state in (State.FAULT, State.ESTOP):
+        exits = {event for (source, event), target in TRANSITIONS.items()
+                 if source is state and target is not state}
+        assert exits <= {Event.RESET, Event.ESTOP}
+        assert TRANSITIONS[(state, Event.RESET)] is State.WAIT_DEVICES
+
+
+def test_every_active_state_faults_and_estops() -> None:
+    for state in (State.WAIT_DEVICES, State.PRETENSION, State.READY, State.RUN):
+        assert TRANSITIONS[(state, Event.FAULT)] is State.FAULT
+        assert TRANSITIONS[(state, Event.ESTOP)] is State.ESTOP
+
+
+def test_first_fault_reason_is_kept_until_reset() -> None:
+    machine = StateMachine()
+    for event in (Event.START, Event.DEVICES_READY, Event.PRETENSIONED, Event.RUN):
+        assert machine.fire(event, 0.0)
+    assert machine.fire(Event.FAULT, 1.0, FaultReason.OVER_TENSION)
+    assert not machine.fire(Event.FAULT, 1.1, FaultReason.LOADCELL_STALE)
+    assert not machine.fire(Event.RUN, 1.2)
+    assert machine.fault_reason is FaultReason.OVER_TENSION
+    assert machine.fire(Event.RESET, 2.0)
+    reason: FaultReason = machine.fault_reason
+    assert machine.state is State.WAIT_DEVICES and reason is FaultReason.NONE
+    assert [t.target for t in machine.history][-2:] == [State.FAULT, State.WAIT_DEVICES]
+
+
+# -- target generator ---------------------------------------------------------------------------
+def test_jog_rate_is_clamped_and_slew_limited() -> None:
+    generator = TargetGenerator(-1.0, 1.0, max_rate_rad_s=0.5, max_accel_rad_s2=5.0)
+    rates = []
+    for _ in range(100):  # 0.2 s at 500 Hz asking for 3 rad/s
+        before = generator.target_rad
+        generator.update(3.0, 0.002)
+        rates.append((generator.target_rad - before) / 0.002)
+    assert max(rates) == pytest.approx(0.5)
+    assert rates[0] == pytest.approx(0.01)  # 5 rad/s^2 * 2 ms in the first cycle
+
+
+def test_jog_stops_within_100_ms_when_the_rate_drops_to_zero() -> None:
+    generator = TargetGenerator(-1.0, 1.0, max_rate_rad_s=0.5, max_accel_rad_s2=5.0)
+    for _ in range(200):
+        generator.update(0.5, 0.002)
+    stopped_after = None
+    for cycle in range(1, 100):
+        generator.update(0.0, 0.002)
+        if generator.rate_rad_s == 0.0:
+            stopped_after = cycle * 0.002
+            break
+    assert stopped_after is not None and stopped_after <= 0.1
+
+
+def test_target_is_clamped_to_the_range_and_goal_does_not_overshoot() -> None:
+    generator = TargetGenerator(-0.2, 0.3, max_rate_rad_s=0.5, max_accel_rad_s2=5.0)
+    for _ in range(1000):
+        generator.update(0.5, 0.002)
+    assert generator.target_rad == 0.3 and generator.rate_rad_s == 0.0
+    generator.set_goal(-5.0)  # clamped to the range
+    trace = [generator.update(0.0, 0.002) for _ in range(1000)]
+    assert min(trace) == pytest.approx(-0.2) and min(trace) >= -0.2
+    assert generator.target_rad == pytest.approx(-0.2)
+
+
+# -- schedule -----------------------------------------------------------------------------------
+class _FakeClock:
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep_until(self, deadline_s: float) -> None:
+        self.t = max(self.t, deadline_s)
+
+
+def test_schedule_counts_and_skips_missed_periods() -> None:
+    clock = _FakeClock()
+    schedule = DeadlineSchedule(clock, 0.002)
+    assert schedule.wait_next() == pytest.approx(0.002)
+    clock.t += 0.0071  # a cycle that ran 7.1 ms: the deadlines at 4, 6 and 8 ms are missed
+    deadline = schedule.wait_next()
+    assert schedule.timing.missed_deadlines == 3
+    assert schedule.timing.overrun_streak == 1
+    assert deadline == pytest.approx(0.010)  # phase kept: no burst of catch-up cycles
+    schedule.wait_next()
+    assert schedule.timing.overrun_streak == 0 and schedule.timing.cycles == 3
+
+
+# -- control config -----------------------------------------------------------------------------
+@pytest.mark.parametrize(("key", "value", "fragment"), [
+    ("min_tension_n", 20.0, "below max_tension_n"),
+    ("over_tension_fault_n", 10.0, "above max_tension_n"),
+    ("tension_bandwidth_hz", 80.0, "loop_rate_hz / 10"),
+    ("tip_feedback_bandwidth_hz", 2.0, "cascade"),
+    ("safe_action", "panic", "one of 'hold', 'pretension'"),
+    ("sensor_stale_s", 0.001, "two loop periods"),
+])
+def test_bad_control_config_names_the_key(key: str, value: object, fragment: str) -> None:
+    fields = {f.name: getattr(CONTROL, f.name) for f in dataclasses.fields(CONTROL)}
+    with pytest.raises(ConfigError) as caught:
+        load_section(ControlConfig, {**fields, key: value}, source="control.yaml")
+    assert caught.value.key == key and fragment in str(caught.value)
+
+
+# -- control law --------------------------------------------------------------------------------
+def _zeroed(arm: ArmConfig, control: ControlConfig = CONTROL) -> TensionController:
+    law = TensionController(arm, control)
+    pretension = (law.pretension_n, law.pretension_n)
+    law.update(ControlInput(Mode.PRETENSION, 0.0, pretension, True, (1.0, -1.0)), 0.002)
+    law.take_zero()
+    return law
+
+
+def _track(law: TensionController, target: float, tension: tuple[float, float],
+           position: tuple[float, float] = (1.0, -1.0), valid: bool = True) -> ControlOutput:
+    return law.update(ControlInput(Mode.TRACK, target, tension, valid, position), 0.002)
+
+
+def test_feedforward_is_the_wire_kinematics_of_the_inverse_solution(arm: ArmConfig) -> None:
+    law = _zeroed(arm, dataclasses.replace(CONTROL, feedback_enabled=False,
+                                           pulley_velocity_limit_rad_s=1000.0))
+    assert law.pulley_zero_rad is not None
+    target = law.reference_tip_angle_rad + 0.3
+    output = None
+    for _ in range(50):
+        output = _track(law, target, (3.0, 2.0))
+    assert output is not None
+    solution = law.inverse.solve(Target.tip_angle(target))
+    reel_in = pulley_reel_in_m(wire_length_change_m(solution.theta_rad, arm),
+                               solution.tension_n, arm)
+    reference = pulley_reel_in_m(wire_length_change_m(law._reference_theta, arm),
+                                 np.full(2, law.pretension_n), arm)
+    expected = law.pulley_zero_rad + (reel_in - reference) / arm.pulley_radius_m
+    assert np.allclose(output.pulley_command_rad, expected, atol=1e-6)
+    assert np.allclose(output.desired_tension_n, solution.tension_n, atol=1e-6)
+    assert output.pulley_command_rad[0] > law.pulley_zero_rad[0]  # bending up reels in wire 1
+
+
+def test_feedback_corrects_a_tension_error_in_the_right_direction(arm: ArmConfig) -> None:
+    law = _zeroed(arm, dataclasses.replace(CONTROL, tip_feedback_enabled=False))
+    target = law.reference_tip_angle_rad
+    first = _track(law, target, (law.pretension_n, law.pretension_n))
+    low = None
+    for _ in range(100):  # both wires read 1 N below the pretension
+        low = _track(law, target, (law.pretension_n - 1.0, law.pretension_n - 1.0))
+    assert first is not None and low is not None
+    assert all(c > 0 for c in low.correction_rad)      # reel both in
+    frozen = _track(law, target, (0.0, 0.0), valid=False)
+    assert frozen.correction_rad == low.correction_rad  # invalid data: integrator frozen
+
+
+def test_correction_is_clamped_for_anti_windup(arm: ArmConfig) -> None:
+    control = dataclasses.replace(CONTROL, tip_feedback_enabled=False, max_correction_rad=0.05)
+    law = _zeroed(arm, control)
+    output = None
+    for _ in range(5000):
+        output = _track(law, law.reference_tip_angle_rad, (0.1, 0.1))
+    assert output is not None and max(abs(c) for c in output.correction_rad) <= 0.05 + 1e-12
+    recovered = None
+    for _ in range(20):  # no windup: the correction starts to come back at once
+        recovered = _track(law, law.reference_tip_angle_rad, (6.0, 6.0))
+    assert recovered is not None
+    assert max(abs(c) for c in recovered.correction_rad) < 0.05
+
+
+def test_command_rate_and_travel_are_limited(arm: ArmConfig) -> None:
+    control = dataclasses.replace(CONTROL, pulley_velocity_limit_rad_s=1.0, pulley_travel_rad=0.2)
+    law = _zeroed(arm, control)
+    assert law.pulley_zero_rad is not None
+    previous = np.array(law.last_command_rad)
+    for _ in range(400):
+        output = _track(law, law.reachable_tip_angle_rad[1], (2.0, 2.0))
+        command = np.array(output.pulley_command_rad)
+        assert np.all(np.abs(command - previous) <= 1.0 * 0.002 + 1e-12)
+        assert np.all(np.abs(command - law.pulley_zero_rad) <= 0.2 + 1e-12)
+        previous = command
+
+
+def test_target_is_clamped_to_the_reachable_range(arm: ArmConfig) -> None:
+    law = _zeroed(arm)
+    low, high = law.reachable_tip_angle_rad
+    assert high < 9 * arm.joint_stop_rad + 1e-9 and low > -9 * arm.joint_stop_rad - 1e-9
+    output = _track(law, 10.0, (2.0, 2.0))
+    assert output.target_tip_angle_rad == high
+
+
+def test_tip_estimate_from_wire_lengths_sees_through_the_statics(arm: ArmConfig) -> None:
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        theta = rng.uniform(-0.2, 0.24, 9)
+        tension = rng.uniform(1.0, 6.0, 2)
+        reel_in = pulley_reel_in_m(wire_length_change_m(theta, arm), tension, arm)
+        near = theta + rng.normal(0.0, 0.02, 9)  # the model's shape is only close
+        estimate = tip_angle_from_wires(reel_in, tension, near, arm)
+        assert estimate == pytest.approx(float(np.sum(theta)), abs=0.01)
+
+
+def test_dt_must_be_a_positive_period(arm: ArmConfig) -> None:
+    law = TensionController(arm, CONTROL)
+    with pytest.raises(ValueError, match="dt"):
+        law.update(ControlInput(Mode.HOLD, 0.0, (2.0, 2.0), True, (0.0, 0.0)), math.nan)
+
+
+# -- telemetry ----------------------------------------------------------------------------------
+def test_telemetry_round_trips_and_counts_every_record(tmp_path: Path) -> None:
+    path = tmp_path / "t.csv"
+    record: tuple[float | int | str, ...] = (0.5, 1e-5, 2e-4, "RUN", 0,
+                                             *([1.25] * (len(COLUMNS) - 5)))
+    with TelemetryWriter(path, queue_size=8) as writer:
+        for _ in range(5000):
+            writer.record(record)
+    assert writer.written + writer.dropped == 5000
+    data = read_telemetry(path)
+    assert len(data["time_s"]) == writer.written
+    assert data["state"][0] == float(State.RUN) and data["pulley_command1_rad"][0] == 1.25
