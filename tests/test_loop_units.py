@@ -17,9 +17,12 @@ from controller.inverse import Target
 from controller.kinematics import pulley_reel_in_m, wire_length_change_m
 from controller.teleop import TargetGenerator
 from controller.tip_observer import tip_angle_from_wires
+from drivers.codec import DriveState
+from drivers.health import Health, HealthState
 from firmware_host.state_machine import TRANSITIONS, Event, FaultReason, State, StateMachine
 from firmware_host.telemetry import COLUMNS, TelemetryWriter, read_telemetry
 from firmware_host.timing import DeadlineSchedule
+from firmware_host.watchdog import DeviceSnapshot, Watchdog
 from tests.conftest import REPO
 
 CONTROL = load_control_config(REPO / "configs" / "control.yaml")
@@ -242,3 +245,50 @@ def test_telemetry_round_trips_and_counts_every_record(tmp_path: Path) -> None:
     data = read_telemetry(path)
     assert len(data["time_s"]) == writer.written
     assert data["state"][0] == float(State.RUN) and data["pulley_command1_rad"][0] == 1.25
+
+
+# -- watchdog -----------------------------------------------------------------------------------
+def _snapshot(**changes: object) -> DeviceSnapshot:
+    fresh = Health(HealthState.FRESH, 0.0, 1)
+    base = DeviceSnapshot(load_cells=(fresh, fresh), drives=(fresh, fresh),
+                          tension_n=(2.0, 2.0), bus_off=False, jog_fresh=True,
+                          jog_deadman=False, overrun_streak=0,
+                          drive_states=(DriveState.ENABLED, DriveState.ENABLED))
+    return dataclasses.replace(base, **changes)  # type: ignore[arg-type]
+
+
+def test_watchdog_reasons_in_order_of_severity() -> None:
+    watchdog = Watchdog(CONTROL)
+    stale = Health(HealthState.STALE, None, 0)
+    faulted = Health(HealthState.FAULTED, 0.0, 1)
+    assert watchdog.check(_snapshot(), tracking=True) is FaultReason.NONE
+    assert watchdog.check(_snapshot(tension_n=(CONTROL.over_tension_fault_n + 0.01, 2.0)),
+                          tracking=True) is FaultReason.OVER_TENSION
+    assert watchdog.check(_snapshot(drives=(faulted, stale)), True) is FaultReason.DRIVE_FAULT
+    assert watchdog.check(_snapshot(load_cells=(stale, stale)), True) is \
+        FaultReason.LOADCELL_STALE
+    assert watchdog.check(_snapshot(bus_off=True, drives=(faulted, faulted)), True) is \
+        FaultReason.BUS_OFF
+    assert watchdog.check(_snapshot(overrun_streak=CONTROL.overrun_fault_streak), True) is \
+        FaultReason.OVERRUN_STREAK
+    disabled = _snapshot(drive_states=(DriveState.ENABLED, DriveState.DISABLED))
+    assert watchdog.check(disabled, True, drives_enabled=False) is FaultReason.NONE
+    assert watchdog.check(disabled, True, drives_enabled=True) is FaultReason.DRIVE_FAULT
+
+
+def test_slack_needs_a_persistent_low_tension_while_tracking() -> None:
+    watchdog = Watchdog(CONTROL)
+    low = _snapshot(tension_n=(2.0, 0.1))
+    assert all(watchdog.check(low, tracking=False) is FaultReason.NONE for _ in range(50))
+    reasons = [watchdog.check(low, tracking=True) for _ in range(10)]
+    assert reasons[:-1] == [FaultReason.NONE] * 9 and reasons[-1] is FaultReason.SLACK_WIRE
+
+
+def test_released_deadman_is_no_fault_but_a_lost_stream_is() -> None:
+    watchdog = Watchdog(CONTROL)
+    jogging = _snapshot(jog_fresh=True, jog_deadman=True)
+    assert watchdog.check(jogging, True) is FaultReason.NONE
+    assert watchdog.check(_snapshot(jog_fresh=True, jog_deadman=False), True) is FaultReason.NONE
+    assert watchdog.check(_snapshot(jog_fresh=False), True) is FaultReason.NONE  # not jogging
+    assert watchdog.check(jogging, True) is FaultReason.NONE
+    assert watchdog.check(_snapshot(jog_fresh=False), True) is FaultReason.JOG_LOST
