@@ -81,7 +81,8 @@ class ControllerCommandKind(enum.IntEnum):
 
 
 class HeartbeatState(enum.IntEnum):
-    """Suggested executive states (issue 5); the heartbeat carries any 0..255."""
+    """The executive's states (firmware_host.state_machine.State is this enum), as the
+    heartbeat's state byte."""
 
     STARTUP = 0
     WAIT_DEVICES = 1

@@ -1,5 +1,7 @@
 """The executive's state machine: states, events, fault reasons and one transition table.
 
+`State` is `drivers.codec.HeartbeatState` (the heartbeat's state byte), re-exported here.
+
 Only the table decides what follows what (canopen's p402 TRANSITIONTABLE style). FAULT and
 ESTOP are left only by an explicit RESET; every other state goes to FAULT on any fault and to
 ESTOP on an e-stop.
@@ -10,17 +12,10 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 
+# The executive's states are the heartbeat's state byte: one enum, defined with the frame.
+from drivers.codec import HeartbeatState as State
 
-class State(enum.IntEnum):
-    """Values are the heartbeat's state byte (drivers.codec.HeartbeatState)."""
-
-    STARTUP = 0
-    WAIT_DEVICES = 1
-    PRETENSION = 2
-    READY = 3
-    RUN = 4
-    FAULT = 5
-    ESTOP = 6
+__all__ = ["TRANSITIONS", "Event", "FaultReason", "State", "StateMachine", "Transition"]
 
 
 class Event(enum.Enum):
