@@ -23,7 +23,12 @@ import numpy as np
 
 from controller.config import ArmConfig
 from controller.errors import ConvergenceError
-from controller.forward import _active_sides, _descent_direction, solve_equilibrium
+from controller.forward import (
+    ACTIVE_MARGIN_RAD,
+    _active_sides,
+    _descent_direction,
+    solve_equilibrium,
+)
 from controller.kinematics import (
     FloatArray,
     TipPose,
@@ -45,10 +50,12 @@ class _Step(NamedTuple):
     evaluation: Evaluation
     error: FloatArray
     sides: np.ndarray
+    clear_of_stops: bool
 
 TARGET_KINDS = ("tip_angle", "tip_x", "tip_y", "tip_xy")
 MOMENT_TRUST_NM = 0.01
 SENSITIVITY_FLOOR = 1e-12
+STOP_CLEARANCE_RAD = 0.02
 
 
 @dataclass(frozen=True)
@@ -91,7 +98,9 @@ class InverseSolution:
     moment_nm: actuation moment M; tension_n (2,) T1, T2 in N; theta_rad (N,); stop_side (N,);
     tip: the tip pose reached; target_error: reached minus wanted (rad or m, (1,) or (2,));
     reachable: whether the target is met within tolerance; converged: whether the equilibrium
-    and the target equations were met (False means a bounded update ran out of steps).
+    and the target equations were met (False means a bounded update ran out of steps: the
+    state is the stepped one, equilibrium_residual_nm was measured before that step and
+    stop_side marks the joints the step put on a stop).
     """
 
     moment_nm: float
@@ -146,6 +155,13 @@ class InverseStatics:
         self.moment_limit_nm = (self.max_tension_n - self.pretension_n) * self.half_spacing_m
         self.target_tolerance = target_tolerance
         self.equilibrium_tolerance_nm = equilibrium_tolerance_nm
+        # Joints this far inside their stops are certainly free (no contact to decide).
+        self._lower_margin = float(self.model.lower_rad[0]) + STOP_CLEARANCE_RAD
+        self._upper_margin = float(self.model.upper_rad[0]) - STOP_CLEARANCE_RAD
+        self._no_stops = np.zeros(self.model.link_count, dtype=np.int8)
+        self._no_stops.flags.writeable = False
+        self._ones = np.ones((1, self.model.link_count))
+        self._ones.flags.writeable = False
         # What a control cycle needs: 1 urad of tip angle (or 1 um), 1e-7 N*m of joint torque.
         self.tracking_tolerance = 1e-6
         self.tracking_equilibrium_nm = 1e-7
@@ -168,14 +184,13 @@ class InverseStatics:
         return -cos_half - sum_rate * self.model.half_gap_m * evaluation.half_angle.imag
 
     # -- target geometry ------------------------------------------------------------------
-    @staticmethod
     def _target_error_jacobian(
-        target: Target, evaluation: Evaluation
+        self, target: Target, evaluation: Evaluation
     ) -> tuple[FloatArray, FloatArray]:
         """(reached - wanted, shape (m,); d error / d theta, shape (m, N))."""
         if target.kind == "tip_angle":
             error = np.array([evaluation.tip_angle_rad - target.value[0]])
-            return error, np.ones((1, evaluation.gradient.size))
+            return error, self._ones
         tip = evaluation.tip
         # d p_N / d theta_i = 1j * (p_N - p_{i-1}) as complex numbers.
         dx, dy = -evaluation.tip_lever.imag, evaluation.tip_lever.real
@@ -197,19 +212,19 @@ class InverseStatics:
         gradient, hessian = evaluation.gradient, evaluation.hessian
         assert hessian is not None
         lower, upper = self.model.lower_rad, self.model.upper_rad
-        sides = _active_sides(theta, gradient, lower, upper)
-        free = sides == 0
         error, jacobian = self._target_error_jacobian(target, evaluation)
-        sensitivity = self._moment_sensitivity(evaluation, moment_nm)
         rhs = np.empty((gradient.size, 2))
         rhs[:, 0] = gradient
-        rhs[:, 1] = sensitivity
-        if free.all():
-            solved = _descent_direction(hessian, rhs)
+        rhs[:, 1] = self._moment_sensitivity(evaluation, moment_nm)
+        # Fast path, the usual case in a control cycle: no joint near a stop, all free.
+        clear = self._lower_margin < theta.min() and theta.max() < self._upper_margin
+        sides = self._no_stops if clear else _active_sides(theta, gradient, lower, upper)
+        free = None if clear or not sides.any() else sides == 0
+        if free is None:
+            solved = _descent_direction(hessian, rhs)  # = -H^-1 [g, b]
             jac_free = jacobian
         else:
-            rhs = rhs[free]
-            solved = _descent_direction(hessian[free][:, free], rhs)  # = -H^-1 [g, b]
+            solved = _descent_direction(hessian[free][:, free], rhs[free])
             jac_free = jacobian[:, free]
         base_error = error + jac_free @ solved[:, 0]   # e - J u
         response = jac_free @ solved[:, 1]             # c = -J v
@@ -219,20 +234,23 @@ class InverseStatics:
         new_moment = max(-self.moment_limit_nm,
                          min(self.moment_limit_nm, moment_nm + delta_moment))
         step = solved[:, 0] + solved[:, 1] * (new_moment - moment_nm)
-        if free.all():
+        if free is None:
             new_theta = theta + step
+            residual = float(np.abs(gradient).max())
         else:
             new_theta = theta.copy()
             new_theta[free] += step
+            residual = float(np.abs(gradient[free]).max()) if free.any() else 0.0
         new_theta = np.minimum(np.maximum(new_theta, lower), upper)
         return _Step(
             theta=new_theta,
             moment_nm=new_moment,
-            equilibrium_residual_nm=float(np.abs(gradient[free]).max()) if free.any() else 0.0,
+            equilibrium_residual_nm=residual,
             target_residual=float(np.abs(error).max()),
             evaluation=evaluation,
             error=error,
             sides=sides,
+            clear_of_stops=clear,
         )
 
     # -- public solvers -------------------------------------------------------------------
@@ -322,20 +340,21 @@ class InverseStatics:
         evaluation = step.evaluation
         if converged:
             tip = TipPose(evaluation.tip.real, evaluation.tip.imag, evaluation.tip_angle_rad)
-            error = step.error
+            error, sides = step.error, step.sides
         else:
             tip = tip_pose(theta, self.arm)
             error = _target_error(target, tip)
+            sides = self._no_stops if step.clear_of_stops else self._sides_at_bounds(theta)
         length_change = wire_length_change_m(theta, self.arm)
         reel_in = pulley_reel_in_m(length_change, tension, self.arm)
         return InverseSolution(
             moment_nm=moment_nm,
             tension_n=tension,
             theta_rad=theta,
-            stop_side=step.sides,
+            stop_side=sides,
             tip=tip,
             target_error=error,
-            reachable=float(np.abs(error).max()) <= self._reach_tolerance(error.size),
+            reachable=max(abs(float(e)) for e in error) <= self._reach_tolerance(error.size),
             converged=converged,
             iterations=iterations,
             equilibrium_residual_nm=step.equilibrium_residual_nm,
@@ -343,6 +362,14 @@ class InverseStatics:
             pulley_reel_in_m=reel_in,
             pulley_angle_rad=pulley_angle_rad(reel_in, self.arm),
         )
+
+    def _sides_at_bounds(self, theta: FloatArray) -> np.ndarray:
+        """Stop sides of a stepped (not yet evaluated) state: the joints the step put on a
+        bound. Whether each stays there is decided by the next evaluation."""
+        at_upper = theta >= self.model.upper_rad - ACTIVE_MARGIN_RAD
+        at_lower = theta <= self.model.lower_rad + ACTIVE_MARGIN_RAD
+        sides: np.ndarray = at_upper.astype(np.int8) - at_lower.astype(np.int8)
+        return sides
 
     def _reach_tolerance(self, target_size: int) -> float:
         # A least-squares position target is met when within a tenth of a millimetre.

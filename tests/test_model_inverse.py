@@ -116,6 +116,8 @@ def test_update_follows_a_stop_contact(arm: ArmConfig) -> None:
     solution = inverse.solve(Target.tip_angle(math.radians(100)))
     for _ in range(200):
         solution = inverse.update(solution, Target.tip_angle(math.radians(120)), max_iterations=2)
+        on_stop = np.isclose(np.abs(solution.theta_rad), arm.joint_stop_rad, atol=1e-9)
+        assert np.array_equal(on_stop, solution.stop_side != 0)  # sides describe theta_rad
     exact = inverse.solve(Target.tip_angle(math.radians(120)))
     assert any(exact.stop_side == 1)
     assert np.allclose(solution.theta_rad, exact.theta_rad, atol=1e-6)
