@@ -99,12 +99,13 @@ def run_loop(executive: Executive, clock: Clock, period_s: float, *,
         deadline = schedule.wait_next()
         if duration_s is not None and deadline - start_s > duration_s + 1e-9:
             break
+        lateness_s = clock.now() - deadline  # at wake-up, before any of the cycle's work
         if before_cycle is not None:
             before_cycle(clock.now())
         begin = clock.now()
         executive.overrun_streak = schedule.timing.overrun_streak
         executive.missed_deadlines = schedule.timing.missed_deadlines
-        report = executive.cycle(begin, period_s, begin - deadline, compute_s)
+        report = executive.cycle(begin, period_s, lateness_s, compute_s)
         compute_s = clock.now() - begin
         schedule.record_compute(compute_s)
         if on_cycle is not None:
