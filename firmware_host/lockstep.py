@@ -9,6 +9,7 @@ travel over python-can virtual buses, so the controller's receive path is the ha
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -51,6 +52,9 @@ class LockstepLoop:
                  operator_frames: OperatorFrames = (),
                  telemetry: TelemetryWriter | None = None,
                  drives: Sequence[MotorDrive] | None = None) -> None:
+        # The truth is read in-process here; on the bus its frames would only be counted
+        # as unknown IDs by the controller (which has no kernel filter on a virtual bus).
+        sim_config = dataclasses.replace(sim_config, truth_rate_hz=0.0)
         self.plant = Plant(sim_config, bus_config, faults=faults)
         channel = f"wirearm-loop-{next(_channel_numbers)}"
         self.channel = channel

@@ -39,6 +39,8 @@ class _Periodic:
         self.index = 0
 
     def due(self, now_s: float) -> bool:
+        if math.isinf(self.period_s):  # rate 0: never (0 * inf would be NaN, i.e. "due")
+            return False
         if self.start_s + self.index * self.period_s > now_s + 1e-9:
             return False
         behind = math.floor((now_s + 1e-9 - self.start_s) / self.period_s)

@@ -179,3 +179,19 @@ def test_friction_makes_tension_hysteresis():
     assert rising > falling * 1.05
     rising, falling = cell_tension_at_0p3(False)
     assert rising == pytest.approx(falling, rel=1e-6)
+
+
+def test_truth_rate_zero_sends_no_truth_frames() -> None:
+    import dataclasses
+
+    from drivers.config import BusConfig, FrameIds
+    from sim.config import load_sim_config
+    from sim.plant import Plant
+    from tests.conftest import REPO
+
+    config = dataclasses.replace(load_sim_config(REPO / "configs" / "sim.yaml"),
+                                 truth_rate_hz=0.0)
+    plant = Plant(config, BusConfig())
+    truth_ids = {FrameIds(BusConfig()).truth_tip_angle + k for k in range(16)}
+    frames = [f for t in range(20) for f in plant.outgoing(t * 1e-3)]
+    assert frames and not [f for f in frames if f.arbitration_id in truth_ids]
