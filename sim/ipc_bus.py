@@ -40,6 +40,8 @@ MAX_ARBITRATION_ID = 0x1FFFFFFF
 
 
 class FrameFlags(IntFlag):
+    """The flag bits of a datagram (plain ints on the hot path: enum arithmetic is slow)."""
+
     EXTENDED = 0x01
     REMOTE = 0x02
     ERROR = 0x04
@@ -48,36 +50,33 @@ class FrameFlags(IntFlag):
     ESI = 0x20
 
 
+_EXTENDED, _REMOTE, _ERROR = int(FrameFlags.EXTENDED), int(FrameFlags.REMOTE), int(FrameFlags.ERROR)
+_FD, _BRS, _ESI = int(FrameFlags.FD), int(FrameFlags.BRS), int(FrameFlags.ESI)
+
+
 def encode_frame(msg: can.Message) -> bytes:
     """One datagram for `msg`; raises ValueError for a frame no CAN bus could carry."""
     if not 0 <= msg.arbitration_id <= MAX_ARBITRATION_ID:
         raise ValueError(f"arbitration id 0x{msg.arbitration_id:x} is beyond 29 bits")
     if len(msg.data) > MAX_DATA or not 0 <= msg.dlc <= MAX_DATA:
         raise ValueError(f"{len(msg.data)} data bytes / dlc {msg.dlc}: at most {MAX_DATA}")
-    flags = FrameFlags(0)
-    for flag, present in ((FrameFlags.EXTENDED, msg.is_extended_id),
-                          (FrameFlags.REMOTE, msg.is_remote_frame),
-                          (FrameFlags.ERROR, msg.is_error_frame), (FrameFlags.FD, msg.is_fd),
-                          (FrameFlags.BRS, msg.bitrate_switch),
-                          (FrameFlags.ESI, msg.error_state_indicator)):
-        if present:
-            flags |= flag
-    return HEADER.pack(msg.arbitration_id, int(flags), msg.dlc) + bytes(msg.data)
+    flags = ((_EXTENDED if msg.is_extended_id else 0) | (_REMOTE if msg.is_remote_frame else 0)
+             | (_ERROR if msg.is_error_frame else 0) | (_FD if msg.is_fd else 0)
+             | (_BRS if msg.bitrate_switch else 0)
+             | (_ESI if msg.error_state_indicator else 0))
+    return HEADER.pack(msg.arbitration_id, flags, msg.dlc) + bytes(msg.data)
 
 
 def decode_frame(datagram: bytes, timestamp: float, channel: str) -> can.Message:
     """The frame in one datagram (the inverse of `encode_frame`)."""
     if len(datagram) < HEADER.size:
         raise can.CanOperationError(f"IPC datagram of {len(datagram)} bytes has no header")
-    arbitration_id, raw_flags, dlc = HEADER.unpack_from(datagram)
-    flags = FrameFlags(raw_flags)
+    arbitration_id, flags, dlc = HEADER.unpack_from(datagram)
     return can.Message(
         timestamp=timestamp, arbitration_id=arbitration_id,
-        is_extended_id=bool(flags & FrameFlags.EXTENDED),
-        is_remote_frame=bool(flags & FrameFlags.REMOTE),
-        is_error_frame=bool(flags & FrameFlags.ERROR), is_fd=bool(flags & FrameFlags.FD),
-        bitrate_switch=bool(flags & FrameFlags.BRS),
-        error_state_indicator=bool(flags & FrameFlags.ESI),
+        is_extended_id=bool(flags & _EXTENDED), is_remote_frame=bool(flags & _REMOTE),
+        is_error_frame=bool(flags & _ERROR), is_fd=bool(flags & _FD),
+        bitrate_switch=bool(flags & _BRS), error_state_indicator=bool(flags & _ESI),
         dlc=dlc, data=datagram[HEADER.size:], channel=channel, is_rx=True,
         check=False)
 
