@@ -76,8 +76,19 @@ class ControlOutput:
     rate_limited: bool
 
 
+_ZERO2 = np.zeros(2)
+_ZERO2.flags.writeable = False
+
+
 def _pair(values: FloatArray) -> tuple[float, float]:
-    return float(values[0]), float(values[1])
+    first, second = values.tolist()
+    return first, second
+
+
+def _clamp(values: FloatArray, limit: float) -> FloatArray:
+    """values clipped to [-limit, limit] (np.clip costs several times more on a 2-vector)."""
+    clamped: FloatArray = np.minimum(np.maximum(values, -limit), limit)
+    return clamped
 
 
 class TensionController:
@@ -99,6 +110,10 @@ class TensionController:
             wire_length_change_m(reference.theta_rad, arm),
             np.array([pretension, pretension]), arm)
         self.compliance_m_per_n = self._compliance(reference.theta_rad, pretension)
+        self._rad_per_n = self.compliance_m_per_n / arm.pulley_radius_m
+        self._bandwidth_rad_s = 2.0 * math.pi * control.tension_bandwidth_hz
+        self._filter_dt = math.nan
+        self._filter_alpha = 1.0
         self.reachable_tip_angle_rad = self._reachable_range()
         self._tip_loop = TipAngleLoop(control.tip_feedback_bandwidth_hz,
                                       control.tip_correction_limit_rad)
@@ -278,25 +293,26 @@ class TensionController:
         self._integral_before_rad = self._integral_rad.copy()
         if inputs.tension_valid:
             error = desired_n - self._filter_tension(inputs, dt)
-            bandwidth = 2.0 * math.pi * self.control.tension_bandwidth_hz
-            per_n = self.compliance_m_per_n / self.arm.pulley_radius_m   # rad per N
-            self._integral_rad = np.clip(self._integral_rad + per_n @ error * bandwidth * dt,
-                                         -limit, limit)
-            proportional = per_n @ error * self.control.proportional_ratio
+            rad_per_n_error = self._rad_per_n @ error
+            self._integral_rad = _clamp(
+                self._integral_rad + rad_per_n_error * (self._bandwidth_rad_s * dt), limit)
+            proportional = rad_per_n_error * self.control.proportional_ratio
         else:
-            proportional = np.zeros(2)
-        correction: FloatArray = np.clip(self._integral_rad + proportional, -limit, limit)
-        return correction
+            proportional = _ZERO2
+        return _clamp(self._integral_rad + proportional, limit)
 
     def _filter_tension(self, inputs: ControlInput, dt: float) -> FloatArray:
         """First-order low-pass of the load-cell tensions (noise must not reach the PI at the
         loop rate, where the drive lag and wire friction leave no phase margin)."""
-        measured = np.asarray(inputs.tension_n, dtype=np.float64)
+        measured = np.array(inputs.tension_n, dtype=np.float64)
         if self._filtered_tension_n is None:
-            self._filtered_tension_n = measured.copy()
+            self._filtered_tension_n = measured
         else:
-            alpha = 1.0 - math.exp(-2.0 * math.pi * self.control.tension_filter_hz * dt)
-            self._filtered_tension_n += alpha * (measured - self._filtered_tension_n)
+            if dt != self._filter_dt:
+                self._filter_dt = dt
+                self._filter_alpha = 1.0 - math.exp(
+                    -2.0 * math.pi * self.control.tension_filter_hz * dt)
+            self._filtered_tension_n += self._filter_alpha * (measured - self._filtered_tension_n)
         return self._filtered_tension_n
 
     def _velocity_feedforward(self, feedforward: FloatArray, dt: float) -> FloatArray:
@@ -305,10 +321,8 @@ class TensionController:
         previous = self._last_feedforward_rad
         self._last_feedforward_rad = feedforward.copy()
         if previous is None:
-            return np.zeros(2)
-        limit = self.control.pulley_velocity_limit_rad_s
-        velocity: FloatArray = np.clip((feedforward - previous) / dt, -limit, limit)
-        return velocity
+            return _ZERO2
+        return _clamp((feedforward - previous) / dt, self.control.pulley_velocity_limit_rad_s)
 
     def _finish(self, command: FloatArray, dt: float, target_rad: float, desired: FloatArray,
                 feedforward: FloatArray, correction: FloatArray, model_tip: float = math.nan,
@@ -316,20 +330,18 @@ class TensionController:
         """Apply travel and velocity limits, remember the command, report."""
         assert self._last_command_rad is not None
         if self.pulley_zero_rad is not None:
-            travel = self.control.pulley_travel_rad
-            command = np.clip(command, self.pulley_zero_rad - travel,
-                              self.pulley_zero_rad + travel)
-        max_step = self.control.pulley_velocity_limit_rad_s * dt
+            command = self.pulley_zero_rad + _clamp(command - self.pulley_zero_rad,
+                                                    self.control.pulley_travel_rad)
         change = command - self._last_command_rad
-        limited_change = np.clip(change, -max_step, max_step)
-        rate_limited = bool(np.any(limited_change != change))
+        limited_change = _clamp(change, self.control.pulley_velocity_limit_rad_s * dt)
+        rate_limited = not np.array_equal(limited_change, change)
         if rate_limited:
             # Anti-windup by conditional integration: while the command is rate limited the
             # error is not the integrator's to fix, so this cycle's integration is undone.
             self._integral_rad = self._integral_before_rad
         new_command = self._last_command_rad + limited_change
         self._last_command_rad = new_command
-        velocity = self._velocity_feedforward(feedforward, dt) if tracking else np.zeros(2)
+        velocity = self._velocity_feedforward(feedforward, dt) if tracking else _ZERO2
         if not tracking:
             self._last_feedforward_rad = None
         return ControlOutput(

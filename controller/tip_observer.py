@@ -15,22 +15,25 @@ import math
 import numpy as np
 
 from controller.config import ArmConfig
-from controller.kinematics import FloatArray, wire_length_change_m
+from controller.kinematics import FloatArray
 
 
 def tip_angle_from_wires(reel_in_m: FloatArray, tension_n: FloatArray, theta_near_rad: FloatArray,
                          arm: ArmConfig) -> float:
-    """Tip angle (rad) implied by the measured reel-ins s_j (m) and tensions T_j (N).
+    """Tip angle (rad) implied by the measured reel-ins s_j (m) and tensions T_j (N), (2,).
 
-    The wires' in-arm length changes are dP_j = -s_j + T_j l/(E A). Their difference is
-    linearised about a nearby shape `theta_near_rad` (N,) (the model's): a change of the
-    differential length by x moves the tip angle by x / (-d mean cos(theta/2)).
+    The wires' in-arm length changes are dP_j = -s_j + T_j l/(E A); their difference is
+    -2 d sum sin(theta_i/2) (the h0 part is common to both). It is linearised about a nearby
+    shape `theta_near_rad` (N,) (the model's): a change x of the difference moves the tip
+    angle by x / (-d mean cos(theta/2)).
     """
-    path = -np.asarray(reel_in_m) + np.asarray(tension_n) * arm.wire_compliance_m_per_n
-    near = wire_length_change_m(theta_near_rad, arm)
-    slope = -arm.wire_spacing_m * float(np.mean(np.cos(0.5 * theta_near_rad)))
-    near_angle = arm.base_angle_rad + float(np.sum(theta_near_rad))
-    return near_angle + float((path[0] - path[1]) - (near[0] - near[1])) / slope
+    half = np.exp(0.5j * theta_near_rad)
+    measured_difference = float(reel_in_m[1] - reel_in_m[0]) \
+        + float(tension_n[0] - tension_n[1]) * arm.wire_compliance_m_per_n
+    near_difference = -2.0 * arm.wire_spacing_m * float(half.imag.sum())
+    slope = -arm.wire_spacing_m * float(half.real.sum()) / theta_near_rad.size
+    near_angle = arm.base_angle_rad + float(theta_near_rad.sum())
+    return near_angle + (measured_difference - near_difference) / slope
 
 
 class TipAngleLoop:

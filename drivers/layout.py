@@ -7,6 +7,7 @@ payload before it (see `drivers.crc`); its rolling counter is the signal named `
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -25,18 +26,19 @@ class Signal:
     scale: float = 1.0
     unit: str = ""
 
-    @property
+    # Cached: the codec asks for these for every signal of every frame, at the loop rate.
+    @functools.cached_property
     def per_unit(self) -> float:
         """Raw counts per physical unit. Dividing by an exact 10**n (not multiplying by an
         inexact 1e-n) makes decode(0x0004F588) exactly 3.25, not 3.2500000000000004."""
         inverse = 1.0 / self.scale
         return float(round(inverse)) if abs(inverse - round(inverse)) < 1e-9 else inverse
 
-    @property
+    @functools.cached_property
     def raw_min(self) -> int:
         return -(1 << (self.length - 1)) if self.signed else 0
 
-    @property
+    @functools.cached_property
     def raw_max(self) -> int:
         return (1 << (self.length - 1)) - 1 if self.signed else (1 << self.length) - 1
 

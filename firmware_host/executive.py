@@ -29,7 +29,7 @@ from drivers import (
     OperatorInput,
     make_drives,
 )
-from drivers.codec import ControllerCommandKind, DriveState, Heartbeat, encode_heartbeat
+from drivers.codec import ControllerCommandKind, Heartbeat, encode_heartbeat
 from drivers.config import FrameIds
 from drivers.health import HealthState
 from firmware_host.state_machine import Event, FaultReason, State, StateMachine
@@ -123,11 +123,12 @@ class Executive:
               compute_s: float = 0.0) -> CycleReport:
         """One read -> update -> write cycle at time `now` (s) with period `dt` (s)."""
         output: ControlOutput | None = None
+        snapshot: DeviceSnapshot | None = None
         try:
             self.reader.drain(now)
-            snapshot = self._snapshot(now)
+            snapshot = self._snapshot(now)  # read once: everything below uses this snapshot
             self._supervise(snapshot, now)
-            output = self._control(now, dt)
+            output = self._control(snapshot, now, dt)
             frames = self._command_frames(output, now)
         except Exception:  # the cycle boundary: a fault changes state, not the process
             log.exception("cycle %d failed; going to FAULT", self.cycle_count)
@@ -135,8 +136,10 @@ class Executive:
             frames = self._safe_frames(now)
         frames.extend(self._heartbeat(now))
         self.writer.send_all(frames, now)
+        if snapshot is None:
+            snapshot = self._snapshot(now)
         report = CycleReport(now, self.machine.state, self.machine.fault_reason, output,
-                             self._tensions(), self._positions())
+                             snapshot.tension_n, snapshot.pulley_angle_rad)
         self._record(report, lateness_s, compute_s)
         self.last_report = report
         self.cycle_count += 1
@@ -144,6 +147,9 @@ class Executive:
 
     def _snapshot(self, now: float) -> DeviceSnapshot:
         jog = self.operator.jog(now)
+        statuses = [drive.status() for drive in self.drives]
+        positions = [None if s is None else s.position_rad for s in statuses]
+        states = [None if s is None else s.state for s in statuses]
         return DeviceSnapshot(
             load_cells=(self.load_cells[0].health(now), self.load_cells[1].health(now)),
             drives=(self.drives[0].health(now), self.drives[1].health(now)),
@@ -152,12 +158,9 @@ class Executive:
             jog_fresh=jog.fresh,
             jog_deadman=jog.deadman,
             overrun_streak=self.overrun_streak,
-            drive_states=(self._drive_state(0), self._drive_state(1)),
+            drive_states=(states[0], states[1]),
+            pulley_angle_rad=(positions[0], positions[1]),
         )
-
-    def _drive_state(self, index: int) -> DriveState | None:
-        status = self.drives[index].status()
-        return None if status is None else status.state
 
     def _supervise(self, snapshot: DeviceSnapshot, now: float) -> None:
         """Apply requests, e-stop and watchdogs, then the state's own progress condition."""
@@ -182,7 +185,7 @@ class Executive:
         if state is State.WAIT_DEVICES:
             self._wait_devices(snapshot, now)
         elif state is State.PRETENSION:
-            self._check_pretension(now)
+            self._check_pretension(snapshot, now)
         elif state is State.READY and self.control.auto_run:
             machine.fire(Event.RUN, now)
 
@@ -202,8 +205,8 @@ class Executive:
         elif self.machine.time_in_state(now) > self.control.device_wait_timeout_s:
             self.machine.fire(Event.FAULT, now, FaultReason.DEVICE_TIMEOUT)
 
-    def _check_pretension(self, now: float) -> None:
-        tensions = self._tensions()
+    def _check_pretension(self, snapshot: DeviceSnapshot, now: float) -> None:
+        tensions = snapshot.tension_n
         target = self.controller.pretension_n
         close = all(t is not None and abs(t - target) <= self.control.pretension_tolerance_n
                     for t in tensions)
@@ -219,7 +222,8 @@ class Executive:
         if self.machine.time_in_state(now) > self.control.pretension_timeout_s:
             self.machine.fire(Event.FAULT, now, FaultReason.PRETENSION_TIMEOUT)
 
-    def _control(self, now: float, dt: float) -> ControlOutput | None:
+    def _control(self, snapshot: DeviceSnapshot, now: float,
+                 dt: float) -> ControlOutput | None:
         state = self.machine.state
         if state in (State.STARTUP, State.WAIT_DEVICES):
             return None
@@ -236,12 +240,12 @@ class Executive:
             mode = Mode.PRETENSION
         else:
             mode = Mode.TRACK
-        positions = self._positions()
+        positions = snapshot.pulley_angle_rad
         if any(p is None for p in positions) and not self.controller.has_command:
             return None
         measured = tuple(0.0 if p is None else p for p in positions)
-        tensions = self._tensions()
-        valid = all(h.health(now).state is HealthState.FRESH for h in self.load_cells)
+        tensions = snapshot.tension_n
+        valid = all(h.state is HealthState.FRESH for h in snapshot.load_cells)
         inputs = ControlInput(
             mode=mode,
             target_tip_angle_rad=self.targets.target_rad,
@@ -290,11 +294,6 @@ class Executive:
     def _tensions(self) -> tuple[float | None, float | None]:
         readings = [cell.reading() for cell in self.load_cells]
         values = [None if r is None else r.tension_n for r in readings]
-        return values[0], values[1]
-
-    def _positions(self) -> tuple[float | None, float | None]:
-        statuses = [drive.status() for drive in self.drives]
-        values = [None if s is None else s.position_rad for s in statuses]
         return values[0], values[1]
 
     def _record(self, report: CycleReport, lateness_s: float, compute_s: float) -> None:

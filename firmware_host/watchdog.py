@@ -34,6 +34,7 @@ class DeviceSnapshot:
     jog_deadman: bool
     overrun_streak: int
     drive_states: tuple[DriveState | None, DriveState | None]
+    pulley_angle_rad: tuple[float | None, float | None] = (None, None)
 
 
 class Watchdog:
