@@ -1,9 +1,9 @@
 """Per-cycle telemetry, written to CSV by a thread off the loop.
 
-The loop only does `queue.put_nowait(tuple)`: formatting and file I/O happen on the writer
-thread. If the writer falls behind and the queue is full, the record is dropped and counted
-(`dropped`), never waited for. The CSV header is the column list below (a public format:
-`wirearm plot` and other tools read it).
+The loop only appends a tuple to a list; formatting and file I/O happen on the writer thread,
+which gets the records in batches. If the writer falls behind and its queue is full, a batch is
+dropped and its records counted (`dropped`), never waited for. The CSV header is the column
+list below (a public format: `wirearm plot` and other tools read it).
 """
 
 from __future__ import annotations
@@ -30,12 +30,20 @@ Record = tuple[float | int | str, ...]
 
 
 class TelemetryWriter:
-    """Background CSV writer with a bounded queue and drop counting."""
+    """Background CSV writer: records batched in the loop, written by a thread.
 
-    def __init__(self, path: str | Path, queue_size: int = 65536) -> None:
+    The loop appends to a plain list (no lock); every `batch_size` records the list is handed
+    to the writer thread through a bounded queue, so the thread wakes (and takes the GIL) a
+    few times a second instead of every cycle. A full queue drops the batch and counts its
+    records in `dropped`: the loop never waits for the disk.
+    """
+
+    def __init__(self, path: str | Path, queue_size: int = 64, batch_size: int = 256) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._queue: queue.Queue[Record | None] = queue.Queue(maxsize=queue_size)
+        self._queue: queue.Queue[list[Record] | None] = queue.Queue(maxsize=queue_size)
+        self._batch: list[Record] = []
+        self._batch_size = batch_size
         self.dropped = 0
         self.written = 0
         self._thread = threading.Thread(target=self._run, name="telemetry", daemon=True)
@@ -43,24 +51,33 @@ class TelemetryWriter:
 
     def record(self, values: Record) -> None:
         """Called from the loop: never blocks."""
+        self._batch.append(values)
+        if len(self._batch) >= self._batch_size:
+            self._hand_over()
+
+    def _hand_over(self) -> None:
+        batch, self._batch = self._batch, []
         try:
-            self._queue.put_nowait(values)
+            self._queue.put_nowait(batch)
         except queue.Full:
-            self.dropped += 1
+            self.dropped += len(batch)
 
     def _run(self) -> None:
         with self.path.open("w", newline="", encoding="utf-8") as handle:
             writer = csv.writer(handle)
             writer.writerow(COLUMNS)
             while True:
-                item = self._queue.get()
-                if item is None:
+                batch = self._queue.get()
+                if batch is None:
                     break
-                writer.writerow(item)
-                self.written += 1
+                writer.writerows(batch)
+                self.written += len(batch)
 
     def close(self) -> None:
-        """Flush everything queued and stop the thread."""
+        """Flush everything recorded and stop the thread."""
+        if self._batch:
+            batch, self._batch = self._batch, []
+            self._queue.put(batch)  # at shutdown waiting is fine: nothing may be lost here
         self._queue.put(None)
         self._thread.join()
 

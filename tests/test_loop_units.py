@@ -238,10 +238,11 @@ def test_telemetry_round_trips_and_counts_every_record(tmp_path: Path) -> None:
     path = tmp_path / "t.csv"
     record: tuple[float | int | str, ...] = (0.5, 1e-5, 2e-4, "RUN", 0,
                                              *([1.25] * (len(COLUMNS) - 5)))
-    with TelemetryWriter(path, queue_size=8) as writer:
+    with TelemetryWriter(path, queue_size=1, batch_size=10) as writer:
         for _ in range(5000):
             writer.record(record)
     assert writer.written + writer.dropped == 5000
+    assert writer.written % 10 == 0 or writer.written == 5000  # whole batches only
     data = read_telemetry(path)
     assert len(data["time_s"]) == writer.written
     assert data["state"][0] == float(State.RUN) and data["pulley_command1_rad"][0] == 1.25
