@@ -8,12 +8,14 @@ import math
 import signal
 import sys
 import threading
+from collections.abc import Mapping
 from pathlib import Path
 from types import FrameType
 from typing import Any
 
 from drivers import BusOpenError, open_bus
 from drivers.config import FrameIds
+from drivers.health import RejectReason
 from firmware_host.commands.common import add_bus_arguments, add_config_arguments, load_loop_configs
 from firmware_host.errors import UserError
 from firmware_host.executive import CycleReport, Executive
@@ -51,7 +53,10 @@ def run(args: argparse.Namespace) -> int:
         del signum, frame
         stop.set()
 
-    previous = signal.signal(signal.SIGINT, on_signal)
+    # SIGTERM (systemd, a supervisor, `kill`) stops like Ctrl-C: the loop ends at a cycle
+    # boundary and the drives get their hold/disable frames, instead of silence.
+    previous = {signum: signal.signal(signum, on_signal)
+                for signum in (signal.SIGINT, signal.SIGTERM)}
     try:
         with TelemetryWriter(args.log) as telemetry:
             executive = Executive(bus, configs.arm, configs.control, configs.bus,
@@ -68,17 +73,33 @@ def run(args: argparse.Namespace) -> int:
                     restore_gc()
                 executive.shutdown(RealClock().now())
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
         bus.shutdown()
     sys.stderr.write("\n")
     summary = {"cycles": timing.cycles, "missed_deadlines": timing.missed_deadlines,
                "final_state": executive.machine.state.name,
                "fault_reason": executive.machine.fault_reason.name,
                "telemetry_path": str(args.log), "telemetry_dropped": telemetry.dropped,
-               **{k: v for k, v in timing.summary().items() if k.endswith("_us")}}
+               **{k: v for k, v in timing.summary().items() if k.endswith("_us")},
+               "rejections": _rejections(executive, RealClock().now())}
     print(json.dumps(summary) if args.json else
           "\n".join(f"{key}: {value}" for key, value in summary.items()))
     return 0
+
+
+def _rejections(executive: Executive, now: float) -> dict[str, dict[str, int]]:
+    """Frames not used (or not sent), by source and reason: `bus.rx` (unknown IDs, error and
+    remote frames), each device (bad CRC, wrong DLC, counter, range), `bus.tx` (send errors)."""
+    sources: dict[str, Mapping[RejectReason, int]] = {
+        "bus.rx": executive.reader.rejections.counts(),
+        **{drive.name: drive.health(now).rejected for drive in executive.drives},
+        **{cell.name: cell.health(now).rejected for cell in executive.load_cells},
+        "operator": executive.operator.health(now).rejected,
+        "bus.tx": executive.writer.rejections.counts(),
+    }
+    return {source: {reason.value: count for reason, count in counts.items()}
+            for source, counts in sources.items()}
 
 
 def _status_printer(period_s: float) -> Any:

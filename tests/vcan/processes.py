@@ -15,6 +15,7 @@ import subprocess
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import IO
 
 #: How long a child gets to exit after SIGTERM before SIGKILL (generous: TCG guests are slow).
 TERM_GRACE_S = 10.0
@@ -33,25 +34,32 @@ class ProcessGroup:
         *,
         env: Mapping[str, str] | None = None,
         capture: bool = True,
+        stderr_path: Path | None = None,
     ) -> subprocess.Popen[str]:
         """Start ``argv`` in its own session; stdout and stderr are captured as text by default.
 
-        ``env`` entries are added to this process's environment.
+        ``env`` entries are added to this process's environment. With ``stderr_path``, stderr
+        goes to that file instead (a long-running child's log neither blocks on a full pipe nor
+        is lost when the child is killed; a test can show its tail when it fails).
         """
         child_env = dict(os.environ)
         if env is not None:
             child_env.update(env)
         out = subprocess.PIPE if capture else None
-        proc = subprocess.Popen(
-            list(argv),
-            cwd=self._cwd,
-            env=child_env,
-            stdin=subprocess.DEVNULL,
-            stdout=out,
-            stderr=out,
-            text=True,
-            start_new_session=True,
-        )
+        with contextlib.ExitStack() as files:
+            err: int | IO[str] | None = out
+            if stderr_path is not None:
+                err = files.enter_context(stderr_path.open("a", encoding="utf-8"))
+            proc = subprocess.Popen(
+                list(argv),
+                cwd=self._cwd,
+                env=child_env,
+                stdin=subprocess.DEVNULL,
+                stdout=out,
+                stderr=err,
+                text=True,
+                start_new_session=True,
+            )
         self._children.append(proc)
         return proc
 
