@@ -68,7 +68,7 @@ def relaxed_configs(rate_hz: float) -> Configs:
     """The shipped configs at `rate_hz`, with the stall-sensitive windows widened.
 
     Widened (and said so in the report): sensor freshness (drive status, tensions, jog) and
-    the control config's `sensor_stale_s` to 0.5 s, the simulated drives' command watchdog to
+    the drives' enable grace to 0.5 s, the simulated drives' command watchdog to
     0.5 s, and the overrun-streak fault to its maximum; the plant sends no truth frames (on
     socketcan the kernel filters would drop them before the controller). Gains, limits and
     the control law are the shipped ones; the tension bandwidth (3 Hz) is far below rate/10.
@@ -76,7 +76,7 @@ def relaxed_configs(rate_hz: float) -> Configs:
     control = load_control_config(CONFIGS / "control.yaml")
     fields = {f.name: getattr(control, f.name) for f in dataclasses.fields(control)}
     control = load_section(ControlConfig, {**fields, "loop_rate_hz": rate_hz,
-                                           "sensor_stale_s": RELAXED_STALE_S,
+                                           "drive_enable_grace_s": RELAXED_STALE_S,
                                            "overrun_fault_streak": 100000},
                            source="bench_loop")
     bus = load_bus_config(CONFIGS / "bus.yaml")

@@ -20,7 +20,7 @@ pretension_tolerance_n: 0.1
 pretension_settle_s: 0.2
 pretension_timeout_s: 10.0
 device_wait_timeout_s: 5.0
-sensor_stale_s: 0.02
+drive_enable_grace_s: 0.3      # from the first enable command to ENABLED (freshness: bus.yaml timing)
 overrun_fault_streak: 20
 jog_max_rate_rad_s: 0.5
 jog_max_accel_rad_s2: 8.0      # from the 0.5 rad/s limit to rest in 62 ms (< 100 ms)

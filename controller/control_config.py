@@ -54,8 +54,9 @@ class ControlConfig:
                                        doc="pretension that takes longer is a fault")
     device_wait_timeout_s: float = spec(default=5.0, unit="s", min=0.1, max=600.0,
                                         doc="devices not all heard within this: fault")
-    sensor_stale_s: float = spec(default=0.02, unit="s", min=0.001, max=10.0,
-                                 doc="load-cell or drive status older than this is stale")
+    drive_enable_grace_s: float = spec(default=0.3, unit="s", min=0.0, max=10.0,
+                                       doc="time a drive may take to report ENABLED after "
+                                       "the first enable command (brakes release slowly)")
     overrun_fault_streak: int = spec(default=20, min=1, max=100000,
                                      doc="this many overrunning cycles in a row: fault")
     jog_max_rate_rad_s: float = spec(default=0.5, unit="rad/s", min=0.0, max=10.0,
@@ -90,9 +91,6 @@ class ControlConfig:
         if self.target_min_rad >= self.target_max_rad:
             problems.append(("target_min_rad", self.target_min_rad,
                              f"must be below target_max_rad = {self.target_max_rad}"))
-        if self.sensor_stale_s < 2.0 / self.loop_rate_hz:
-            problems.append(("sensor_stale_s", self.sensor_stale_s,
-                             f"must be at least two loop periods ({2.0 / self.loop_rate_hz:g} s)"))
         if self.tip_feedback_bandwidth_hz > 0.5 * self.tension_bandwidth_hz:
             problems.append(("tip_feedback_bandwidth_hz", self.tip_feedback_bandwidth_hz,
                              "must be at most half of tension_bandwidth_hz = "

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import can
 
-from controller.config import ArmConfig
+from controller.config import ArmConfig, ConfigError
 from controller.control_config import ControlConfig
 from controller.control_law import ControlInput, ControlOutput, Mode, TensionController
 from controller.teleop import TargetGenerator
@@ -45,7 +45,6 @@ _COMMAND_EVENTS = {
     ControllerCommandKind.RUN: Event.RUN,
     ControllerCommandKind.STOP: Event.STOP,
 }
-ENABLE_GRACE_S = 0.1  # a drive reports ENABLED within a few status frames of the enable
 
 
 @dataclass
@@ -93,6 +92,8 @@ class Executive:
         self._pretension_ok_since: float | None = None
         self._next_heartbeat_s = -math.inf
         self._pending: list[Event] = []
+        self._first_enable_s: float | None = None  # when this enable period's first command went
+        _check_freshness_windows(bus_config, control)
 
     # -- operator requests (from the command line, a test, or a CAN command) -------------------
     def request(self, event: Event) -> None:
@@ -174,8 +175,8 @@ class Executive:
         if self.operator.estop_requested and machine.state is not State.ESTOP:
             machine.fire(Event.ESTOP, now)
         if machine.state in _SUPERVISED_STATES:
-            enabled_by_now = (machine.state is not State.PRETENSION
-                              or machine.time_in_state(now) > ENABLE_GRACE_S)
+            enabled_by_now = (self._first_enable_s is not None and
+                              now - self._first_enable_s > self.control.drive_enable_grace_s)
             reason = self.watchdog.check(snapshot, tracking=machine.state in _TRACKING_STATES,
                                          drives_enabled=enabled_by_now)
             if reason is not FaultReason.NONE:
@@ -201,6 +202,7 @@ class Executive:
     def _wait_devices(self, snapshot: DeviceSnapshot, now: float) -> None:
         if self.watchdog.devices_present(snapshot):
             self._pretension_ok_since = None
+            self._first_enable_s = None  # a new enable period starts with pretension
             self.machine.fire(Event.DEVICES_READY, now)
         elif self.machine.time_in_state(now) > self.control.device_wait_timeout_s:
             self.machine.fire(Event.FAULT, now, FaultReason.DEVICE_TIMEOUT)
@@ -259,6 +261,7 @@ class Executive:
         if output is None:
             return self._safe_frames(now)
         enable = self.machine.state not in (State.STARTUP, State.WAIT_DEVICES)
+        self._note_enable(enable, now)
         frames: list[can.Message] = []
         for index, drive in enumerate(self.drives):
             frames.extend(drive.poll(now))
@@ -270,6 +273,7 @@ class Executive:
     def _safe_frames(self, now: float) -> list[can.Message]:
         """Hold each drive where it is (or was last commanded), disabled before pretension."""
         enable = self.controller.zeroed
+        self._note_enable(enable, now)
         frames: list[can.Message] = []
         held = self.controller.last_command_rad
         for index, drive in enumerate(self.drives):
@@ -281,6 +285,14 @@ class Executive:
             frames.extend(drive.poll(now))
             frames.extend(drive.command_frames(position, 0.0, enable, now))
         return frames
+
+    def _note_enable(self, enable: bool, now: float) -> None:
+        """Remember when this enable period's first enable command went out: the drives'
+        enable grace counts from there (a disable ends the period)."""
+        if not enable:
+            self._first_enable_s = None
+        elif self._first_enable_s is None:
+            self._first_enable_s = now
 
     def _heartbeat(self, now: float) -> list[can.Message]:
         if now < self._next_heartbeat_s:
@@ -316,3 +328,14 @@ class Executive:
             target, model_tip, truth, *desired, *tension, *command, *position,
             *feedforward, *correction, self.missed_deadlines,
         ))
+
+
+def _check_freshness_windows(bus_config: BusConfig, control: ControlConfig) -> None:
+    """A freshness window shorter than two loop periods would call every device stale."""
+    minimum = 2.0 / control.loop_rate_hz
+    for key in ("drive_stale_after_s", "tension_stale_after_s"):
+        value = getattr(bus_config.timing, key)
+        if value < minimum:
+            raise ConfigError("bus config", f"timing.{key}", value,
+                              f"must be at least two loop periods ({minimum:g} s at "
+                              f"loop_rate_hz = {control.loop_rate_hz:g})")

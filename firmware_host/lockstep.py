@@ -64,9 +64,13 @@ class LockstepLoop:
         except Exception:
             self.sim.close()
             raise
-        self.executive = Executive(self.sim.controller_bus, arm, control, bus_config,
-                                   telemetry=telemetry, drives=drives,
-                                   truth_tip_angle=lambda: self.plant.truth().tip.angle_rad)
+        try:
+            self.executive = Executive(
+                self.sim.controller_bus, arm, control, bus_config, telemetry=telemetry,
+                drives=drives, truth_tip_angle=lambda: self.plant.truth().tip.angle_rad)
+        except Exception:
+            self.close()
+            raise
         self.period_s = control.period_s
         self._operator = sorted(operator_frames, key=lambda item: item[0])
         self._next_operator = 0

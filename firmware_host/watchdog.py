@@ -1,9 +1,11 @@
 """Watchdogs: turn device health and measurements into at most one fault reason per cycle.
 
 Detection bounds (documented in docs/controller.md), with P the loop period:
-- stale load cell or drive status: `sensor_stale_s` after the last valid frame, plus <= 1 P;
+- stale load cell or drive status: bus.yaml `timing.tension_stale_after_s` /
+  `timing.drive_stale_after_s` after the last valid frame, plus <= 1 P;
 - drive fault / load-cell fault flag / a drive no longer ENABLED: the first valid frame
-  that reports it, plus <= 1 P (drives get `ENABLE_GRACE_S` to take the enable);
+  that reports it, plus <= 1 P (drives get `drive_enable_grace_s` from the first enable
+  command to report ENABLED);
 - over-tension: the first valid tension above the limit, plus <= 1 P;
 - slack (broken) wire while tracking: `slack_cycles` periods below half the minimum tension;
 - jog stream lost while the deadman was held: `jog_stale_after_s` (< 100 ms), plus <= 1 P;

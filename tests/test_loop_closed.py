@@ -8,18 +8,34 @@ from __future__ import annotations
 
 import dataclasses
 
+import can
 import numpy as np
 import pytest
 
+from controller.config import ConfigError
+from drivers import DriveReading, WirearmDrive
 from drivers.codec import (
     ControllerCommand,
     ControllerCommandKind,
+    DriveState,
     EStop,
     encode_controller_command,
     encode_estop,
 )
+from firmware_host.lockstep import LockstepLoop
 from firmware_host.state_machine import FaultReason, State
-from tests.loop_support import CONTROL, IDS, PERIOD_S, SIM, Trace, make_loop, no_weight, run
+from tests.loop_support import (
+    ARM,
+    BUS,
+    CONTROL,
+    IDS,
+    PERIOD_S,
+    SIM,
+    Trace,
+    make_loop,
+    no_weight,
+    run,
+)
 
 MOVE_SCRIPT = ("wait 2.5; jog 0.3 for 1.5; wait 0.5; jog -0.3 for 1.5; wait 0.5; "
                "target 20deg; wait 1")
@@ -114,16 +130,17 @@ def test_jog_at_the_reach_limit_stops_there() -> None:
     assert trace.reports[-1].state is State.RUN
 
 
+STALE_S = BUS.timing.tension_stale_after_s
 FAULTS = [
     # (fault, expected reason, detection bound in s after the fault starts)
-    ("loadcell-silent@3", FaultReason.LOADCELL_STALE, CONTROL.sensor_stale_s + 2 * PERIOD_S),
-    ("bad-crc@3", FaultReason.LOADCELL_STALE, CONTROL.sensor_stale_s + 2 * PERIOD_S),
+    ("loadcell-silent@3", FaultReason.LOADCELL_STALE, STALE_S + 2 * PERIOD_S),
+    ("bad-crc@3", FaultReason.LOADCELL_STALE, STALE_S + 2 * PERIOD_S),
     ("wire-break@3", FaultReason.SLACK_WIRE, 0.05),
     ("motor-fault@3", FaultReason.DRIVE_FAULT, 2 * PERIOD_S),
     ("sensor-saturation@3", FaultReason.LOADCELL_FAULT, 2 * PERIOD_S),
-    ("silent-bus@3", FaultReason.DRIVE_STALE, CONTROL.sensor_stale_s + 2 * PERIOD_S),
-    ("drop-frames@3:fraction=1", FaultReason.DRIVE_STALE, CONTROL.sensor_stale_s + 2 * PERIOD_S),
-    ("delay-frames@3:delay=0.1", FaultReason.DRIVE_STALE, CONTROL.sensor_stale_s + 2 * PERIOD_S),
+    ("silent-bus@3", FaultReason.DRIVE_STALE, STALE_S + 2 * PERIOD_S),
+    ("drop-frames@3:fraction=1", FaultReason.DRIVE_STALE, STALE_S + 2 * PERIOD_S),
+    ("delay-frames@3:delay=0.1", FaultReason.DRIVE_STALE, STALE_S + 2 * PERIOD_S),
 ]
 
 
@@ -205,10 +222,7 @@ def test_jog_stream_lost_while_jogging_faults_within_100_ms() -> None:
 
 
 def test_an_exception_in_the_cycle_faults_and_the_loop_keeps_running() -> None:
-    import can
-
-    from drivers import WirearmDrive, make_drives
-    from tests.loop_support import BUS
+    from drivers import make_drives
 
     class FailingDrive(WirearmDrive):
         calls = 0
@@ -244,3 +258,43 @@ def test_pretension_that_cannot_finish_times_out() -> None:
     with make_loop(control=control, faults=["wire-break@0:device=2"]) as loop:
         run(loop, 2.0)
     assert loop.executive.machine.fault_reason is FaultReason.PRETENSION_TIMEOUT
+
+
+def _slow_enabling_drives(delay_s: float) -> list[WirearmDrive]:
+    """Drives whose status reads DISABLED for `delay_s` after their first enable command
+    (a servo waiting for its holding brake to release)."""
+
+    class SlowEnable(WirearmDrive):
+        first_enable_s: float | None = None
+
+        def command_frames(self, position_rad: float, velocity_rad_s: float, enable: bool,
+                           now: float) -> list[can.Message]:
+            if enable and self.first_enable_s is None:
+                self.first_enable_s = now
+            return super().command_frames(position_rad, velocity_rad_s, enable, now)
+
+        def status(self) -> DriveReading | None:
+            reading = super().status()
+            if reading is None or self.first_enable_s is None:
+                return reading
+            if reading.received_s - self.first_enable_s < delay_s:
+                return dataclasses.replace(reading, state=DriveState.DISABLED)
+            return reading
+
+    return [SlowEnable.from_config(BUS, index) for index in range(2)]
+
+
+@pytest.mark.parametrize(("grace_s", "faults"), [(0.3, False), (0.1, True)])
+def test_drive_enable_grace_counts_from_the_first_enable(grace_s: float, faults: bool) -> None:
+    control = dataclasses.replace(CONTROL, drive_enable_grace_s=grace_s)
+    with make_loop(control=control, drives=_slow_enabling_drives(0.2)) as loop:
+        run(loop, 1.0)
+    reason = loop.executive.machine.fault_reason
+    assert (reason is FaultReason.DRIVE_FAULT) if faults else (reason is FaultReason.NONE)
+
+
+def test_freshness_window_shorter_than_two_periods_is_a_config_error() -> None:
+    timing = dataclasses.replace(BUS.timing, tension_stale_after_s=0.003)
+    bus = dataclasses.replace(BUS, timing=timing)
+    with pytest.raises(ConfigError, match=r"timing.tension_stale_after_s.*two loop periods"):
+        LockstepLoop(ARM, CONTROL, bus, SIM)

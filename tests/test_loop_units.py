@@ -125,7 +125,6 @@ def test_schedule_counts_and_skips_missed_periods() -> None:
     ("tension_bandwidth_hz", 80.0, "loop_rate_hz / 10"),
     ("tip_feedback_bandwidth_hz", 2.0, "cascade"),
     ("safe_action", "panic", "one of 'hold', 'pretension'"),
-    ("sensor_stale_s", 0.001, "two loop periods"),
 ])
 def test_bad_control_config_names_the_key(key: str, value: object, fragment: str) -> None:
     fields = {f.name: getattr(CONTROL, f.name) for f in dataclasses.fields(CONTROL)}

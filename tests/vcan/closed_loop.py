@@ -60,7 +60,7 @@ T = TypeVar("T")
 
 CONTROL_OVERRIDES: dict[str, object] = {
     "loop_rate_hz": LOOP_RATE_HZ,
-    "sensor_stale_s": STALE_S,
+    "drive_enable_grace_s": STALE_S,
     "device_wait_timeout_s": 180.0,
     "pretension_timeout_s": 180.0,
     "pretension_tolerance_n": 0.3,
