@@ -223,6 +223,11 @@ class BusWatch:
             return None
         return decode_drive_status(entry[1])
 
+    def last_seen_s(self, frame_id: int) -> float | None:
+        """When (monotonic s) a frame on ``frame_id`` was last read, or None if never."""
+        with self._lock:
+            entry = self._latest.get(frame_id)
+        return None if entry is None else entry[0]
 
     def describe(self) -> str:
         """The last heartbeat and every watched status frame's latest value, for failures."""
