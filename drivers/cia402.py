@@ -302,6 +302,7 @@ def cia402_settings(config: BusConfig, index: int) -> Cia402Settings:
         heartbeat_producer_ms=max(1, round(drive.heartbeat_period_s * 1000)),
         heartbeat_timeout_s=drive.heartbeat_timeout_s,
         rpdo_timeout_ms=round(drive.watchdog_timeout_s * 1000),
+        sdo_timeout_s=drive.sdo_timeout_s,
         position_limit_rad=config.limits.pulley_position_limit_rad,
         velocity_limit_rad_s=config.limits.pulley_velocity_limit_rad_s,
         stale_after_s=config.timing.drive_stale_after_s,

@@ -72,6 +72,9 @@ class DriveConfig:
         default=0.05, unit="s", min=0.0, max=10.0,
         doc="drive-side setpoint watchdog (cia402: RPDO deadline 0x1400:05, 0 = off; "
             "odrive: axis.config.watchdog_timeout, set over USB)")
+    sdo_timeout_s: float = spec(
+        default=0.3, unit="s", min=0.01, max=30.0,
+        doc="cia402: how long start-up waits for each SDO answer (canopen retries once)")
 
     def eds_path(self) -> Path:
         path = Path(self.eds)

@@ -198,3 +198,16 @@ def test_heartbeat_loss_and_a_rebooted_node_are_faults() -> None:
     assert drive.health(t).detail == "NMT state BOOT_UP"
     drive.handle(encode_heartbeat(1, NmtState.OPERATIONAL), t)
     assert drive.health(t).state is HealthState.FRESH
+
+
+def test_sdo_timeout_comes_from_the_bus_config() -> None:
+    import dataclasses
+
+    from drivers.cia402 import cia402_settings
+    from drivers.config import BusConfig, DriveConfig
+
+    drives = (DriveConfig(node_id=1, protocol="cia402", sdo_timeout_s=2.5),
+              DriveConfig(node_id=2, protocol="cia402"))
+    config = dataclasses.replace(BusConfig(), drives=drives)
+    assert cia402_settings(config, 0).sdo_timeout_s == 2.5
+    assert cia402_settings(config, 1).sdo_timeout_s == 0.3
