@@ -24,12 +24,13 @@ drive_enable_grace_s: 0.3      # from the first enable command to ENABLED (fresh
 overrun_fault_streak: 20
 jog_max_rate_rad_s: 0.5
 jog_max_accel_rad_s2: 8.0      # from the 0.5 rad/s limit to rest in 62 ms (< 100 ms)
-jog_timeout_s: 0.05
 target_min_rad: -1.9
 target_max_rad: 1.9
 known_tip_fex_n: 0.0
 known_tip_fey_n: 0.0
 known_tip_me_nm: 0.0
-safe_action: pretension        # hold | pretension
+safe_action: pretension        # hold | pretension (only after faults that leave the devices healthy)
+safe_slew_rad_s: 1.0
+following_error_limit_rad: 0.2
 heartbeat_rate_hz: 10.0
 auto_run: true

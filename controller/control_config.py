@@ -63,8 +63,6 @@ class ControlConfig:
                                      doc="tip-angle jog rate clamp")
     jog_max_accel_rad_s2: float = spec(default=8.0, unit="rad/s^2", min=0.01, max=1000.0,
                                        doc="jog rate slew limit (stops within 100 ms)")
-    jog_timeout_s: float = spec(default=0.05, unit="s", min=0.001, max=10.0,
-                                doc="no jog frame for this long: the target stops")
     target_min_rad: float = spec(default=-1.9, unit="rad", min=-6.3, max=6.3,
                                  doc="lowest tip-angle target (also clamped to reachable)")
     target_max_rad: float = spec(default=1.9, unit="rad", min=-6.3, max=6.3,
@@ -76,7 +74,13 @@ class ControlConfig:
     known_tip_me_nm: float = spec(default=0.0, unit="N*m", min=-10.0, max=10.0,
                                   doc="tip couple the feedforward assumes")
     safe_action: str = spec(default="pretension", choices=SAFE_ACTIONS,
-                            doc="on fault: hold the pulleys, or ramp both wires to pretension")
+                            doc="on a fault that leaves drives and load cells healthy: hold the "
+                            "pulleys, or move them back to the pretension zero")
+    safe_slew_rad_s: float = spec(default=1.0, unit="rad/s", min=0.01, max=1000.0,
+                                  doc="pulley speed of the move back to the pretension zero")
+    following_error_limit_rad: float = spec(default=0.2, unit="rad", min=0.001, max=100.0,
+                                            doc="|command - measured pulley| above this for "
+                                            "10 cycles: the drive does not follow (stuck)")
     heartbeat_rate_hz: float = spec(default=10.0, unit="Hz", min=0.1, max=1000.0)
     auto_run: bool = spec(default=True, doc="go from READY to RUN without a command")
 

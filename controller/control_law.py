@@ -197,7 +197,8 @@ class TensionController:
         self._pretension_setpoint_n = None
         if inputs.mode is Mode.RETURN_TO_ZERO and self.pulley_zero_rad is not None:
             return self._finish(self.pulley_zero_rad, dt, inputs.target_tip_angle_rad,
-                                np.full(2, self.pretension_n), np.zeros(2), np.zeros(2))
+                                np.full(2, self.pretension_n), np.zeros(2), np.zeros(2),
+                                rate_limit_rad_s=self.control.safe_slew_rad_s)
         return self._finish(self._last_command_rad, dt, inputs.target_tip_angle_rad,
                             np.full(2, math.nan), np.zeros(2), np.zeros(2))
 
@@ -326,14 +327,18 @@ class TensionController:
 
     def _finish(self, command: FloatArray, dt: float, target_rad: float, desired: FloatArray,
                 feedforward: FloatArray, correction: FloatArray, model_tip: float = math.nan,
-                reachable: bool = True, tracking: bool = False) -> ControlOutput:
+                reachable: bool = True, tracking: bool = False,
+                rate_limit_rad_s: float | None = None) -> ControlOutput:
         """Apply travel and velocity limits, remember the command, report."""
         assert self._last_command_rad is not None
         if self.pulley_zero_rad is not None:
             command = self.pulley_zero_rad + _clamp(command - self.pulley_zero_rad,
                                                     self.control.pulley_travel_rad)
         change = command - self._last_command_rad
-        limited_change = _clamp(change, self.control.pulley_velocity_limit_rad_s * dt)
+        rate = self.control.pulley_velocity_limit_rad_s
+        if rate_limit_rad_s is not None:
+            rate = min(rate, rate_limit_rad_s)
+        limited_change = _clamp(change, rate * dt)
         rate_limited = not np.array_equal(limited_change, change)
         if rate_limited:
             # Anti-windup by conditional integration: while the command is rate limited the

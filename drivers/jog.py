@@ -43,7 +43,8 @@ class OperatorInput:
         self._rejections = RejectionCounter("operator", log_interval_s=log_interval_s, logger=log)
 
         def supervise(name: str, frame_id: int, decode: Callable[[can.Message], V],
-                      counter_of: Callable[[V], int], plausible: Callable[[V], str | None],
+                      counter_of: Callable[[V], int] | None,
+                      plausible: Callable[[V], str | None],
                       *, stale_after_s: float) -> FrameSupervisor[V]:
             return FrameSupervisor(name, frame_id, decode, counter_of, plausible,
                                    stale_after_s=stale_after_s, max_counter_step=max_counter_step,
@@ -59,7 +60,9 @@ class OperatorInput:
             "target", target_id, decode_target, lambda t: t.counter,
             lambda t: _beyond("target", t.tip_angle_rad, target_limit_rad),
             stale_after_s=1.0)
-        self._estop = supervise("estop", estop_id, decode_estop, lambda e: e.counter,
+        # No counter supervision for e-stops: several nodes may send them, each with its own
+        # counter, and a repeated or out-of-step e-stop must still stop (CRC still checked).
+        self._estop = supervise("estop", estop_id, decode_estop, None,
                                 lambda e: None, stale_after_s=1.0)
         self._command = supervise("command", command_id, decode_controller_command,
                                   lambda c: c.counter, lambda c: None, stale_after_s=1.0)
@@ -67,6 +70,7 @@ class OperatorInput:
         self._pending_command: ControllerCommandKind | None = None
         self.estop_requested = False
         self.estop_source_node: int | None = None
+        self.estop_presses = 0  # valid stop frames ever received (the executive diffs it)
 
     @classmethod
     def from_config(cls, config: BusConfig) -> OperatorInput:
@@ -89,6 +93,7 @@ class OperatorInput:
             if estop is not None and estop.stop:
                 self.estop_requested = True
                 self.estop_source_node = estop.source_node
+                self.estop_presses += 1
             return estop is not None
         if frame_id == self._target.frame_id:
             target = self._target.handle(msg, now)

@@ -40,6 +40,9 @@ log = logging.getLogger("firmware_host.executive")
 
 _TRACKING_STATES = (State.READY, State.RUN)
 _SUPERVISED_STATES = (State.PRETENSION, State.READY, State.RUN)
+# Faults after which the drives and load cells are known good, so moving back to the pretension
+# zero is safe; every other fault holds.
+_RETURNABLE_FAULTS = frozenset({FaultReason.JOG_LOST, FaultReason.OVERRUN_STREAK})
 _COMMAND_EVENTS = {
     ControllerCommandKind.RESET: Event.RESET,
     ControllerCommandKind.RUN: Event.RUN,
@@ -93,6 +96,9 @@ class Executive:
         self._next_heartbeat_s = -math.inf
         self._pending: list[Event] = []
         self._first_enable_s: float | None = None  # when this enable period's first command went
+        self._estop_presses_seen = 0
+        self._safe_mode: Mode | None = None  # chosen when a fault or e-stop begins
+        self.safe_frame_errors = 0
         _check_freshness_windows(bus_config, control)
 
     # -- operator requests (from the command line, a test, or a CAN command) -------------------
@@ -110,14 +116,7 @@ class Executive:
 
     def shutdown(self, now: float) -> None:
         """Leaving the loop: hold both pulleys, disabled (the drives brake), once."""
-        frames: list[can.Message] = []
-        held = self.controller.last_command_rad
-        for index, drive in enumerate(self.drives):
-            status = drive.status()
-            position = held[index] if held is not None else (
-                status.position_rad if status is not None else 0.0)
-            frames.extend(drive.command_frames(position, 0.0, False, now))
-        self.writer.send_all(frames, now)
+        self.writer.send_all(self._safe_frames(now, enable=False), now)
 
     # -- the cycle ---------------------------------------------------------------------------
     def cycle(self, now: float, dt: float, lateness_s: float = 0.0,
@@ -161,20 +160,27 @@ class Executive:
             overrun_streak=self.overrun_streak,
             drive_states=(states[0], states[1]),
             pulley_angle_rad=(positions[0], positions[1]),
+            pulley_command_rad=self.controller.last_command_rad,
         )
 
     def _supervise(self, snapshot: DeviceSnapshot, now: float) -> None:
         """Apply requests, e-stop and watchdogs, then the state's own progress condition."""
-        command = self.operator.take_command()
+        pending, self._pending = self._pending, []  # swapped: a request from another thread
+        command = self.operator.take_command()  # lands in the next cycle, never lost
         if command is not None:
-            self._pending.append(_COMMAND_EVENTS[command])
-        for event in self._pending:
-            self._apply_request(event, now)
-        self._pending.clear()
+            pending.append(_COMMAND_EVENTS[command])
+        # An e-stop pressed in this cycle's drain outranks a RESET in the same drain.
+        pressed_now = self.operator.estop_presses != self._estop_presses_seen
+        self._estop_presses_seen = self.operator.estop_presses
+        for event in pending:
+            if not (event is Event.RESET and pressed_now):
+                self._apply_request(event, now)
         machine = self.machine
         if self.operator.estop_requested and machine.state is not State.ESTOP:
             machine.fire(Event.ESTOP, now)
-        if machine.state in _SUPERVISED_STATES:
+        if machine.state in (State.FAULT, State.ESTOP):
+            self._supervise_safe_action(snapshot)
+        elif machine.state in _SUPERVISED_STATES:
             enabled_by_now = (self._first_enable_s is not None and
                               now - self._first_enable_s > self.control.drive_enable_grace_s)
             reason = self.watchdog.check(snapshot, tracking=machine.state in _TRACKING_STATES,
@@ -187,14 +193,14 @@ class Executive:
             self._wait_devices(snapshot, now)
         elif state is State.PRETENSION:
             self._check_pretension(snapshot, now)
-        elif state is State.READY and self.control.auto_run:
-            machine.fire(Event.RUN, now)
 
     def _apply_request(self, event: Event, now: float) -> None:
         if event is Event.RESET and self.machine.state in (State.FAULT, State.ESTOP):
             self.operator.clear_estop()
+            self.operator.take_target()  # a target sent while faulted must not run afterwards
             self.watchdog.reset()
             self.controller.reset()
+            self._safe_mode = None
             for drive in self.drives:
                 drive.request_fault_reset()
         self.machine.fire(event, now)
@@ -220,6 +226,8 @@ class Executive:
             self.controller.take_zero()
             self.targets.reset(self.controller.reference_tip_angle_rad)
             self.machine.fire(Event.PRETENSIONED, now)
+            if self.control.auto_run:  # once, here: a later STOP must keep the arm in READY
+                self.machine.fire(Event.RUN, now)
             return
         if self.machine.time_in_state(now) > self.control.pretension_timeout_s:
             self.machine.fire(Event.FAULT, now, FaultReason.PRETENSION_TIMEOUT)
@@ -229,15 +237,15 @@ class Executive:
         state = self.machine.state
         if state in (State.STARTUP, State.WAIT_DEVICES):
             return None
+        goal = self.operator.take_target()  # consumed every cycle, acted on only in RUN
         if state is State.RUN:
-            goal = self.operator.take_target()
             if goal is not None:
                 self.targets.set_goal(goal)
             self.targets.update(self.operator.jog(now).tip_angle_rate_rad_s, dt)
-        if state in (State.FAULT, State.ESTOP):
-            mode = Mode.RETURN_TO_ZERO if self.control.safe_action == "pretension" else Mode.HOLD
-            if not self.controller.zeroed and mode is Mode.RETURN_TO_ZERO:
-                mode = Mode.HOLD
+        if state is State.ESTOP:
+            mode = Mode.HOLD  # the drives are disabled: nothing may move
+        elif state is State.FAULT:
+            mode = self._safe_mode or Mode.HOLD
         elif state is State.PRETENSION:
             mode = Mode.PRETENSION
         else:
@@ -260,7 +268,7 @@ class Executive:
     def _command_frames(self, output: ControlOutput | None, now: float) -> list[can.Message]:
         if output is None:
             return self._safe_frames(now)
-        enable = self.machine.state not in (State.STARTUP, State.WAIT_DEVICES)
+        enable = self._drives_enabled()
         self._note_enable(enable, now)
         frames: list[can.Message] = []
         for index, drive in enumerate(self.drives):
@@ -270,9 +278,12 @@ class Executive:
                                                enable, now))
         return frames
 
-    def _safe_frames(self, now: float) -> list[can.Message]:
-        """Hold each drive where it is (or was last commanded), disabled before pretension."""
-        enable = self.controller.zeroed
+    def _safe_frames(self, now: float, enable: bool | None = None) -> list[can.Message]:
+        """Hold each drive where it is (or was last commanded); enabled only where the state
+        says so. Never raises: a drive whose frame cannot be built gets none this cycle (its
+        own watchdog then stops it), counted in `safe_frame_errors`."""
+        if enable is None:
+            enable = self._drives_enabled()
         self._note_enable(enable, now)
         frames: list[can.Message] = []
         held = self.controller.last_command_rad
@@ -282,9 +293,43 @@ class Executive:
                 position = held[index]
             else:
                 position = status.position_rad if status is not None else 0.0
-            frames.extend(drive.poll(now))
-            frames.extend(drive.command_frames(position, 0.0, enable, now))
+            try:
+                frames.extend(drive.poll(now))
+                frames.extend(drive.command_frames(position, 0.0, enable, now))
+            except Exception:  # the fallback of the cycle boundary must not raise itself
+                self.safe_frame_errors += 1
+                log.exception("no safe frame for %s", drive.name)
         return frames
+
+    def _drives_enabled(self) -> bool:
+        """Drives are enabled from pretension on; in FAULT only to hold a taken zero (before
+        it, and in ESTOP, they are disabled: their brakes hold)."""
+        state = self.machine.state
+        if state in (State.PRETENSION, State.READY, State.RUN):
+            return True
+        return state is State.FAULT and self.controller.zeroed
+
+    def _supervise_safe_action(self, snapshot: DeviceSnapshot) -> None:
+        """Pick the safe action once per fault and keep it safe while it runs.
+
+        Moving back to the pretension zero is only for faults that leave the drives and load
+        cells healthy (a lost pendant, overruns): with a faulted or stuck drive, a broken wire
+        or blind load cells, moving the other pulley would pull against what cannot move. The
+        motion is interlocked: any device unhealthy or a tension above max_tension_n, and it
+        becomes a hold for the rest of the fault.
+        """
+        state, reason = self.machine.state, self.machine.fault_reason
+        healthy = (all(h.state is HealthState.FRESH for h in (*snapshot.load_cells,
+                                                              *snapshot.drives))
+                   and all(t is not None and t <= self.control.max_tension_n
+                           for t in snapshot.tension_n))
+        if self._safe_mode is None:
+            returnable = (self.control.safe_action == "pretension" and state is State.FAULT
+                          and reason in _RETURNABLE_FAULTS and self.controller.zeroed)
+            self._safe_mode = Mode.RETURN_TO_ZERO if returnable and healthy else Mode.HOLD
+        elif self._safe_mode is Mode.RETURN_TO_ZERO and not healthy:
+            self._safe_mode = Mode.HOLD
+            log.error("safe action interrupted: holding (devices or tensions out of bounds)")
 
     def _note_enable(self, enable: bool, now: float) -> None:
         """Remember when this enable period's first enable command went out: the drives'

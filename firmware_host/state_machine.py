@@ -46,6 +46,7 @@ class FaultReason(enum.IntEnum):
     PRETENSION_TIMEOUT = 11
     CONTROL_ERROR = 12
     ESTOP = 13
+    FOLLOWING_ERROR = 14
 
 
 _ACTIVE = (State.WAIT_DEVICES, State.PRETENSION, State.READY, State.RUN)

@@ -9,7 +9,9 @@ Detection bounds (documented in docs/controller.md), with P the loop period:
 - over-tension: the first valid tension above the limit, plus <= 1 P;
 - slack (broken) wire while tracking: `slack_cycles` periods below half the minimum tension;
 - jog stream lost while the deadman was held: `jog_stale_after_s` (< 100 ms), plus <= 1 P;
-- overrun streak: `overrun_fault_streak` consecutive overrunning cycles.
+- overrun streak: `overrun_fault_streak` consecutive overrunning cycles;
+- following error (a stuck pulley): |command - measured| > `following_error_limit_rad` for
+  `FOLLOWING_CYCLES` periods while the drives are enabled.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from drivers.health import Health, HealthState
 from firmware_host.state_machine import FaultReason
 
 SLACK_CYCLES = 10
+FOLLOWING_CYCLES = 10
 
 
 @dataclass(frozen=True)
@@ -37,6 +40,7 @@ class DeviceSnapshot:
     overrun_streak: int
     drive_states: tuple[DriveState | None, DriveState | None]
     pulley_angle_rad: tuple[float | None, float | None] = (None, None)
+    pulley_command_rad: tuple[float, float] | None = None  # last command sent
 
 
 class Watchdog:
@@ -45,10 +49,12 @@ class Watchdog:
     def __init__(self, control: ControlConfig) -> None:
         self.control = control
         self._slack_cycles = 0
+        self._following_cycles = 0
         self._was_jogging = False
 
     def reset(self) -> None:
         self._slack_cycles = 0
+        self._following_cycles = 0
         self._was_jogging = False
 
     def devices_present(self, snapshot: DeviceSnapshot) -> bool:
@@ -74,6 +80,8 @@ class Watchdog:
                 return FaultReason.DRIVE_STALE
             if drives_enabled and state is not DriveState.ENABLED:
                 return FaultReason.DRIVE_FAULT
+        if drives_enabled and self._not_following(snapshot):
+            return FaultReason.FOLLOWING_ERROR
         for health in snapshot.load_cells:
             if health.state is HealthState.FAULTED:
                 return FaultReason.LOADCELL_FAULT
@@ -89,6 +97,15 @@ class Watchdog:
         if snapshot.overrun_streak >= self.control.overrun_fault_streak:
             return FaultReason.OVERRUN_STREAK
         return FaultReason.NONE
+
+    def _not_following(self, snapshot: DeviceSnapshot) -> bool:
+        """A pulley that stays far from its command: stuck, jammed or overloaded."""
+        command, measured = snapshot.pulley_command_rad, snapshot.pulley_angle_rad
+        behind = command is not None and any(
+            m is not None and abs(c - m) > self.control.following_error_limit_rad
+            for c, m in zip(command, measured, strict=True))
+        self._following_cycles = self._following_cycles + 1 if behind else 0
+        return self._following_cycles >= FOLLOWING_CYCLES
 
     def _slack(self, tensions: list[float], tracking: bool) -> bool:
         slack = tracking and any(t < 0.5 * self.control.min_tension_n for t in tensions)

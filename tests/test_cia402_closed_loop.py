@@ -51,8 +51,10 @@ def _run(protocol: str, seconds: float, fault_at_s: float | None = None
 @pytest.mark.parametrize("protocol", ["cia402", "odrive"])
 def test_start_up_pretension_and_run(protocol: str) -> None:
     states, executive, plant = _run(protocol, 2.2)
-    assert [s for _, s, _ in states] == [State.WAIT_DEVICES, State.PRETENSION, State.READY,
-                                         State.RUN]
+    # READY lasts no cycle with auto_run: the transitions, not the cycles, show it.
+    assert [s for _, s, _ in states] == [State.WAIT_DEVICES, State.PRETENSION, State.RUN]
+    assert [t.target for t in executive.machine.history] == [
+        State.WAIT_DEVICES, State.PRETENSION, State.READY, State.RUN]
     assert executive.machine.fault_reason is FaultReason.NONE
     assert all(abs(t - 2.0) < 0.1 for t in plant.truth().cell_tension_n)  # the pretension
 

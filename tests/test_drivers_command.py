@@ -151,3 +151,18 @@ def test_command_id_is_configurable_and_checked_for_collisions():
     assert ids.command == 0x035 and 0x035 in OperatorInput.from_config(config).receive_ids()
     clash = replace(CONFIG, ids=IdConfig(command_id=0x031))
     assert any("already used by" in why for _, _, why in clash.validate())
+
+
+def test_estops_from_two_nodes_with_the_same_counter_both_stop() -> None:
+    from drivers.codec import EStop, encode_estop
+    from drivers.config import BusConfig, FrameIds
+    from drivers.jog import OperatorInput
+
+    config = BusConfig()
+    operator = OperatorInput.from_config(config)
+    estop_id = FrameIds(config).estop
+    assert operator.handle(encode_estop(estop_id, EStop(False, 0x10, 0)), 0.0)
+    assert operator.handle(encode_estop(estop_id, EStop(True, 0x11, 0)), 0.01)  # same counter
+    assert operator.estop_requested and operator.estop_source_node == 0x11
+    assert operator.handle(encode_estop(estop_id, EStop(True, 0x11, 0)), 0.02)  # a repeat too
+    assert operator.estop_presses == 2

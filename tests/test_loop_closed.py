@@ -59,10 +59,8 @@ def _tracking_errors(trace: Trace) -> tuple[np.ndarray, np.ndarray]:
 def test_start_up_reaches_run_at_the_pretension() -> None:
     with make_loop() as loop:
         trace = run(loop, 3.0)
-    order = [r.state for r in trace.reports]
-    firsts = [order.index(s) for s in (State.WAIT_DEVICES, State.PRETENSION, State.READY,
-                                       State.RUN)]
-    assert firsts == sorted(firsts)
+    entered = [t.target for t in loop.executive.machine.history]
+    assert entered == [State.WAIT_DEVICES, State.PRETENSION, State.READY, State.RUN]
     last = trace.reports[-1]
     assert last.state is State.RUN and last.output is not None
     measured = [t for t in last.tension_n if t is not None]
@@ -156,10 +154,11 @@ def test_injected_fault_is_detected_in_bound_and_latched(fault: str, reason: Fau
     assert loop.executive.machine.fault_reason is reason
     assert 0.0 <= fault_at - 3.0 <= bound_s + 1e-9, fault_at - 3.0
     assert (State.FAULT.value, reason.value) in trace.heartbeats
-    # Safe action (configured: back to the pretension zero), rate limited.
-    last = trace.reports[-1].output
-    assert last is not None and zero is not None
-    assert np.allclose(last.pulley_command_rad, zero, atol=1e-9)
+    # Safe action after a device fault: hold. Moving one pulley while the other drive,
+    # a wire or a load cell has failed would pull against what cannot follow.
+    held = [r.output.pulley_command_rad for r in trace.reports
+            if r.state is State.FAULT and r.output is not None]
+    assert zero is not None and held and all(h == held[0] for h in held)
 
 
 def test_stuck_motor_is_a_drive_fault() -> None:
@@ -198,6 +197,59 @@ def test_estop_frame_stops_and_reset_recovers() -> None:
     assert all(r.state is State.ESTOP for r in still.reports)  # a release alone is no reset
     assert (State.ESTOP.value, FaultReason.ESTOP.value) in stopped.heartbeats
     assert after.reports[-1].state is State.RUN
+
+
+def test_a_fault_with_healthy_devices_moves_back_to_the_zero_at_the_safe_slew() -> None:
+    from drivers.teleop_script import OperatorFrames
+
+    frames = OperatorFrames(IDS)
+    with make_loop(sim=no_weight()) as loop:
+        run(loop, 2.5)
+        for cycle in range(250):  # jog, then the pendant dies: JOG_LOST, devices healthy
+            if cycle % 10 == 0:
+                loop.send_operator(frames.jog(0.5, True))
+            run(loop, PERIOD_S)
+        trace = run(loop, 2.0)
+        zero = loop.executive.controller.pulley_zero_rad
+    commands = np.array([r.output.pulley_command_rad for r in trace.reports if r.output])
+    assert loop.executive.machine.fault_reason is FaultReason.JOG_LOST
+    assert zero is not None and np.allclose(commands[-1], zero, atol=1e-9)
+    speeds = np.abs(np.diff(commands, axis=0)) / PERIOD_S
+    assert speeds.max() <= CONTROL.safe_slew_rad_s + 1e-9
+    tensions = [t for r in trace.reports for t in r.tension_n if t is not None]
+    assert max(tensions) < CONTROL.max_tension_n
+
+
+def test_stuck_pulley_is_a_following_error_and_nothing_is_overloaded() -> None:
+    with make_loop(faults=["stuck-motor@2.6:device=2"], script="wait 2.5; jog 0.4 for 2") as loop:
+        trace = run(loop, 4.5)
+    assert loop.executive.machine.fault_reason is FaultReason.FOLLOWING_ERROR
+    fault_at = trace.first_time(State.FAULT)
+    # The error grows at the pulley's commanded speed (~0.3 rad/s here) up to the 0.2 rad limit.
+    assert fault_at is not None and fault_at - 2.6 < 1.0
+    tensions = [t for r in trace.reports for t in r.tension_n if t is not None]
+    assert max(tensions) < CONTROL.over_tension_fault_n
+
+
+def test_estop_disables_the_drives() -> None:
+    from drivers.bus import open_bus
+    from drivers.codec import DriveControl, decode_drive_command
+    from drivers.config import InterfaceConfig
+
+    with make_loop() as loop:
+        run(loop, 2.5)
+        listener = open_bus(InterfaceConfig(interface="virtual", channel=loop.channel))
+        try:
+            loop.send_operator(encode_estop(IDS.estop, EStop(True, 9, 0)))
+            run(loop, 0.2)
+            controls = set()
+            while (msg := listener.recv(timeout=0.0)) is not None:
+                if msg.arbitration_id in IDS.drive_command:
+                    controls.add(decode_drive_command(msg).control)
+        finally:
+            listener.shutdown()
+    assert loop.executive.machine.state is State.ESTOP
+    assert controls == {DriveControl.DISABLE}
 
 
 def test_jog_stream_lost_while_jogging_faults_within_100_ms() -> None:
@@ -298,3 +350,42 @@ def test_freshness_window_shorter_than_two_periods_is_a_config_error() -> None:
     bus = dataclasses.replace(BUS, timing=timing)
     with pytest.raises(ConfigError, match=r"timing.tension_stale_after_s.*two loop periods"):
         LockstepLoop(ARM, CONTROL, bus, SIM)
+
+
+def _command(kind: ControllerCommandKind, counter: int) -> can.Message:
+    return encode_controller_command(IDS.command, ControllerCommand(kind, counter))
+
+
+def test_stop_holds_ready_even_with_auto_run() -> None:
+    with make_loop() as loop:
+        run(loop, 2.5)
+        loop.send_operator(_command(ControllerCommandKind.STOP, 0))
+        stopped = run(loop, 1.0)
+        loop.send_operator(_command(ControllerCommandKind.RUN, 1))
+        again = run(loop, 0.1)
+    assert all(r.state is State.READY for r in stopped.reports[1:])
+    assert again.reports[-1].state is State.RUN
+
+
+def test_a_target_sent_while_faulted_does_not_run_after_reset() -> None:
+    from drivers.teleop_script import OperatorFrames
+
+    with make_loop(faults=["loadcell-silent@2.6:duration=0.2"]) as loop:
+        run(loop, 3.0)
+        assert loop.executive.machine.state is State.FAULT
+        loop.send_operator(OperatorFrames(IDS).target(0.7))
+        run(loop, 0.1)
+        loop.send_operator(_command(ControllerCommandKind.RESET, 0))
+        trace = run(loop, 4.0)
+    final = trace.reports[-1]
+    assert final.state is State.RUN and final.output is not None
+    assert abs(final.output.target_tip_angle_rad - 0.7) > 0.3
+
+
+def test_an_estop_in_the_same_drain_as_a_reset_wins() -> None:
+    with make_loop(faults=["loadcell-silent@2.6:duration=0.2"]) as loop:
+        run(loop, 3.0)
+        loop.send_operator(_command(ControllerCommandKind.RESET, 0))
+        loop.send_operator(encode_estop(IDS.estop, EStop(True, 9, 0)))
+        trace = run(loop, 0.5)
+    assert all(r.state is State.ESTOP for r in trace.reports)
