@@ -170,8 +170,8 @@ def run_bare(rate_hz: float, seconds: float, rt: bool) -> LoopRun:
             normal_scheduling()
     run.cpu_s, run.wall_s = time.process_time() - cpu0, clock.now() - wall0
     cycles = len(run.starts)
-    run.lateness = schedule.timing.lateness_s[:cycles]
-    run.compute = schedule.timing.compute_s[:cycles]
+    run.lateness = list(schedule.timing.lateness_s)[:cycles]
+    run.compute = list(schedule.timing.compute_s)[:cycles]
     return run
 
 

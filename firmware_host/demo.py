@@ -207,11 +207,13 @@ def summarize(result: DemoResult, settings: DemoSettings) -> dict[str, object]:
                         "process_stall_max_ms": 1e3 * longest_s})
     if result.realtime_report:
         summary["realtime_settings"] = result.realtime_report
+    first = result.fault_times[0] if result.fault_times else None
+    summary["fault_reason"] = first[1] if first else None
+    summary["fault_time_s"] = first[0] if first else None
     if settings.faults:
         start_s = min(fault.start_s for fault in settings.faults)
         after = [(t, name) for t, name in result.fault_times if t >= start_s - 1e-9]
         summary["fault_injected"] = [str(fault) for fault in settings.faults]
-        summary["fault_reason"] = after[0][1] if after else None
         summary["fault_detected_after_ms"] = (1e3 * (after[0][0] - start_s)) if after else None
     return summary
 

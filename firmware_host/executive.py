@@ -342,7 +342,9 @@ class Executive:
     def _heartbeat(self, now: float) -> list[can.Message]:
         if now < self._next_heartbeat_s:
             return []
-        self._next_heartbeat_s = now + 1.0 / self.control.heartbeat_rate_hz
+        period = 1.0 / self.control.heartbeat_rate_hz
+        # On a fixed grid (no drift from the loop's phase); after a long gap, restart it.
+        self._next_heartbeat_s = max(self._next_heartbeat_s + period, now)
         beat = Heartbeat(int(self.machine.state), int(self.machine.fault_reason),
                          self.cycle_count & 0xFFFFFFFF)
         return [encode_heartbeat(self.ids.heartbeat, beat)]

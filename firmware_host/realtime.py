@@ -7,6 +7,7 @@ import ctypes.util
 import gc
 import os
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -105,8 +106,9 @@ def run_loop(executive: Executive, clock: Clock, period_s: float, *,
         begin = clock.now()
         executive.overrun_streak = schedule.timing.overrun_streak
         executive.missed_deadlines = schedule.timing.missed_deadlines
+        started = time.perf_counter()  # the real cost, whatever the loop's clock does
         report = executive.cycle(begin, period_s, lateness_s, compute_s)
-        compute_s = clock.now() - begin
+        compute_s = time.perf_counter() - started
         schedule.record_compute(compute_s)
         if on_cycle is not None:
             on_cycle(report)

@@ -8,6 +8,7 @@ list below (a public format: `wirearm plot` and other tools read it).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import queue
 import threading
@@ -46,6 +47,9 @@ class TelemetryWriter:
         self._batch_size = batch_size
         self.dropped = 0
         self.written = 0
+        self.error: OSError | None = None  # why the writer stopped, if it did
+        # Opened here: a log that cannot be written is a start-up error, not a silent loss.
+        self._handle = self.path.open("w", newline="", encoding="utf-8")
         self._thread = threading.Thread(target=self._run, name="telemetry", daemon=True)
         self._thread.start()
 
@@ -57,29 +61,51 @@ class TelemetryWriter:
 
     def _hand_over(self) -> None:
         batch, self._batch = self._batch, []
+        if self.error is not None:
+            self.dropped += len(batch)
+            return
         try:
             self._queue.put_nowait(batch)
         except queue.Full:
             self.dropped += len(batch)
 
     def _run(self) -> None:
-        with self.path.open("w", newline="", encoding="utf-8") as handle:
+        with self._handle as handle:
             writer = csv.writer(handle)
-            writer.writerow(COLUMNS)
-            while True:
-                batch = self._queue.get()
-                if batch is None:
-                    break
-                writer.writerows(batch)
-                self.written += len(batch)
+            try:
+                writer.writerow(COLUMNS)
+                while (batch := self._queue.get()) is not None:
+                    writer.writerows(batch)
+                    self.written += len(batch)
+            except OSError as err:  # disk full, device gone: stop writing, keep counting
+                self.error = err
+                self._drain_queue()
 
-    def close(self) -> None:
-        """Flush everything recorded and stop the thread."""
+    def _drain_queue(self) -> None:
+        while True:
+            try:
+                batch = self._queue.get_nowait()
+            except queue.Empty:
+                return
+            if batch is not None:
+                self.dropped += len(batch)
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Flush everything recorded and stop the thread (bounded: a dead disk cannot hang
+        the caller)."""
+        if not self._thread.is_alive():  # the writer failed: nothing will take the queue
+            self.dropped += len(self._batch)
+            self._batch = []
+            return
         if self._batch:
             batch, self._batch = self._batch, []
-            self._queue.put(batch)  # at shutdown waiting is fine: nothing may be lost here
-        self._queue.put(None)
-        self._thread.join()
+            try:
+                self._queue.put(batch, timeout=timeout_s)
+            except queue.Full:
+                self.dropped += len(batch)
+        with contextlib.suppress(queue.Full):
+            self._queue.put(None, timeout=timeout_s)
+        self._thread.join(timeout_s)
 
     def __enter__(self) -> TelemetryWriter:
         return self

@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 
 SPIN_MARGIN_S = 200e-6
+SAMPLE_WINDOW = 1 << 18
 
 
 class Clock(Protocol):
@@ -97,8 +100,10 @@ class CycleTiming:
     cycles: int = 0
     missed_deadlines: int = 0   # periods skipped because a cycle overran
     overrun_streak: int = 0     # consecutive cycles that overran
-    lateness_s: list[float] = field(default_factory=list)
-    compute_s: list[float] = field(default_factory=list)
+    # The most recent samples only: a loop that runs for days must not grow without bound
+    # (and with mlockall every byte stays resident). 2**18 cycles: over 4 min at 1 kHz.
+    lateness_s: deque[float] = field(default_factory=lambda: deque(maxlen=SAMPLE_WINDOW))
+    compute_s: deque[float] = field(default_factory=lambda: deque(maxlen=SAMPLE_WINDOW))
 
     def summary(self) -> dict[str, float]:
         """Medians, p99 and max in microseconds (NaN before the first cycle)."""
@@ -110,7 +115,7 @@ class CycleTiming:
         }
 
 
-def _stats_us(name: str, samples: list[float]) -> dict[str, float]:
+def _stats_us(name: str, samples: Sequence[float]) -> dict[str, float]:
     if not samples:
         return {f"{name}_median_us": math.nan, f"{name}_p99_us": math.nan,
                 f"{name}_max_us": math.nan}

@@ -292,3 +292,16 @@ def test_released_deadman_is_no_fault_but_a_lost_stream_is() -> None:
     assert watchdog.check(_snapshot(jog_fresh=False), True) is FaultReason.NONE  # not jogging
     assert watchdog.check(jogging, True) is FaultReason.NONE
     assert watchdog.check(_snapshot(jog_fresh=False), True) is FaultReason.JOG_LOST
+
+
+def test_telemetry_on_an_unwritable_path_fails_at_start(tmp_path: Path) -> None:
+    with pytest.raises(OSError):
+        TelemetryWriter(tmp_path)  # a directory
+
+
+def test_timing_sample_windows_are_bounded() -> None:
+    from firmware_host.timing import SAMPLE_WINDOW, CycleTiming
+
+    timing = CycleTiming(0.001)
+    timing.lateness_s.extend([0.0] * (SAMPLE_WINDOW + 10))
+    assert len(timing.lateness_s) == SAMPLE_WINDOW

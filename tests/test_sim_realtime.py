@@ -20,7 +20,9 @@ def test_realtime_runner_ticks_on_the_wall_clock_and_answers_commands():
         controller.send(encode_drive_command(command_id, DriveCommand(
             0.0, 0.0, DriveControl.DISABLE, 0)))
         stats = run_realtime(plant, plant_bus, duration_s=0.2)
-        assert 150 <= stats.ticks + stats.missed_ticks <= 201
+        # Never more ticks than 0.2 s of 1 ms ticks; missed ones (this VM stalls) are counted,
+        # and those of a stall at the very end may lie past it, so no upper bound on the sum.
+        assert stats.ticks <= 201 and stats.ticks + stats.missed_ticks >= 150
         assert stats.frames_in == 1
         statuses = []
         while (msg := controller.recv(timeout=0.0)) is not None:
