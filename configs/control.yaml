@@ -31,6 +31,7 @@ known_tip_fey_n: 0.0
 known_tip_me_nm: 0.0
 safe_action: pretension        # hold | pretension (only after faults that leave the devices healthy)
 safe_slew_rad_s: 1.0
-following_error_limit_rad: 0.2
+following_error_limit_rad: 0.1   # normal tracking stays below 0.05 rad
+tension_error_fault_n: 3.0       # normal tracking stays below ~1.2 N (the weight's hanging transient)
 heartbeat_rate_hz: 10.0
 auto_run: true

@@ -78,7 +78,10 @@ class ControlConfig:
                             "pulleys, or move them back to the pretension zero")
     safe_slew_rad_s: float = spec(default=1.0, unit="rad/s", min=0.01, max=1000.0,
                                   doc="pulley speed of the move back to the pretension zero")
-    following_error_limit_rad: float = spec(default=0.2, unit="rad", min=0.001, max=100.0,
+    tension_error_fault_n: float = spec(default=3.0, unit="N", min=0.1, max=1000.0,
+                                        doc="|desired - measured| tension above this for "
+                                        "50 ms while tracking: the loop lost the wire")
+    following_error_limit_rad: float = spec(default=0.1, unit="rad", min=0.001, max=100.0,
                                             doc="|command - measured pulley| above this for "
                                             "10 cycles: the drive does not follow (stuck)")
     heartbeat_rate_hz: float = spec(default=10.0, unit="Hz", min=0.1, max=1000.0)

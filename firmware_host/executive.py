@@ -161,7 +161,14 @@ class Executive:
             drive_states=(states[0], states[1]),
             pulley_angle_rad=(positions[0], positions[1]),
             pulley_command_rad=self.controller.last_command_rad,
+            desired_tension_n=self._last_desired_tension_n(),
         )
+
+    def _last_desired_tension_n(self) -> tuple[float, float] | None:
+        report = self.last_report
+        if report is None or report.output is None:
+            return None
+        return report.output.desired_tension_n
 
     def _supervise(self, snapshot: DeviceSnapshot, now: float) -> None:
         """Apply requests, e-stop and watchdogs, then the state's own progress condition."""

@@ -47,6 +47,7 @@ class FaultReason(enum.IntEnum):
     CONTROL_ERROR = 12
     ESTOP = 13
     FOLLOWING_ERROR = 14
+    TENSION_TRACKING = 15
 
 
 _ACTIVE = (State.WAIT_DEVICES, State.PRETENSION, State.READY, State.RUN)

@@ -11,11 +11,14 @@ Detection bounds (documented in docs/controller.md), with P the loop period:
 - jog stream lost while the deadman was held: `jog_stale_after_s` (< 100 ms), plus <= 1 P;
 - overrun streak: `overrun_fault_streak` consecutive overrunning cycles;
 - following error (a stuck pulley): |command - measured| > `following_error_limit_rad` for
-  `FOLLOWING_CYCLES` periods while the drives are enabled.
+  `FOLLOWING_CYCLES` periods while the drives are enabled;
+- tension tracking lost: |desired - measured| > `tension_error_fault_n` for
+  `TENSION_ERROR_CYCLES` periods while tracking.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from controller.control_config import ControlConfig
@@ -25,6 +28,7 @@ from firmware_host.state_machine import FaultReason
 
 SLACK_CYCLES = 10
 FOLLOWING_CYCLES = 10
+TENSION_ERROR_CYCLES = 25
 
 
 @dataclass(frozen=True)
@@ -41,6 +45,7 @@ class DeviceSnapshot:
     drive_states: tuple[DriveState | None, DriveState | None]
     pulley_angle_rad: tuple[float | None, float | None] = (None, None)
     pulley_command_rad: tuple[float, float] | None = None  # last command sent
+    desired_tension_n: tuple[float, float] | None = None   # what the last cycle asked for
 
 
 class Watchdog:
@@ -50,11 +55,13 @@ class Watchdog:
         self.control = control
         self._slack_cycles = 0
         self._following_cycles = 0
+        self._tension_error_cycles = 0
         self._was_jogging = False
 
     def reset(self) -> None:
         self._slack_cycles = 0
         self._following_cycles = 0
+        self._tension_error_cycles = 0
         self._was_jogging = False
 
     def devices_present(self, snapshot: DeviceSnapshot) -> bool:
@@ -92,6 +99,8 @@ class Watchdog:
             return FaultReason.OVER_TENSION
         if self._slack(tensions, tracking):
             return FaultReason.SLACK_WIRE
+        if self._tension_lost(snapshot, tracking):
+            return FaultReason.TENSION_TRACKING
         if self._jog_lost(snapshot):
             return FaultReason.JOG_LOST
         if snapshot.overrun_streak >= self.control.overrun_fault_streak:
@@ -106,6 +115,16 @@ class Watchdog:
             for c, m in zip(command, measured, strict=True))
         self._following_cycles = self._following_cycles + 1 if behind else 0
         return self._following_cycles >= FOLLOWING_CYCLES
+
+    def _tension_lost(self, snapshot: DeviceSnapshot, tracking: bool) -> bool:
+        """A tension far from what the loop asks, persistently: a pulley that cannot pay out
+        or reel in (jammed, overloaded), long before its following error shows."""
+        desired = snapshot.desired_tension_n
+        off = tracking and desired is not None and any(
+            m is not None and math.isfinite(d) and abs(d - m) > self.control.tension_error_fault_n
+            for d, m in zip(desired, snapshot.tension_n, strict=True))
+        self._tension_error_cycles = self._tension_error_cycles + 1 if off else 0
+        return self._tension_error_cycles >= TENSION_ERROR_CYCLES
 
     def _slack(self, tensions: list[float], tracking: bool) -> bool:
         slack = tracking and any(t < 0.5 * self.control.min_tension_n for t in tensions)

@@ -220,15 +220,20 @@ def test_a_fault_with_healthy_devices_moves_back_to_the_zero_at_the_safe_slew() 
     assert max(tensions) < CONTROL.max_tension_n
 
 
-def test_stuck_pulley_is_a_following_error_and_nothing_is_overloaded() -> None:
-    with make_loop(faults=["stuck-motor@2.6:device=2"], script="wait 2.5; jog 0.4 for 2") as loop:
+@pytest.mark.parametrize("device", [1, 2])
+def test_stuck_pulley_faults_before_anything_is_overloaded(device: int) -> None:
+    fault = f"stuck-motor@2.6:device={device}"
+    with make_loop(faults=[fault], script="wait 2.5; jog 0.4 for 2") as loop:
         trace = run(loop, 4.5)
-    assert loop.executive.machine.fault_reason is FaultReason.FOLLOWING_ERROR
+    # Whichever shows first: the pulley behind its command, the tension off its setpoint,
+    # or (the lower wire's pulley stuck while the arm bends up) the lower wire going slack.
+    assert loop.executive.machine.fault_reason in (
+        FaultReason.FOLLOWING_ERROR, FaultReason.TENSION_TRACKING, FaultReason.SLACK_WIRE)
     fault_at = trace.first_time(State.FAULT)
     # The error grows at the pulley's commanded speed (~0.3 rad/s here) up to the 0.2 rad limit.
     assert fault_at is not None and fault_at - 2.6 < 1.0
     tensions = [t for r in trace.reports for t in r.tension_n if t is not None]
-    assert max(tensions) < CONTROL.over_tension_fault_n
+    assert max(tensions) < CONTROL.max_tension_n
 
 
 def test_estop_disables_the_drives() -> None:

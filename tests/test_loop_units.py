@@ -305,3 +305,21 @@ def test_timing_sample_windows_are_bounded() -> None:
     timing = CycleTiming(0.001)
     timing.lateness_s.extend([0.0] * (SAMPLE_WINDOW + 10))
     assert len(timing.lateness_s) == SAMPLE_WINDOW
+
+
+def test_tension_far_from_its_setpoint_faults_after_50_ms_of_tracking() -> None:
+    watchdog = Watchdog(CONTROL)
+    off = _snapshot(tension_n=(2.0, 2.0 + CONTROL.tension_error_fault_n + 0.1),
+                    desired_tension_n=(2.0, 2.0))
+    assert all(watchdog.check(off, tracking=False) is FaultReason.NONE for _ in range(50))
+    reasons = [watchdog.check(off, tracking=True) for _ in range(25)]
+    assert reasons[-2] is FaultReason.NONE and reasons[-1] is FaultReason.TENSION_TRACKING
+
+
+def test_a_pulley_behind_its_command_is_a_following_error() -> None:
+    watchdog = Watchdog(CONTROL)
+    behind = _snapshot(pulley_angle_rad=(0.0, 0.0),
+                       pulley_command_rad=(0.0, CONTROL.following_error_limit_rad + 0.01))
+    reasons = [watchdog.check(behind, tracking=True, drives_enabled=True) for _ in range(10)]
+    assert reasons[-2] is FaultReason.NONE and reasons[-1] is FaultReason.FOLLOWING_ERROR
+    assert watchdog.check(behind, tracking=True, drives_enabled=False) is FaultReason.NONE
