@@ -44,7 +44,11 @@ from tests.vcan.processes import ProcessGroup
 
 NODES = {"cia402": (1, 2), "odrive": (10, 11)}
 #: What a killed plant may show as first: its frames stale, or its drives' heartbeats missing.
-KILLED_REASONS = (FaultReason.DRIVE_STALE, FaultReason.LOADCELL_STALE, FaultReason.DRIVE_FAULT)
+# A dead plant shows as stale data, a drive heartbeat lost, or (if the loop is still moving
+# the target when it dies) a pulley that no longer follows its command or a tension that no
+# longer follows its setpoint: whichever window expires first under TCG.
+KILLED_REASONS = (FaultReason.DRIVE_STALE, FaultReason.LOADCELL_STALE, FaultReason.DRIVE_FAULT,
+                  FaultReason.FOLLOWING_ERROR, FaultReason.TENSION_TRACKING)
 HOLD_S = 2.0
 #: The drive's heartbeat period; missing for STALE_S, the drive is FAULTED.
 HEARTBEAT_PERIOD_S = 0.1

@@ -42,7 +42,10 @@ from tests.vcan.helpers import recv_all
 from tests.vcan.processes import ProcessGroup
 
 ORDER = (State.STARTUP, State.WAIT_DEVICES, State.PRETENSION, State.READY, State.RUN)
-STALE_REASONS = (FaultReason.DRIVE_STALE, FaultReason.LOADCELL_STALE)
+# A dead plant shows as stale data, or, when a watchdog on the frozen data expires before the
+# (TCG-relaxed, 1 s) freshness windows, as a pulley or a tension that no longer follows.
+STALE_REASONS = (FaultReason.DRIVE_STALE, FaultReason.LOADCELL_STALE,
+                 FaultReason.FOLLOWING_ERROR, FaultReason.TENSION_TRACKING)
 HOLD_S = 3.0  # how long RUN must last, or a fault must persist
 
 #: A child that sends the frames given as KIND:ID:HEX (KIND data, remote or error) on a channel,
