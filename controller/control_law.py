@@ -35,7 +35,7 @@ from controller.kinematics import (
     wire_length_change_m,
     wire_length_jacobian,
 )
-from controller.statics import StaticsModel, TipLoad
+from controller.statics import TipLoad
 from controller.tip_observer import TipAngleLoop, tip_angle_from_wires
 
 TAKE_UP_FRACTION = 0.25  # a wire carrying a quarter of the pretension is taut
@@ -103,7 +103,7 @@ class TensionController:
         self.pretension_n = pretension
         self.inverse = InverseStatics(arm, pretension_n=pretension,
                                       max_tension_n=control.max_tension_n)
-        reference = forward_statics(arm, (pretension, pretension), self.load)
+        reference = forward_statics(self.inverse.model, (pretension, pretension), self.load)
         self._reference_theta = reference.theta_rad
         self.reference_tip_angle_rad = arm.base_angle_rad + float(np.sum(reference.theta_rad))
         self._reference_reel_in_m = pulley_reel_in_m(
@@ -123,7 +123,7 @@ class TensionController:
     # -- set-up ---------------------------------------------------------------------------
     def _compliance(self, theta: FloatArray, pretension: float) -> FloatArray:
         """C = c_w I + J_path H^-1 J_model^T at the reference state, (2, 2) m/N."""
-        model = StaticsModel(self.arm)
+        model = self.inverse.model
         _, hessian = model.gradient_and_hessian(theta, (pretension, pretension), self.load)
         path = wire_length_jacobian(theta, self.arm)
         model_path = np.vstack([model.tension_moment_derivative(theta, 1.0, 0.0),
@@ -138,7 +138,7 @@ class TensionController:
         angles = []
         for moment in (-limit, limit):
             tensions = self.inverse.tensions_for_moment(moment)
-            theta = forward_statics(self.arm, tensions, self.load).theta_rad
+            theta = forward_statics(self.inverse.model, tensions, self.load).theta_rad
             angles.append(self.arm.base_angle_rad + float(np.sum(theta)))
         low = max(min(angles), self.control.target_min_rad)
         high = min(max(angles), self.control.target_max_rad)

@@ -188,11 +188,6 @@ class StaticsModel:
         """d(dV/dtheta)/ds when the tensions move as (dT1/ds, dT2/ds), shape (N,)."""
         return -self.wire_torque_nm(theta, dt1, dt2)
 
-    def external_moment_nm(self, theta: FloatArray, load: TipLoad) -> FloatArray:
-        """Moment about pin i of gravity on links i..N and the tip load, shape (N,), N*m."""
-        zero = (0.0, 0.0)
-        return self.stiffness * theta - self.gradient(theta, zero, load)
-
 
 def newton_euler_residual_nm(
     theta: FloatArray, tensions: tuple[float, float], load: TipLoad, arm: ArmConfig,
