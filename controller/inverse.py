@@ -34,15 +34,16 @@ from controller.kinematics import (
     TipPose,
     pulley_angle_rad,
     pulley_reel_in_m,
-    tip_pose,
-    wire_length_change_m,
+    wire_length_change_from_half_angles,
 )
-from controller.statics import NO_LOAD, Evaluation, StaticsModel, TipLoad
+from controller.statics import NO_LOAD, Evaluation, Geometry, StaticsModel, TipLoad
 
 
 class _Step(NamedTuple):
-    """A bordered Newton step: the new state, and what was measured before it."""
+    """A bordered Newton step: the new state, and what was measured before it (at
+    `geometry`)."""
 
+    geometry: Geometry
     theta: FloatArray
     moment_nm: float
     equilibrium_residual_nm: float
@@ -116,6 +117,8 @@ class InverseSolution:
     wire_length_change_m: FloatArray = field(repr=False)
     pulley_reel_in_m: FloatArray = field(repr=False)
     pulley_angle_rad: FloatArray = field(repr=False)
+    # The trigonometry of theta_rad (read-only), so the next update need not recompute it.
+    geometry: Geometry | None = field(default=None, repr=False, compare=False)
 
 
 def _target_error(target: Target, tip: TipPose) -> FloatArray:
@@ -156,8 +159,11 @@ class InverseStatics:
         self.target_tolerance = target_tolerance
         self.equilibrium_tolerance_nm = equilibrium_tolerance_nm
         # Joints this far inside their stops are certainly free (no contact to decide).
-        self._lower_margin = float(self.model.lower_rad[0]) + STOP_CLEARANCE_RAD
-        self._upper_margin = float(self.model.upper_rad[0]) - STOP_CLEARANCE_RAD
+        # Any angle beyond these may be past its stop (the stops are uniform in practice).
+        self._lower_stop = float(self.model.lower_rad.max())
+        self._upper_stop = float(self.model.upper_rad.min())
+        self._lower_margin = float(self.model.lower_rad.max()) + STOP_CLEARANCE_RAD
+        self._upper_margin = float(self.model.upper_rad.min()) - STOP_CLEARANCE_RAD
         self._no_stops = np.zeros(self.model.link_count, dtype=np.int8)
         self._no_stops.flags.writeable = False
         self._ones = np.ones((1, self.model.link_count))
@@ -203,50 +209,64 @@ class InverseStatics:
 
     # -- the bordered Newton step ---------------------------------------------------------
     def _bordered_step(
-        self, target: Target, theta: FloatArray, moment_nm: float, load: TipLoad,
+        self, target: Target, geometry: Geometry, moment_nm: float, load: TipLoad,
         trust_nm: float,
     ) -> _Step:
-        """Evaluate at (theta, M) and take one Newton step on (theta, M) toward the target."""
-        evaluation = self.model.evaluate(theta, self.tensions_for_moment(moment_nm), load,
-                                         with_energy=False)
+        """Evaluate at (theta, M) and take one Newton step on (theta, M) toward the target.
+
+        Scalars go through Python floats (`tolist`): on N = 9 a numpy reduction costs more
+        than the arithmetic it does.
+        """
+        theta = geometry.theta
+        evaluation = self.model.evaluate_geometry(
+            geometry, self.tensions_for_moment(moment_nm), load, with_energy=False)
         gradient, hessian = evaluation.gradient, evaluation.hessian
         assert hessian is not None
         lower, upper = self.model.lower_rad, self.model.upper_rad
         error, jacobian = self._target_error_jacobian(target, evaluation)
-        rhs = np.empty((gradient.size, 2))
-        rhs[:, 0] = gradient
-        rhs[:, 1] = self._moment_sensitivity(evaluation, moment_nm)
+        rhs = np.empty((2, gradient.size))
+        rhs[0] = gradient
+        rhs[1] = self._moment_sensitivity(evaluation, moment_nm)
         # Fast path, the usual case in a control cycle: no joint near a stop, all free.
-        clear = self._lower_margin < theta.min() and theta.max() < self._upper_margin
+        theta_list = theta.tolist()
+        clear = self._lower_margin < min(theta_list) and max(theta_list) < self._upper_margin
         sides = self._no_stops if clear else _active_sides(theta, gradient, lower, upper)
         free = None if clear or not sides.any() else sides == 0
         if free is None:
-            solved = _descent_direction(hessian, rhs)  # = -H^-1 [g, b]
+            solved = _descent_direction(hessian, rhs.T)  # = -H^-1 [g, b], (N, 2)
             jac_free = jacobian
+            residual = max(map(abs, gradient.tolist()))
         else:
-            solved = _descent_direction(hessian[free][:, free], rhs[free])
+            solved = _descent_direction(hessian[free][:, free], rhs.T[free])
             jac_free = jacobian[:, free]
-        base_error = error + jac_free @ solved[:, 0]   # e - J u
-        response = jac_free @ solved[:, 1]             # c = -J v
-        gain = float(response @ response)
-        delta_moment = 0.0 if gain < SENSITIVITY_FLOOR else -float(response @ base_error) / gain
+            residual = max(map(abs, gradient[free].tolist()), default=0.0)
+        # Per target row: (e - J u, c = -J v); dM minimises |e - J u + c dM|^2.
+        gain = 0.0
+        correlation = 0.0
+        for (base_row, response_row), error_row in zip(
+                (jac_free @ solved).tolist(), error.tolist(), strict=True):
+            gain += response_row * response_row
+            correlation += response_row * (error_row + base_row)
+        delta_moment = 0.0 if gain < SENSITIVITY_FLOOR else -correlation / gain
         delta_moment = max(-trust_nm, min(trust_nm, delta_moment))
         new_moment = max(-self.moment_limit_nm,
                          min(self.moment_limit_nm, moment_nm + delta_moment))
-        step = solved[:, 0] + solved[:, 1] * (new_moment - moment_nm)
+        step = solved.dot((1.0, new_moment - moment_nm))
         if free is None:
             new_theta = theta + step
-            residual = float(np.abs(gradient).max())
         else:
             new_theta = theta.copy()
             new_theta[free] += step
-            residual = float(np.abs(gradient[free]).max()) if free.any() else 0.0
-        new_theta = np.minimum(np.maximum(new_theta, lower), upper)
+        new_list = new_theta.tolist()
+        if min(new_list) < self._lower_stop or max(new_list) > self._upper_stop:
+            new_theta = np.minimum(np.maximum(new_theta, lower), upper)
+        new_theta.flags.writeable = False
         return _Step(
+            geometry=geometry,
             theta=new_theta,
             moment_nm=new_moment,
             equilibrium_residual_nm=residual,
-            target_residual=float(np.abs(error).max()),
+            target_residual=max(map(abs, error.tolist())),
             evaluation=evaluation,
             error=error,
             sides=sides,
@@ -266,17 +286,20 @@ class InverseStatics:
         residuals measured at the next call; a slowly moving target is tracked to round-off by
         the quadratic convergence across cycles.
         """
-        theta = previous.theta_rad
+        geometry = previous.geometry
+        if geometry is None or geometry.theta is not previous.theta_rad:
+            geometry = self.model.geometry(previous.theta_rad)
         moment = previous.moment_nm
         step: _Step | None = None
         for iteration in range(1, max_iterations + 1):
-            step = self._bordered_step(target, theta, moment, load, trust_nm=self.moment_limit_nm)
+            step = self._bordered_step(target, geometry, moment, load,
+                                       trust_nm=self.moment_limit_nm)
             if self._met(step.equilibrium_residual_nm, step.target_residual,
                          moment, step.moment_nm, self.tracking_tolerance):
-                return self._package(target, theta, moment, step, True, iteration)
-            theta, moment = step.theta, step.moment_nm
+                return self._package(target, geometry, moment, step, True, iteration)
+            geometry, moment = self.model.geometry(step.theta), step.moment_nm
         assert step is not None
-        return self._package(target, theta, moment, step, False, max_iterations)
+        return self._package(target, geometry, moment, step, False, max_iterations)
 
     def _met(self, eq_res: float, tgt_res: float, moment: float, new_moment: float,
              tolerance: float | None = None) -> bool:
@@ -289,6 +312,7 @@ class InverseStatics:
             return True
         # Unreachable: M pinned at its limit, or the target no longer responds to M.
         return abs(new_moment - moment) <= 1e-12
+
     def solve(
         self, target: Target, load: TipLoad = NO_LOAD,
         previous: InverseSolution | None = None, max_steps: int = 200,
@@ -304,16 +328,16 @@ class InverseStatics:
             theta = np.zeros(self.model.link_count)
         else:
             moment, theta = previous.moment_nm, previous.theta_rad
-        theta = self._equilibrium(theta, moment, load)
+        geometry = self._equilibrium(theta, moment, load)
         trust = MOMENT_TRUST_NM
-        step = self._bordered_step(target, theta, moment, load, trust_nm=trust)
+        step = self._bordered_step(target, geometry, moment, load, trust_nm=trust)
         for step_index in range(1, max_steps + 1):
             if self._met(0.0, step.target_residual, moment, step.moment_nm):
-                return self._package(target, theta, moment, step, True, step_index)
-            candidate = self._equilibrium(theta, step.moment_nm, load)
+                return self._package(target, geometry, moment, step, True, step_index)
+            candidate = self._equilibrium(geometry.theta, step.moment_nm, load)
             trial = self._bordered_step(target, candidate, step.moment_nm, load, trust_nm=trust)
             if trial.target_residual < step.target_residual:
-                moment, theta, step = step.moment_nm, candidate, trial
+                moment, geometry, step = step.moment_nm, candidate, trial
                 trust = min(2.0 * trust, MOMENT_TRUST_NM)
                 continue
             # The linear model over-promised (an extremum of the target along M, or a
@@ -321,31 +345,36 @@ class InverseStatics:
             # current M is the nearest reachable solution.
             trust *= 0.25
             if trust < 1e-10:
-                return self._package(target, theta, moment, step, True, step_index)
-            step = self._bordered_step(target, theta, moment, load, trust_nm=trust)
+                return self._package(target, geometry, moment, step, True, step_index)
+            step = self._bordered_step(target, geometry, moment, load, trust_nm=trust)
         raise ConvergenceError("inverse statics did not converge", max_steps,
                                step.target_residual)
 
-    def _equilibrium(self, theta: FloatArray, moment_nm: float, load: TipLoad) -> FloatArray:
+    def _equilibrium(self, theta: FloatArray, moment_nm: float, load: TipLoad) -> Geometry:
+        """The equilibrium at M from theta, as the geometry of its (read-only) joint angles."""
         tensions = self.tensions_for_moment(moment_nm)
-        return solve_equilibrium(self.model, tensions, load, theta).theta_rad
+        equilibrium = solve_equilibrium(self.model, tensions, load, theta).theta_rad.copy()
+        equilibrium.flags.writeable = False
+        return self.model.geometry(equilibrium)
 
     def _package(
-        self, target: Target, theta: FloatArray, moment_nm: float, step: _Step, converged: bool,
-        iterations: int,
+        self, target: Target, geometry: Geometry, moment_nm: float, step: _Step,
+        converged: bool, iterations: int,
     ) -> InverseSolution:
-        """The solution at (theta, M), with the residuals of `step`'s evaluation there (or,
-        for an unverified update, before its last step)."""
+        """The solution at (theta, M) = (geometry.theta, moment_nm), with the residuals of
+        `step`'s evaluation there (or, for an unverified update, before its last step)."""
+        theta = geometry.theta
         tension = np.array(self.tensions_for_moment(moment_nm))
-        evaluation = step.evaluation
         if converged:
+            evaluation = step.evaluation
             tip = TipPose(evaluation.tip.real, evaluation.tip.imag, evaluation.tip_angle_rad)
             error, sides = step.error, step.sides
         else:
-            tip = tip_pose(theta, self.arm)
+            tip_point = complex(sum(geometry.link.tolist()))
+            tip = TipPose(tip_point.real, tip_point.imag, geometry.tip_angle_rad)
             error = _target_error(target, tip)
             sides = self._no_stops if step.clear_of_stops else self._sides_at_bounds(theta)
-        length_change = wire_length_change_m(theta, self.arm)
+        length_change = wire_length_change_from_half_angles(geometry.half_angle, self.arm)
         reel_in = pulley_reel_in_m(length_change, tension, self.arm)
         return InverseSolution(
             moment_nm=moment_nm,
@@ -354,13 +383,14 @@ class InverseStatics:
             stop_side=sides,
             tip=tip,
             target_error=error,
-            reachable=max(abs(float(e)) for e in error) <= self._reach_tolerance(error.size),
+            reachable=max(map(abs, error.tolist())) <= self._reach_tolerance(error.size),
             converged=converged,
             iterations=iterations,
             equilibrium_residual_nm=step.equilibrium_residual_nm,
             wire_length_change_m=length_change,
             pulley_reel_in_m=reel_in,
             pulley_angle_rad=pulley_angle_rad(reel_in, self.arm),
+            geometry=geometry,
         )
 
     def _sides_at_bounds(self, theta: FloatArray) -> np.ndarray:

@@ -80,9 +80,15 @@ def wire_length_change_m(theta_rad: FloatArray, arm: ArmConfig) -> FloatArray:
     Always the exact chord geometry: this is where the wire physically runs, whichever torque
     model (`ideal` or `chord`) the statics use. Negative means the wire path got shorter.
     """
-    half = np.exp(0.5j * theta_rad)
-    symmetric = arm.joint_gap_m * (float(half.real.sum()) - theta_rad.size)
-    antisymmetric = -arm.wire_spacing_m * float(half.imag.sum())
+    return wire_length_change_from_half_angles(np.exp(0.5j * theta_rad), arm)
+
+
+def wire_length_change_from_half_angles(half_angle: NDArray[np.complex128],
+                                        arm: ArmConfig) -> FloatArray:
+    """`wire_length_change_m` from the phasors exp(i theta/2), shape (N,), when already known."""
+    half_sum = complex(sum(half_angle.tolist()))  # cheaper than a numpy reduction on N = 9
+    symmetric = arm.joint_gap_m * (half_sum.real - half_angle.size)
+    antisymmetric = -arm.wire_spacing_m * half_sum.imag
     return np.array([symmetric + antisymmetric, symmetric - antisymmetric])
 
 
@@ -108,12 +114,15 @@ def pulley_reel_in_m(
     The path shortening plus the elastic stretch of the free wire at tension T_j (what the
     load cell feels). Zero for the straight arm with slack, unstretched wires.
     """
-    return -np.asarray(wire_length_change) + np.asarray(tension_n) * arm.wire_compliance_m_per_n
+    reel_in: FloatArray = np.multiply(tension_n, arm.wire_compliance_m_per_n)
+    reel_in -= wire_length_change
+    return reel_in
 
 
 def pulley_angle_rad(reel_in_m: FloatArray, arm: ArmConfig) -> FloatArray:
     """Pulley angle of each motor for a reel-in length, shape (2,), rad."""
-    return np.asarray(reel_in_m) / arm.pulley_radius_m
+    angle: FloatArray = np.divide(reel_in_m, arm.pulley_radius_m)
+    return angle
 
 
 def constant_curvature_tip(

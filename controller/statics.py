@@ -58,6 +58,19 @@ def check_tensions(tension_n: tuple[float, float] | FloatArray) -> tuple[float, 
     return values[0], values[1]
 
 
+class Geometry(NamedTuple):
+    """The trigonometry of one pose, shared by everything evaluated there.
+
+    theta (N,) rad (read-only); half_angle exp(i theta/2) (N,); link L exp(i a_k) (N,) complex
+    (m), the vector along link k; tip_angle_rad a_N.
+    """
+
+    theta: FloatArray
+    half_angle: np.ndarray
+    link: np.ndarray
+    tip_angle_rad: float
+
+
 class Evaluation(NamedTuple):
     """One evaluation of the arm's statics at joint angles theta (N,).
 
@@ -73,6 +86,15 @@ class Evaluation(NamedTuple):
     tip_lever: np.ndarray
     tip_angle_rad: float
     half_angle: np.ndarray
+
+
+def _suffix_sum_matrices(link_count: int) -> tuple[FloatArray, FloatArray]:
+    """(A, B), each (N, N): with u the link vectors, A @ u = sum_{k>=i} (c_k - p_{i-1}) (the
+    lever of the distal link weights about pin i) and B @ u = p_N - p_{i-1} (the tip's)."""
+    index = np.arange(link_count)
+    distal = index[None, :] >= index[:, None]
+    gravity = np.where(distal, (link_count - 0.5) - index[None, :], 0.0)
+    return gravity, distal.astype(np.float64)
 
 
 class StaticsModel:
@@ -98,65 +120,89 @@ class StaticsModel:
         self.upper_rad = np.full(self.link_count, limit)
         index = np.arange(self.link_count)
         self._max_index = np.maximum.outer(index, index)
-        # Number of links distal to (and including) link i, for the gravity sums.
-        self._distal_count = (self.link_count - index).astype(np.float64)
+        self._base_link = self.link_length_m * complex(math.cos(self.base_angle_rad),
+                                                       math.sin(self.base_angle_rad))
         weight = self.weight_n
         self._weight_c_conj = complex(weight[0], -weight[1])
+        self._gravity_matrix, self._tip_matrix = _suffix_sum_matrices(self.link_count)
+        self._midpoint_weights = self._gravity_matrix[0].copy()  # sum_k c_k = A[0] @ u
+        self._lever_key: tuple[float, float] | None = None
+        self._lever_matrix = np.empty((2 * self.link_count, self.link_count), dtype=complex)
 
     # -- evaluation ---------------------------------------------------------------------------
-    # Points are complex numbers x + iy: a x b = Im(conj(a) b) and a . b = Re(conj(a) b), which
-    # halves the number of numpy calls per evaluation (the solver's cost on N = 9 is call count).
+    # Points are complex numbers x + iy: a x b = Im(conj(a) b) and a . b = Re(conj(a) b). Every
+    # lever arm is a fixed linear map of the link vectors, so one matrix product gives them all;
+    # on N = 9 the solver's cost is numpy's per-call overhead, so calls are what is counted.
+    def geometry(self, theta: FloatArray) -> Geometry:
+        """The pose's half-angle phasors, link vectors and tip angle, for `evaluate_geometry`."""
+        half = np.exp(0.5j * theta)
+        # exp(i a_k) as a running product of exp(i theta_j) (no cumulative sum, no second exp).
+        link = np.multiply.accumulate(half * half)
+        link *= self._base_link
+        return Geometry(theta, half, link, self.base_angle_rad + sum(theta.tolist()))
+
+    def _levers(self, load: TipLoad) -> np.ndarray:
+        """[conj(W) A + conj(F) B; B], (2N, N) complex: times u, the moment arms' cross and dot
+        products with the loads (first N), and the tip levers (last N). Cached per tip force."""
+        key = (load.fex_n, load.fey_n)
+        if key != self._lever_key:
+            n = self.link_count
+            self._lever_matrix[:n] = (self._gravity_matrix * self._weight_c_conj
+                                      + self._tip_matrix * complex(load.fex_n, -load.fey_n))
+            self._lever_matrix[n:] = self._tip_matrix
+            self._lever_key = key
+        return self._lever_matrix
+
     def evaluate(
         self, theta: FloatArray, tensions: tuple[float, float], load: TipLoad,
         with_hessian: bool = True, with_energy: bool = True,
     ) -> Evaluation:
         """Energy (nan unless with_energy), gradient and (optionally) Hessian at theta, with
         the tip geometry."""
+        return self.evaluate_geometry(self.geometry(theta), tensions, load,
+                                      with_hessian, with_energy)
+
+    def evaluate_geometry(
+        self, geometry: Geometry, tensions: tuple[float, float], load: TipLoad,
+        with_hessian: bool = True, with_energy: bool = True,
+    ) -> Evaluation:
+        """`evaluate` at a pose whose `geometry` is already known."""
+        theta, half, link, tip_angle = geometry
         t1, t2 = tensions
-        alpha = np.add.accumulate(theta)
-        alpha += self.base_angle_rad
-        unit = np.exp(1j * alpha)
-        unit *= self.link_length_m
-        pins = np.add.accumulate(unit)
-        proximal = pins - unit
-        tip = complex(pins[-1])
-        tip_lever = tip - proximal
-        # sum_{k>=i} (c_k - p_{i-1}) with c_k = p_{k-1} + unit_k / 2
-        distal_proximal = np.add.accumulate(proximal[::-1])[::-1]
-        distal_unit = np.add.accumulate(unit[::-1])[::-1]
-        gravity_lever = distal_proximal + 0.5 * distal_unit - self._distal_count * proximal
-        # conj(z) * w has real part a . w and imaginary part a x w.
-        levers = gravity_lever * self._weight_c_conj + tip_lever * complex(load.fex_n, -load.fey_n)
-        half = np.exp(0.5j * theta)
-        cos_half, sin_half = half.real, half.imag
+        n = self.link_count
+        levers_and_tip = self._levers(load) @ link
+        # conj(W) z has real part z . W and imaginary part z x W (likewise for F).
+        levers = levers_and_tip[:n]
+        tip_lever = levers_and_tip[n:]
+        tip = complex(tip_lever[0])  # p_N - p_0, with p_0 at the origin
         delta_t = (t1 - t2) * self.half_spacing_m
-        gradient = self.stiffness * theta - delta_t * cos_half + levers.imag
-        gradient -= load.me_nm
-        sum_t = (t1 + t2) * self.half_gap_m
-        if self.wire_model == "chord":
-            gradient -= sum_t * sin_half
+        sum_t = (t1 + t2) * self.half_gap_m if self.wire_model == "chord" else 0.0
+        # Wire torque -delta_t cos(theta/2) - sum_t sin(theta/2), as one complex product.
+        gradient = (half * complex(-delta_t, sum_t)).real
+        gradient += levers.imag
+        gradient += self.stiffness * theta
+        if load.me_nm != 0.0:
+            gradient -= load.me_nm
         energy = math.nan
         if with_energy:
-            wire_energy = -2.0 * delta_t * float(sin_half.sum())
-            if self.wire_model == "chord":
-                wire_energy += 2.0 * sum_t * (float(cos_half.sum()) - self.link_count)
-            midpoint_sum = complex(pins.sum()) - 0.5 * complex(unit.sum())
+            half_sum = complex(half.sum())
+            wire_energy = -2.0 * delta_t * half_sum.imag + 2.0 * sum_t * (half_sum.real - n)
+            midpoint_sum = complex(self._midpoint_weights @ link)
             energy = (
                 0.5 * self.stiffness * float(theta @ theta)
                 - (self._weight_c_conj * midpoint_sum).real
                 - load.fex_n * tip.real - load.fey_n * tip.imag
-                - load.me_nm * float(alpha[-1])
+                - load.me_nm * tip_angle
                 + wire_energy
             )
         if not with_hessian:
-            return Evaluation(energy, gradient, None, tip, tip_lever, float(alpha[-1]), half)
+            return Evaluation(energy, gradient, None, tip, tip_lever, tip_angle, half)
         hessian = levers.real[self._max_index]
-        diagonal = 0.5 * delta_t * sin_half
+        # k + delta_t/2 sin(theta/2) - sum_t/2 cos(theta/2)
+        diagonal = (half * complex(-0.5 * sum_t, -0.5 * delta_t)).real
         diagonal += self.stiffness
-        if self.wire_model == "chord":
-            diagonal -= 0.5 * sum_t * cos_half
-        hessian.ravel()[:: self.link_count + 1] += diagonal
-        return Evaluation(energy, gradient, hessian, tip, tip_lever, float(alpha[-1]), half)
+        hessian.ravel()[:: n + 1] += diagonal
+        return Evaluation(energy, gradient, hessian, tip, tip_lever, tip_angle, half)
 
     def energy(self, theta: FloatArray, tensions: tuple[float, float], load: TipLoad) -> float:
         """V(theta), J."""

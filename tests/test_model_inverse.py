@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -10,7 +11,12 @@ import pytest
 from controller.config import ArmConfig
 from controller.forward import forward_statics
 from controller.inverse import InverseStatics, Target
-from controller.kinematics import pulley_angle_rad, pulley_reel_in_m, wire_length_change_m
+from controller.kinematics import (
+    pulley_angle_rad,
+    pulley_reel_in_m,
+    tip_pose,
+    wire_length_change_m,
+)
 from controller.statics import TipLoad
 
 
@@ -134,3 +140,26 @@ def test_bad_targets_are_rejected(kind: str, value: tuple[float, ...]) -> None:
 def test_bad_pretension_is_rejected(arm: ArmConfig) -> None:
     with pytest.raises(ValueError, match="pretension"):
         InverseStatics(arm, pretension_n=30.0)
+
+
+def test_update_reuses_the_solution_geometry_only_for_its_own_angles(arm: ArmConfig) -> None:
+    inverse = InverseStatics(arm)
+    load = TipLoad(fex_n=0.05, fey_n=-0.1)
+    solution = inverse.solve(Target.tip_angle(0.5), load)
+    assert solution.geometry is not None and solution.geometry.theta is solution.theta_rad
+    with pytest.raises(ValueError):
+        solution.theta_rad[0] = 0.0  # read-only: the cached trigonometry cannot go stale
+    target = Target.tip_angle(0.51)
+    cached = inverse.update(solution, target, load)
+    # A solution carrying another pose's geometry (or none) must be recomputed, not trusted.
+    other = inverse.solve(Target.tip_angle(-0.3), load).geometry
+    mismatched = dataclasses.replace(solution, geometry=other)
+    for previous in (mismatched, dataclasses.replace(solution, geometry=None)):
+        fresh = inverse.update(previous, target, load)
+        assert np.array_equal(fresh.theta_rad, cached.theta_rad)
+        assert fresh.moment_nm == cached.moment_nm
+    # The stepped state's reported tip and wire motion are those of its own angles.
+    assert cached.tip.angle_rad == pytest.approx(tip_pose(cached.theta_rad, arm).angle_rad,
+                                                 abs=1e-15)
+    assert np.allclose(cached.wire_length_change_m,
+                       wire_length_change_m(cached.theta_rad, arm), rtol=0, atol=1e-15)

@@ -216,3 +216,18 @@ def test_constant_curvature_guess_inverts_eq8(arm: ArmConfig) -> None:
         assert np.allclose(constant_curvature_guess(x, y, 9), theta_uniform)
     points = joint_positions_m(np.zeros(9), arm.link_length_m)
     assert points[-1] == pytest.approx([9 * 0.015, 0.0])
+
+
+def test_cached_lever_matrix_follows_the_tip_force(arm: ArmConfig) -> None:
+    """The model caches its lever matrix per tip force: switching loads back and forth must
+    give exactly what a fresh model gives."""
+    model = StaticsModel(arm)
+    theta = np.random.default_rng(RNG_SEED).uniform(-0.2, 0.2, arm.link_count)
+    loads = [TipLoad(0.3, -0.2, 0.01), TipLoad(), TipLoad(0.3, -0.2, 0.01), TipLoad(0.0, 0.5)]
+    for load in loads:
+        ours = model.evaluate(theta, (6.0, 2.0), load)
+        fresh = StaticsModel(arm).evaluate(theta, (6.0, 2.0), load)
+        assert np.array_equal(ours.gradient, fresh.gradient)
+        assert ours.energy == fresh.energy
+        residual = newton_euler_residual_nm(theta, (6.0, 2.0), load, arm)
+        assert np.allclose(ours.gradient, residual, rtol=0, atol=1e-12)
