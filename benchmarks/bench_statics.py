@@ -124,12 +124,20 @@ def _target_rad(cycle: int) -> float:
 
 
 def _root_baseline(inverse: InverseStatics, previous: InverseSolution, target_rad: float,
-                   load: TipLoad, analytic_jacobian: bool = True) -> np.ndarray:
+                   load: TipLoad, analytic_jacobian: bool = True) -> optimize.OptimizeResult:
     """scipy.optimize.root on (theta, M): dV/dtheta = 0 and a_N - target = 0. Free joints
     only: the tracked motion stays clear of the stops (counted by the caller). Without
-    `analytic_jacobian`, hybr builds its own by finite differences (scipy's default use)."""
+    `analytic_jacobian`, hybr builds its own by finite differences (scipy's default use) from
+    a residual that computes no Hessian."""
     model = inverse.model
     n = model.link_count
+
+    def residual(unknowns: np.ndarray) -> np.ndarray:
+        theta, moment = unknowns[:n], float(unknowns[n])
+        tensions = inverse.tensions_for_moment(moment)
+        evaluation = model.evaluate(theta, tensions, load, with_hessian=False,
+                                    with_energy=False)
+        return np.append(evaluation.gradient, evaluation.tip_angle_rad - target_rad)
 
     def equations(unknowns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         theta, moment = unknowns[:n], float(unknowns[n])
@@ -150,10 +158,22 @@ def _root_baseline(inverse: InverseStatics, previous: InverseSolution, target_ra
         result = optimize.root(equations, start, jac=True, method="hybr",
                                options={"xtol": 1e-12})
     else:
-        result = optimize.root(lambda u: equations(u)[0], start, method="hybr",
-                               options={"xtol": 1e-12})
-    unknowns: np.ndarray = result.x
-    return unknowns[:n]
+        result = optimize.root(residual, start, method="hybr", options={"xtol": 1e-12})
+    return result
+
+
+def _linear_root_floor_us() -> float:
+    """scipy.optimize.root's own cost: hybr on a 10-unknown linear system with its exact
+    Jacobian (4 residual and 1 Jacobian calls that cost next to nothing), µs median."""
+    matrix = 2.0 * np.eye(10)
+    start = np.full(10, 0.5 + 1e-6)
+
+    def equations(unknowns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return matrix @ unknowns - 1.0, matrix
+
+    samples = _time_us(lambda: optimize.root(equations, start, jac=True, method="hybr",
+                                             options={"xtol": 1e-12}), FORWARD_REPEATS)
+    return float(np.median(samples))
 
 
 def bench_inverse_update(
@@ -169,6 +189,7 @@ def bench_inverse_update(
     ours_us = np.empty(INVERSE_CYCLES)
     scipy_us = np.empty(BASELINE_CYCLES)
     scipy_fd_us = np.empty(BASELINE_CYCLES)
+    calls = np.empty((BASELINE_CYCLES, 3))
     worst_difference = 0.0
     worst_tip_error = 0.0
     at_stop_cycles = 0
@@ -180,18 +201,38 @@ def bench_inverse_update(
         ours_us[cycle - 1] = (time.perf_counter_ns() - start) * 1e-3
         at_stop_cycles += int(np.any(updated.stop_side != 0))
         if cycle % baseline_every == 0 and cycle // baseline_every <= BASELINE_CYCLES:
+            sample = cycle // baseline_every - 1
             start = time.perf_counter_ns()
             theirs = _root_baseline(inverse, solution, target.value[0], load)
-            scipy_us[cycle // baseline_every - 1] = (time.perf_counter_ns() - start) * 1e-3
+            scipy_us[sample] = (time.perf_counter_ns() - start) * 1e-3
             start = time.perf_counter_ns()
             theirs_fd = _root_baseline(inverse, solution, target.value[0], load, False)
-            scipy_fd_us[cycle // baseline_every - 1] = (time.perf_counter_ns() - start) * 1e-3
+            scipy_fd_us[sample] = (time.perf_counter_ns() - start) * 1e-3
+            calls[sample] = (theirs.nfev, theirs.njev, theirs_fd.nfev)
             worst_difference = max(worst_difference,
-                                   float(np.abs(updated.theta_rad - theirs).max()),
-                                   float(np.abs(updated.theta_rad - theirs_fd).max()))
+                                   float(np.abs(updated.theta_rad - theirs.x[:-1]).max()),
+                                   float(np.abs(updated.theta_rad - theirs_fd.x[:-1]).max()))
         worst_tip_error = max(worst_tip_error, abs(updated.tip.angle_rad - target.value[0]))
         solution = updated
+    median_calls = np.median(calls, axis=0)
+    print(f"  scipy calls per cycle (median): analytic: {median_calls[0]:g} residual + "
+          f"{median_calls[1]:g} Jacobian; finite differences: {median_calls[2]:g} residual")
     return ours_us, scipy_us, scipy_fd_us, worst_difference, worst_tip_error, at_stop_cycles
+
+
+def print_cost_anatomy(arm_path: Path) -> None:
+    """What one statics evaluation costs, and scipy's own floor, to read the ratio by."""
+    inverse = InverseStatics(load_arm_config(arm_path))
+    model, load = inverse.model, TipLoad()
+    solution = inverse.solve(Target.tip_angle(_target_rad(0)), load)
+    tensions = inverse.tensions_for_moment(solution.moment_nm)
+    residual_us = np.median(_time_us(functools.partial(
+        model.evaluate, solution.theta_rad, tensions, load, False, False), FORWARD_REPEATS))
+    jacobian_us = np.median(_time_us(functools.partial(
+        model.evaluate, solution.theta_rad, tensions, load, True, False), FORWARD_REPEATS))
+    print(f"  one statics evaluation: gradient {residual_us:.1f} µs, gradient + Hessian "
+          f"{jacobian_us:.1f} µs; scipy.optimize.root's own floor (hybr, 10 linear "
+          f"unknowns, exact Jacobian): {_linear_root_floor_us():.1f} µs")
 
 
 def _verdict(met: bool) -> str:
@@ -206,6 +247,7 @@ def main() -> int:
     forward_rows = bench_forward(model)
     ours_inv, scipy_inv, scipy_fd, inv_difference, tip_error, at_stop = bench_inverse_update(
         ARM_CONFIG)
+    print_cost_anatomy(ARM_CONFIG)
     print(f"  inverse update: {INVERSE_CYCLES} cycles, tip angle 45 deg +- 15 deg at 0.5 Hz, "
           f"1 kHz; worst tip-angle error vs target {tip_error:.2e} rad; "
           f"cycles with a joint at a stop: {at_stop}")
