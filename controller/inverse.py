@@ -243,8 +243,9 @@ class InverseStatics:
         # Per target row: (e - J u, c = -J v); dM minimises |e - J u + c dM|^2.
         gain = 0.0
         correlation = 0.0
+        error_list = error.tolist()
         for (base_row, response_row), error_row in zip(
-                (jac_free @ solved).tolist(), error.tolist(), strict=True):
+                (jac_free @ solved).tolist(), error_list, strict=True):
             gain += response_row * response_row
             correlation += response_row * (error_row + base_row)
         delta_moment = 0.0 if gain < SENSITIVITY_FLOOR else -correlation / gain
@@ -266,7 +267,7 @@ class InverseStatics:
             theta=new_theta,
             moment_nm=new_moment,
             equilibrium_residual_nm=residual,
-            target_residual=max(map(abs, error.tolist())),
+            target_residual=max(map(abs, error_list)),
             evaluation=evaluation,
             error=error,
             sides=sides,
