@@ -12,14 +12,13 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from controller.config import ArmConfig
 from controller.kinematics import FloatArray
 
 
-def tip_angle_from_wires(reel_in_m: FloatArray, tension_n: FloatArray, theta_near_rad: FloatArray,
-                         arm: ArmConfig) -> float:
+def tip_angle_from_wires(reel_in_m: FloatArray | tuple[float, float],
+                         tension_n: FloatArray | tuple[float, float],
+                         theta_near_rad: FloatArray, arm: ArmConfig) -> float:
     """Tip angle (rad) implied by the measured reel-ins s_j (m) and tensions T_j (N), (2,).
 
     The wires' in-arm length changes are dP_j = -s_j + T_j l/(E A); their difference is
@@ -27,12 +26,19 @@ def tip_angle_from_wires(reel_in_m: FloatArray, tension_n: FloatArray, theta_nea
     shape `theta_near_rad` (N,) (the model's): a change x of the difference moves the tip
     angle by x / (-d mean cos(theta/2)).
     """
-    half = np.exp(0.5j * theta_near_rad)
+    # One pass of scalar math over the joints: on an arm of ~10 joints it costs a fraction of
+    # the complex exponential and three numpy reductions it replaces (this runs every cycle).
+    angles = theta_near_rad.tolist()
+    angle_sum = sin_sum = cos_sum = 0.0
+    for angle in angles:
+        angle_sum += angle
+        sin_sum += math.sin(0.5 * angle)
+        cos_sum += math.cos(0.5 * angle)
     measured_difference = float(reel_in_m[1] - reel_in_m[0]) \
         + float(tension_n[0] - tension_n[1]) * arm.wire_compliance_m_per_n
-    near_difference = -2.0 * arm.wire_spacing_m * float(half.imag.sum())
-    slope = -arm.wire_spacing_m * float(half.real.sum()) / theta_near_rad.size
-    near_angle = arm.base_angle_rad + float(theta_near_rad.sum())
+    near_difference = -2.0 * arm.wire_spacing_m * sin_sum
+    slope = -arm.wire_spacing_m * cos_sum / len(angles)
+    near_angle = arm.base_angle_rad + angle_sum
     return near_angle + (measured_difference - near_difference) / slope
 
 
