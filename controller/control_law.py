@@ -76,41 +76,47 @@ class ControlOutput:
     rate_limited: bool
 
 
-_ZERO2 = np.zeros(2)
-_ZERO2.flags.writeable = False
+Pair = tuple[float, float]
 
 
-def _pair(values: FloatArray) -> tuple[float, float]:
-    first, second = values.tolist()
-    return first, second
+# Conditionals, not min/max or numpy: these run a dozen times per cycle on plain floats.
+def _clipped(value: float, low: float, high: float) -> float:
+    """value clipped to [low, high]; NaN stays NaN, as np.clip leaves it."""
+    return high if value > high else (low if value < low else value)
 
 
-def _clamp(values: FloatArray, limit: float) -> FloatArray:
-    """values clipped to [-limit, limit] (np.clip costs several times more on a 2-vector)."""
-    clamped: FloatArray = np.minimum(np.maximum(values, -limit), limit)
-    return clamped
+def _clamped(value: float, limit: float) -> float:
+    """value clipped to [-limit, limit]; NaN stays NaN."""
+    return limit if value > limit else (-limit if value < -limit else value)
 
 
 class TensionController:
-    """Feedforward from inverse statics plus a model-scaled PI on the wire tensions."""
+    """Feedforward from inverse statics plus a model-scaled PI on the wire tensions.
+
+    Per-wire state is pairs of floats: on two numbers a numpy call costs more than the sums.
+    """
 
     def __init__(self, arm: ArmConfig, control: ControlConfig) -> None:
         self.arm = arm
         self.control = control
         self.load = TipLoad(control.known_tip_fex_n, control.known_tip_fey_n,
                             control.known_tip_me_nm)
-        pretension = max(arm.pretension_n, control.min_tension_n)
+        pretension = float(max(arm.pretension_n, control.min_tension_n))
         self.pretension_n = pretension
         self.inverse = InverseStatics(arm, pretension_n=pretension,
                                       max_tension_n=control.max_tension_n)
         reference = forward_statics(self.inverse.model, (pretension, pretension), self.load)
         self._reference_theta = reference.theta_rad
         self.reference_tip_angle_rad = arm.base_angle_rad + float(np.sum(reference.theta_rad))
-        self._reference_reel_in_m = pulley_reel_in_m(
+        reel_in1, reel_in2 = pulley_reel_in_m(
             wire_length_change_m(reference.theta_rad, arm),
-            np.array([pretension, pretension]), arm)
+            np.array([pretension, pretension]), arm).tolist()
+        self._reference_reel_in_m: Pair = (reel_in1, reel_in2)
+        self._pulley_radius_m = float(arm.pulley_radius_m)
         self.compliance_m_per_n = self._compliance(reference.theta_rad, pretension)
-        self._rad_per_n = self.compliance_m_per_n / arm.pulley_radius_m
+        # C / r, row by row: the PI's map from a tension error (N) to pulley angles (rad).
+        (self._rad_per_n11, self._rad_per_n12), (self._rad_per_n21, self._rad_per_n22) = \
+            (self.compliance_m_per_n / arm.pulley_radius_m).tolist()
         self._bandwidth_rad_s = 2.0 * math.pi * control.tension_bandwidth_hz
         self._filter_dt = math.nan
         self._filter_alpha = 1.0
@@ -146,32 +152,38 @@ class TensionController:
 
     def reset(self) -> None:
         """Forget the zero, the integrators and the tracked solution (a fresh start)."""
-        self.pulley_zero_rad: FloatArray | None = None
-        self._integral_rad = np.zeros(2)
-        self._last_command_rad: FloatArray | None = None
-        self._integral_before_rad = np.zeros(2)
-        self._filtered_tension_n: FloatArray | None = None
-        self._last_feedforward_rad: FloatArray | None = None
-        self._pretension_setpoint_n: FloatArray | None = None
-        self._pretension_base_rad = np.zeros(2)
-        self._take_up_rad = np.zeros(2)
-        self._engaged = np.zeros(2, dtype=bool)
+        self._pulley_zero_rad: Pair | None = None
+        self._integral_rad: Pair = (0.0, 0.0)
+        self._last_command_rad: Pair | None = None
+        self._integral_before_rad: Pair = (0.0, 0.0)
+        self._filtered_tension_n: Pair | None = None
+        self._last_feedforward_rad: Pair | None = None
+        self._pretension_setpoint_n: Pair | None = None
+        self._pretension_base_rad: Pair = (0.0, 0.0)
+        self._take_up_rad: Pair = (0.0, 0.0)
+        self._engaged: tuple[bool, bool] = (False, False)
         self._solution: InverseSolution | None = None
 
     def take_zero(self) -> None:
         """Pretension is done: the current command becomes the pulley zero (bumpless)."""
         if self._last_command_rad is None:
             raise ValueError("take_zero() needs at least one PRETENSION cycle first")
-        self.pulley_zero_rad = self._last_command_rad.copy()
-        self._integral_rad = np.zeros(2)
+        self._pulley_zero_rad = self._last_command_rad
+        self._integral_rad = (0.0, 0.0)
         self._tip_loop.reset()
         self._pretension_setpoint_n = None
         self._solution = self.inverse.solve(Target.tip_angle(self.reference_tip_angle_rad),
                                             self.load)
 
     @property
+    def pulley_zero_rad(self) -> FloatArray | None:
+        """The pulley zero taken at the end of pretension, (2,) rad (a fresh array), or None."""
+        zero = self._pulley_zero_rad
+        return None if zero is None else np.array(zero)
+
+    @property
     def zeroed(self) -> bool:
-        return self.pulley_zero_rad is not None
+        return self._pulley_zero_rad is not None
 
     @property
     def has_command(self) -> bool:
@@ -180,47 +192,54 @@ class TensionController:
 
     @property
     def last_command_rad(self) -> tuple[float, float] | None:
-        return None if self._last_command_rad is None else _pair(self._last_command_rad)
+        return self._last_command_rad
 
     # -- the cycle ------------------------------------------------------------------------
     def update(self, inputs: ControlInput, dt: float) -> ControlOutput:
         """Compute this cycle's pulley commands. `dt` is the period in s (> 0)."""
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt must be a positive period in s, got {dt!r}")
-        measured = np.asarray(inputs.pulley_angle_rad, dtype=np.float64)
         if self._last_command_rad is None:
-            self._last_command_rad = measured.copy()
-        if inputs.mode is Mode.TRACK and self.zeroed:
+            measured1, measured2 = inputs.pulley_angle_rad
+            self._last_command_rad = (float(measured1), float(measured2))
+        mode = inputs.mode
+        if mode is Mode.TRACK and self._pulley_zero_rad is not None:
             return self._track(inputs, dt)
-        if inputs.mode is Mode.PRETENSION:
+        if mode is Mode.PRETENSION:
             return self._pretension(inputs, dt)
         self._pretension_setpoint_n = None
-        if inputs.mode is Mode.RETURN_TO_ZERO and self.pulley_zero_rad is not None:
-            return self._finish(self.pulley_zero_rad, dt, inputs.target_tip_angle_rad,
-                                np.full(2, self.pretension_n), np.zeros(2), np.zeros(2),
+        if mode is Mode.RETURN_TO_ZERO and self._pulley_zero_rad is not None:
+            return self._finish(self._pulley_zero_rad, dt, inputs.target_tip_angle_rad,
+                                (self.pretension_n, self.pretension_n), (0.0, 0.0), (0.0, 0.0),
                                 rate_limit_rad_s=self.control.safe_slew_rad_s)
         return self._finish(self._last_command_rad, dt, inputs.target_tip_angle_rad,
-                            np.full(2, math.nan), np.zeros(2), np.zeros(2))
+                            (math.nan, math.nan), (0.0, 0.0), (0.0, 0.0))
 
     def _track(self, inputs: ControlInput, dt: float) -> ControlOutput:
-        assert self.pulley_zero_rad is not None and self._solution is not None
+        assert self._pulley_zero_rad is not None and self._solution is not None
+        control = self.control
         low, high = self.reachable_tip_angle_rad
         target_rad = min(high, max(low, inputs.target_tip_angle_rad))
         model_target = self._corrected_target(target_rad, inputs, dt)
         solution = self.inverse.update(self._solution, Target.tip_angle(model_target), self.load)
-        if not np.all(np.isfinite(solution.theta_rad)) or abs(solution.target_error[0]) > 1e-3:
+        # The sum is finite exactly when every joint angle is (angles cannot overflow it).
+        if not math.isfinite(solution.theta_rad.sum()) or abs(solution.target_error[0]) > 1e-3:
             # A large jump of the target: re-solve by continuation from the last solution.
             solution = self.inverse.solve(Target.tip_angle(model_target), self.load,
                                           previous=self._solution)
         self._solution = solution
-        desired = np.clip(solution.tension_n, self.control.min_tension_n,
-                          self.control.max_tension_n)
-        feedforward = np.zeros(2)
-        if self.control.feedforward_enabled:
-            feedforward = (solution.pulley_reel_in_m - self._reference_reel_in_m) \
-                / self.arm.pulley_radius_m
+        tension1, tension2 = solution.tension_n.tolist()
+        desired = (_clipped(tension1, control.min_tension_n, control.max_tension_n),
+                   _clipped(tension2, control.min_tension_n, control.max_tension_n))
+        feedforward = (0.0, 0.0)
+        if control.feedforward_enabled:
+            reel_in1, reel_in2 = solution.pulley_reel_in_m.tolist()
+            reference1, reference2 = self._reference_reel_in_m
+            radius = self._pulley_radius_m
+            feedforward = ((reel_in1 - reference1) / radius, (reel_in2 - reference2) / radius)
         correction = self._feedback(desired, inputs, dt)
-        command = self.pulley_zero_rad + feedforward + correction
+        zero1, zero2 = self._pulley_zero_rad
+        command = (zero1 + feedforward[0] + correction[0], zero2 + feedforward[1] + correction[1])
         return self._finish(command, dt, target_rad, desired, feedforward, correction,
                             model_tip=solution.tip.angle_rad, reachable=solution.reachable,
                             tracking=True)
@@ -228,14 +247,16 @@ class TensionController:
     def _corrected_target(self, target_rad: float, inputs: ControlInput, dt: float) -> float:
         """The tip target handed to the inverse statics: the operator's, plus the outer loop's
         correction from the wire-kinematic tip estimate (when enabled and data is valid)."""
-        assert self.pulley_zero_rad is not None and self._solution is not None
+        assert self._pulley_zero_rad is not None and self._solution is not None
         if not (self.control.tip_feedback_enabled and self.control.feedback_enabled):
             return target_rad
-        measured = np.asarray(inputs.pulley_angle_rad, dtype=np.float64)
-        reel_in = (measured - self.pulley_zero_rad) * self.arm.pulley_radius_m \
-            + self._reference_reel_in_m
-        tension = np.asarray(inputs.tension_n, dtype=np.float64)
-        self.tip_estimate_rad = tip_angle_from_wires(reel_in, tension,
+        measured1, measured2 = inputs.pulley_angle_rad
+        zero1, zero2 = self._pulley_zero_rad
+        reference1, reference2 = self._reference_reel_in_m
+        radius = self._pulley_radius_m
+        reel_in = ((measured1 - zero1) * radius + reference1,
+                   (measured2 - zero2) * radius + reference2)
+        self.tip_estimate_rad = tip_angle_from_wires(reel_in, inputs.tension_n,
                                                      self._solution.theta_rad, self.arm)
         low, high = self.reachable_tip_angle_rad
         # At a reach limit the outer loop cannot win: integrating there would only wind up.
@@ -247,28 +268,34 @@ class TensionController:
     def _pretension(self, inputs: ControlInput, dt: float) -> ControlOutput:
         """Ramp both tensions to the pretension under feedback, from where the drives are."""
         assert self._last_command_rad is not None
-        measured_tension = np.asarray(inputs.tension_n, dtype=np.float64)
+        measured1, measured2 = inputs.tension_n
+        measured_tension = (float(measured1), float(measured2))
         if self._pretension_setpoint_n is None:
-            start = measured_tension if inputs.tension_valid else np.zeros(2)
-            self._pretension_setpoint_n = np.clip(start, 0.0, self.control.max_tension_n)
-            self._integral_rad = np.zeros(2)
-            self._pretension_base_rad = self._last_command_rad.copy()
-            self._take_up_rad = np.zeros(2)
-            self._engaged = np.zeros(2, dtype=bool)
-        if not self._engaged.all():
+            start1, start2 = measured_tension if inputs.tension_valid else (0.0, 0.0)
+            top = self.control.max_tension_n
+            self._pretension_setpoint_n = (_clipped(start1, 0.0, top), _clipped(start2, 0.0, top))
+            self._integral_rad = (0.0, 0.0)
+            self._pretension_base_rad = self._last_command_rad
+            self._take_up_rad = (0.0, 0.0)
+            self._engaged = (False, False)
+        if not (self._engaged[0] and self._engaged[1]):
             return self._take_up(inputs, measured_tension, dt)
         step = self.control.pretension_ramp_n_per_s * dt
-        self._pretension_setpoint_n = self._pretension_setpoint_n + np.clip(
-            self.pretension_n - self._pretension_setpoint_n, -step, step)
+        setpoint1, setpoint2 = self._pretension_setpoint_n
+        setpoint = (setpoint1 + _clamped(self.pretension_n - setpoint1, step),
+                    setpoint2 + _clamped(self.pretension_n - setpoint2, step))
+        self._pretension_setpoint_n = setpoint
         # Pretension is tension control by definition: feedback_enabled only switches the
         # tracking feedback (to compare feedforward alone against feedforward + feedback).
-        correction = self._feedback(self._pretension_setpoint_n, inputs, dt,
+        correction = self._feedback(setpoint, inputs, dt,
                                     limit_rad=self.control.pulley_travel_rad, always=True)
-        command = self._pretension_base_rad + self._take_up_rad + correction
-        return self._finish(command, dt, inputs.target_tip_angle_rad,
-                            self._pretension_setpoint_n.copy(), np.zeros(2), correction)
+        base1, base2 = self._pretension_base_rad
+        take_up1, take_up2 = self._take_up_rad
+        command = (base1 + take_up1 + correction[0], base2 + take_up2 + correction[1])
+        return self._finish(command, dt, inputs.target_tip_angle_rad, setpoint, (0.0, 0.0),
+                            correction)
 
-    def _take_up(self, inputs: ControlInput, measured_tension: FloatArray,
+    def _take_up(self, inputs: ControlInput, measured_tension: Pair,
                  dt: float) -> ControlOutput:
         """Reel in each slack wire at a fixed slow speed; hold the taut one.
 
@@ -276,85 +303,115 @@ class TensionController:
         and pulling the taut wire alone would only bend the arm away from the slack one. The
         tension ramp starts, under feedback, once both wires carry tension.
         """
+        tension1, tension2 = measured_tension
+        engaged1, engaged2 = self._engaged
         if inputs.tension_valid:
-            self._engaged |= measured_tension >= TAKE_UP_FRACTION * self.pretension_n
-        self._take_up_rad += np.where(self._engaged, 0.0,
-                                      self.control.pretension_take_up_rad_s * dt)
-        self._pretension_setpoint_n = np.clip(measured_tension, 0.0, self.pretension_n)
-        command = self._pretension_base_rad + self._take_up_rad
-        return self._finish(command, dt, inputs.target_tip_angle_rad,
-                            self._pretension_setpoint_n.copy(), np.zeros(2), np.zeros(2))
+            taut_n = TAKE_UP_FRACTION * self.pretension_n
+            engaged1 = engaged1 or tension1 >= taut_n
+            engaged2 = engaged2 or tension2 >= taut_n
+            self._engaged = (engaged1, engaged2)
+        step = self.control.pretension_take_up_rad_s * dt
+        take_up1, take_up2 = self._take_up_rad
+        take_up1 += 0.0 if engaged1 else step
+        take_up2 += 0.0 if engaged2 else step
+        self._take_up_rad = (take_up1, take_up2)
+        setpoint = (_clipped(tension1, 0.0, self.pretension_n),
+                    _clipped(tension2, 0.0, self.pretension_n))
+        self._pretension_setpoint_n = setpoint
+        base1, base2 = self._pretension_base_rad
+        return self._finish((base1 + take_up1, base2 + take_up2), dt,
+                            inputs.target_tip_angle_rad, setpoint, (0.0, 0.0), (0.0, 0.0))
 
-    def _feedback(self, desired_n: FloatArray, inputs: ControlInput, dt: float,
-                  limit_rad: float | None = None, always: bool = False) -> FloatArray:
+    def _feedback(self, desired_n: Pair, inputs: ControlInput, dt: float,
+                  limit_rad: float | None = None, always: bool = False) -> Pair:
         """Model-scaled PI with a clamped integrator; frozen when the tensions are invalid."""
         if not (self.control.feedback_enabled or always):
-            return np.zeros(2)
+            return (0.0, 0.0)
         limit = self.control.max_correction_rad if limit_rad is None else limit_rad
-        self._integral_before_rad = self._integral_rad.copy()
+        self._integral_before_rad = self._integral_rad
+        integral1, integral2 = self._integral_rad
+        proportional1 = proportional2 = 0.0
         if inputs.tension_valid:
-            error = desired_n - self._filter_tension(inputs, dt)
-            rad_per_n_error = self._rad_per_n @ error
-            self._integral_rad = _clamp(
-                self._integral_rad + rad_per_n_error * (self._bandwidth_rad_s * dt), limit)
-            proportional = rad_per_n_error * self.control.proportional_ratio
-        else:
-            proportional = _ZERO2
-        return _clamp(self._integral_rad + proportional, limit)
+            filtered1, filtered2 = self._filter_tension(inputs, dt)
+            error1 = desired_n[0] - filtered1
+            error2 = desired_n[1] - filtered2
+            rad1 = self._rad_per_n11 * error1 + self._rad_per_n12 * error2
+            rad2 = self._rad_per_n21 * error1 + self._rad_per_n22 * error2
+            gain = self._bandwidth_rad_s * dt
+            integral1 = _clamped(integral1 + rad1 * gain, limit)
+            integral2 = _clamped(integral2 + rad2 * gain, limit)
+            self._integral_rad = (integral1, integral2)
+            proportional1 = rad1 * self.control.proportional_ratio
+            proportional2 = rad2 * self.control.proportional_ratio
+        return (_clamped(integral1 + proportional1, limit),
+                _clamped(integral2 + proportional2, limit))
 
-    def _filter_tension(self, inputs: ControlInput, dt: float) -> FloatArray:
+    def _filter_tension(self, inputs: ControlInput, dt: float) -> Pair:
         """First-order low-pass of the load-cell tensions (noise must not reach the PI at the
         loop rate, where the drive lag and wire friction leave no phase margin)."""
-        measured = np.array(inputs.tension_n, dtype=np.float64)
-        if self._filtered_tension_n is None:
-            self._filtered_tension_n = measured
+        measured1, measured2 = inputs.tension_n
+        previous = self._filtered_tension_n
+        if previous is None:
+            filtered = (float(measured1), float(measured2))
         else:
             if dt != self._filter_dt:
                 self._filter_dt = dt
                 self._filter_alpha = 1.0 - math.exp(
                     -2.0 * math.pi * self.control.tension_filter_hz * dt)
-            self._filtered_tension_n += self._filter_alpha * (measured - self._filtered_tension_n)
-        return self._filtered_tension_n
+            alpha = self._filter_alpha
+            filtered1, filtered2 = previous
+            filtered = (filtered1 + alpha * (measured1 - filtered1),
+                        filtered2 + alpha * (measured2 - filtered2))
+        self._filtered_tension_n = filtered
+        return filtered
 
-    def _velocity_feedforward(self, feedforward: FloatArray, dt: float) -> FloatArray:
+    def _velocity_feedforward(self, feedforward: Pair, dt: float) -> Pair:
         """Pulley speed of the feedforward path only: the drive's velocity input must follow
         the planned motion, not echo each cycle's feedback correction."""
         previous = self._last_feedforward_rad
-        self._last_feedforward_rad = feedforward.copy()
+        self._last_feedforward_rad = feedforward
         if previous is None:
-            return _ZERO2
-        return _clamp((feedforward - previous) / dt, self.control.pulley_velocity_limit_rad_s)
+            return (0.0, 0.0)
+        limit = self.control.pulley_velocity_limit_rad_s
+        return (_clamped((feedforward[0] - previous[0]) / dt, limit),
+                _clamped((feedforward[1] - previous[1]) / dt, limit))
 
-    def _finish(self, command: FloatArray, dt: float, target_rad: float, desired: FloatArray,
-                feedforward: FloatArray, correction: FloatArray, model_tip: float = math.nan,
+    def _finish(self, command: Pair, dt: float, target_rad: float, desired: Pair,
+                feedforward: Pair, correction: Pair, model_tip: float = math.nan,
                 reachable: bool = True, tracking: bool = False,
                 rate_limit_rad_s: float | None = None) -> ControlOutput:
         """Apply travel and velocity limits, remember the command, report."""
         assert self._last_command_rad is not None
-        if self.pulley_zero_rad is not None:
-            command = self.pulley_zero_rad + _clamp(command - self.pulley_zero_rad,
-                                                    self.control.pulley_travel_rad)
-        change = command - self._last_command_rad
+        command1, command2 = command
+        if self._pulley_zero_rad is not None:
+            zero1, zero2 = self._pulley_zero_rad
+            travel = self.control.pulley_travel_rad
+            command1 = zero1 + _clamped(command1 - zero1, travel)
+            command2 = zero2 + _clamped(command2 - zero2, travel)
+        last1, last2 = self._last_command_rad
+        change1 = command1 - last1
+        change2 = command2 - last2
         rate = self.control.pulley_velocity_limit_rad_s
         if rate_limit_rad_s is not None:
             rate = min(rate, rate_limit_rad_s)
-        limited_change = _clamp(change, rate * dt)
-        rate_limited = not np.array_equal(limited_change, change)
+        limited1 = _clamped(change1, rate * dt)
+        limited2 = _clamped(change2, rate * dt)
+        rate_limited = limited1 != change1 or limited2 != change2  # NaN counts as limited
         if rate_limited:
             # Anti-windup by conditional integration: while the command is rate limited the
             # error is not the integrator's to fix, so this cycle's integration is undone.
             self._integral_rad = self._integral_before_rad
-        new_command = self._last_command_rad + limited_change
+        new_command = (last1 + limited1, last2 + limited2)
         self._last_command_rad = new_command
-        velocity = self._velocity_feedforward(feedforward, dt) if tracking else _ZERO2
+        velocity = self._velocity_feedforward(feedforward, dt) if tracking else (0.0, 0.0)
         if not tracking:
             self._last_feedforward_rad = None
         return ControlOutput(
-            pulley_command_rad=_pair(new_command),
-            pulley_velocity_rad_s=_pair(velocity),
-            desired_tension_n=_pair(desired),
-            feedforward_rad=_pair(feedforward),
-            correction_rad=_pair(correction),
+            pulley_command_rad=new_command,
+            pulley_velocity_rad_s=velocity,
+            desired_tension_n=desired,
+            feedforward_rad=feedforward,
+            correction_rad=correction,
             target_tip_angle_rad=target_rad,
             model_tip_angle_rad=model_tip,
             reachable=reachable,
