@@ -254,8 +254,8 @@ class TensionController:
         zero1, zero2 = self._pulley_zero_rad
         reference1, reference2 = self._reference_reel_in_m
         radius = self._pulley_radius_m
-        reel_in = ((measured1 - zero1) * radius + reference1,
-                   (measured2 - zero2) * radius + reference2)
+        reel_in = ((float(measured1) - zero1) * radius + reference1,
+                   (float(measured2) - zero2) * radius + reference2)
         self.tip_estimate_rad = tip_angle_from_wires(reel_in, inputs.tension_n,
                                                      self._solution.theta_rad, self.arm)
         low, high = self.reachable_tip_angle_rad
@@ -349,10 +349,11 @@ class TensionController:
     def _filter_tension(self, inputs: ControlInput, dt: float) -> Pair:
         """First-order low-pass of the load-cell tensions (noise must not reach the PI at the
         loop rate, where the drive lag and wire friction leave no phase margin)."""
-        measured1, measured2 = inputs.tension_n
+        # float(): a numpy scalar coming in would make every output one (and slower).
+        measured1, measured2 = float(inputs.tension_n[0]), float(inputs.tension_n[1])
         previous = self._filtered_tension_n
         if previous is None:
-            filtered = (float(measured1), float(measured2))
+            filtered = (measured1, measured2)
         else:
             if dt != self._filter_dt:
                 self._filter_dt = dt
