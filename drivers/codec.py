@@ -10,8 +10,9 @@ the same bits for standard CAN tools.
 from __future__ import annotations
 
 import enum
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import Generic, TypeVar
 
 import can
 
@@ -29,12 +30,10 @@ from drivers.layout import (
     TRUTH_TIP_ANGLE,
     TRUTH_TIP_POSITION,
     Layout,
-    pack,
-    unpack,
 )
 
 COUNTER_MODULO = 16
-E = TypeVar("E", bound=enum.IntEnum)
+E = TypeVar("E", bound=enum.Enum)  # IntEnum or IntFlag fields
 
 
 def next_counter(counter: int) -> int:
@@ -163,129 +162,138 @@ class TruthTipPosition:
     tip_y_m: float
 
 
-def _message(layout: Layout, frame_id: int, values: dict[str, float]) -> can.Message:
+def _message(layout: Layout, frame_id: int, values: Sequence[float]) -> can.Message:
     if not 0 <= frame_id <= 0x7FF:
         raise FrameEncodeError(f"frame id 0x{frame_id:x} is not an 11-bit standard id")
-    data = pack(layout, frame_id, values)
+    data = layout.compiled.pack(frame_id, values)
     return can.Message(arbitration_id=frame_id, is_extended_id=False, data=data)
 
 
-def _values(layout: Layout, msg: can.Message) -> dict[str, float]:
-    return unpack(layout, msg.arbitration_id, bytes(msg.data))
+def _values(layout: Layout, msg: can.Message) -> list[float]:
+    return layout.compiled.unpack(msg.arbitration_id, msg.data)
 
 
-def _enum(kind: type[E], layout: Layout, value: float) -> E:
-    try:
-        return kind(int(value))
-    except ValueError as err:
-        raise FrameError(RejectReason.OUT_OF_RANGE,
-                         f"{layout.name}: {int(value)} is not a {kind.__name__}") from err
+class _EnumTable(Generic[E]):
+    """Raw field value -> enum member by indexing a tuple: `kind(raw)` costs ~0.3 us (IntFlag
+    more), and decoders call it for every frame. Values that are not a member are rejected
+    as OUT_OF_RANGE, as `kind(raw)` would have refused them."""
+
+    def __init__(self, kind: type[E], layout: Layout, signal: str) -> None:
+        self._kind = kind
+        self._layout = layout
+        members: list[E | None] = []
+        for raw in range(1 << layout.signal(signal).length):
+            try:
+                members.append(kind(raw))
+            except ValueError:
+                members.append(None)
+        self._members = tuple(members)
+
+    def __call__(self, raw: float) -> E:
+        member = self._members[int(raw)]
+        if member is None:
+            raise FrameError(RejectReason.OUT_OF_RANGE, f"{self._layout.name}: {int(raw)} is "
+                                                        f"not a {self._kind.__name__}")
+        return member
+
+
+_DRIVE_CONTROL = _EnumTable(DriveControl, DRIVE_COMMAND, "control")
+_DRIVE_STATE = _EnumTable(DriveState, DRIVE_STATUS, "state")
+_DRIVE_FAULTS = _EnumTable(DriveFault, DRIVE_STATUS, "faults")
+_TENSION_FLAGS = _EnumTable(TensionFlag, TENSION, "flags")
+_COMMAND_KIND = _EnumTable(ControllerCommandKind, CONTROLLER_COMMAND, "command")
 
 
 def encode_drive_command(frame_id: int, command: DriveCommand) -> can.Message:
-    return _message(DRIVE_COMMAND, frame_id, {
-        "position_setpoint_rad": command.position_rad,
-        "velocity_ff_rad_s": command.velocity_rad_s,
-        "control": int(command.control), "counter": command.counter})
+    return _message(DRIVE_COMMAND, frame_id, (command.position_rad, command.velocity_rad_s,
+                                              int(command.control), command.counter))
 
 
 def decode_drive_command(msg: can.Message) -> DriveCommand:
-    v = _values(DRIVE_COMMAND, msg)
-    return DriveCommand(v["position_setpoint_rad"], v["velocity_ff_rad_s"],
-                        _enum(DriveControl, DRIVE_COMMAND, v["control"]), int(v["counter"]))
+    position, velocity, control, counter = _values(DRIVE_COMMAND, msg)
+    return DriveCommand(position, velocity, _DRIVE_CONTROL(control), int(counter))
 
 
 def encode_drive_status(frame_id: int, status: DriveStatus) -> can.Message:
-    return _message(DRIVE_STATUS, frame_id, {
-        "position_rad": status.position_rad, "velocity_rad_s": status.velocity_rad_s,
-        "state": int(status.state), "faults": int(status.faults),
-        "accepted_counter": status.accepted_counter, "counter": status.counter})
+    return _message(DRIVE_STATUS, frame_id, (
+        status.position_rad, status.velocity_rad_s, int(status.state), int(status.faults),
+        status.accepted_counter, status.counter))
 
 
 def decode_drive_status(msg: can.Message) -> DriveStatus:
-    v = _values(DRIVE_STATUS, msg)
-    return DriveStatus(v["position_rad"], v["velocity_rad_s"],
-                       _enum(DriveState, DRIVE_STATUS, v["state"]), DriveFault(int(v["faults"])),
-                       int(v["accepted_counter"]), int(v["counter"]))
+    position, velocity, state, faults, accepted_counter, counter = _values(DRIVE_STATUS, msg)
+    return DriveStatus(position, velocity, _DRIVE_STATE(state), _DRIVE_FAULTS(faults),
+                       int(accepted_counter), int(counter))
 
 
 def encode_tension(frame_id: int, tension: Tension) -> can.Message:
-    return _message(TENSION, frame_id, {
-        "tension_n": tension.tension_n, "flags": int(tension.flags), "counter": tension.counter})
+    return _message(TENSION, frame_id, (tension.tension_n, int(tension.flags), tension.counter))
 
 
 def decode_tension(msg: can.Message) -> Tension:
-    v = _values(TENSION, msg)
-    return Tension(v["tension_n"], TensionFlag(int(v["flags"])), int(v["counter"]))
+    tension_n, flags, counter = _values(TENSION, msg)
+    return Tension(tension_n, _TENSION_FLAGS(flags), int(counter))
 
 
 def encode_jog(frame_id: int, jog: Jog) -> can.Message:
-    return _message(JOG, frame_id, {"tip_angle_rate_rad_s": jog.tip_angle_rate_rad_s,
-                                    "deadman": int(jog.deadman), "counter": jog.counter})
+    return _message(JOG, frame_id, (jog.tip_angle_rate_rad_s, int(jog.deadman), jog.counter))
 
 
 def decode_jog(msg: can.Message) -> Jog:
-    v = _values(JOG, msg)
-    return Jog(v["tip_angle_rate_rad_s"], bool(v["deadman"]), int(v["counter"]))
+    rate, deadman, counter = _values(JOG, msg)
+    return Jog(rate, bool(deadman), int(counter))
 
 
 def encode_target(frame_id: int, target: Target) -> can.Message:
-    return _message(TARGET, frame_id,
-                    {"tip_angle_rad": target.tip_angle_rad, "counter": target.counter})
+    return _message(TARGET, frame_id, (target.tip_angle_rad, target.counter))
 
 
 def decode_target(msg: can.Message) -> Target:
-    v = _values(TARGET, msg)
-    return Target(v["tip_angle_rad"], int(v["counter"]))
+    tip_angle_rad, counter = _values(TARGET, msg)
+    return Target(tip_angle_rad, int(counter))
 
 
 def encode_controller_command(frame_id: int, command: ControllerCommand) -> can.Message:
-    return _message(CONTROLLER_COMMAND, frame_id,
-                    {"command": int(command.command), "counter": command.counter})
+    return _message(CONTROLLER_COMMAND, frame_id, (int(command.command), command.counter))
 
 
 def decode_controller_command(msg: can.Message) -> ControllerCommand:
-    v = _values(CONTROLLER_COMMAND, msg)
-    return ControllerCommand(_enum(ControllerCommandKind, CONTROLLER_COMMAND, v["command"]),
-                             int(v["counter"]))
+    command, counter = _values(CONTROLLER_COMMAND, msg)
+    return ControllerCommand(_COMMAND_KIND(command), int(counter))
 
 
 def encode_estop(frame_id: int, estop: EStop) -> can.Message:
-    return _message(ESTOP, frame_id, {"source_node": estop.source_node,
-                                      "stop": int(estop.stop), "counter": estop.counter})
+    return _message(ESTOP, frame_id, (estop.source_node, int(estop.stop), estop.counter))
 
 
 def decode_estop(msg: can.Message) -> EStop:
-    v = _values(ESTOP, msg)
-    return EStop(bool(v["stop"]), int(v["source_node"]), int(v["counter"]))
+    source_node, stop, counter = _values(ESTOP, msg)
+    return EStop(bool(stop), int(source_node), int(counter))
 
 
 def encode_heartbeat(frame_id: int, heartbeat: Heartbeat) -> can.Message:
-    return _message(HEARTBEAT, frame_id, {"state": heartbeat.state,
-                                          "fault_code": heartbeat.fault_code,
-                                          "cycle_counter": heartbeat.cycle_counter})
+    return _message(HEARTBEAT, frame_id, (heartbeat.state, heartbeat.fault_code,
+                                          heartbeat.cycle_counter))
 
 
 def decode_heartbeat(msg: can.Message) -> Heartbeat:
-    v = _values(HEARTBEAT, msg)
-    return Heartbeat(int(v["state"]), int(v["fault_code"]), int(v["cycle_counter"]))
+    state, fault_code, cycle_counter = _values(HEARTBEAT, msg)
+    return Heartbeat(int(state), int(fault_code), int(cycle_counter))
 
 
 def encode_truth_tip_angle(frame_id: int, truth: TruthTipAngle) -> can.Message:
-    return _message(TRUTH_TIP_ANGLE, frame_id,
-                    {"tip_angle_rad": truth.tip_angle_rad, "step": truth.step})
+    return _message(TRUTH_TIP_ANGLE, frame_id, (truth.tip_angle_rad, truth.step))
 
 
 def decode_truth_tip_angle(msg: can.Message) -> TruthTipAngle:
-    v = _values(TRUTH_TIP_ANGLE, msg)
-    return TruthTipAngle(v["tip_angle_rad"], int(v["step"]))
+    tip_angle_rad, step = _values(TRUTH_TIP_ANGLE, msg)
+    return TruthTipAngle(tip_angle_rad, int(step))
 
 
 def encode_truth_tip_position(frame_id: int, truth: TruthTipPosition) -> can.Message:
-    return _message(TRUTH_TIP_POSITION, frame_id,
-                    {"tip_x_m": truth.tip_x_m, "tip_y_m": truth.tip_y_m})
+    return _message(TRUTH_TIP_POSITION, frame_id, (truth.tip_x_m, truth.tip_y_m))
 
 
 def decode_truth_tip_position(msg: can.Message) -> TruthTipPosition:
-    v = _values(TRUTH_TIP_POSITION, msg)
-    return TruthTipPosition(v["tip_x_m"], v["tip_y_m"])
+    tip_x_m, tip_y_m = _values(TRUTH_TIP_POSITION, msg)
+    return TruthTipPosition(tip_x_m, tip_y_m)

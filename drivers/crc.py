@@ -33,6 +33,11 @@ def crc8_j1850(data: Iterable[int]) -> int:
     return crc ^ 0xFF
 
 
-def frame_crc(frame_id: int, payload_without_crc: bytes) -> int:
+def frame_crc(frame_id: int, payload_without_crc: bytes | bytearray) -> int:
     """The end-to-end CRC of a protected frame: over the frame ID (LE, 2 bytes), then payload."""
-    return crc8_j1850(bytes((frame_id & 0xFF, (frame_id >> 8) & 0xFF)) + payload_without_crc)
+    # crc8_j1850 over the concatenation, without building it (this runs for every frame)
+    table = _TABLE
+    crc = table[table[0xFF ^ (frame_id & 0xFF)] ^ ((frame_id >> 8) & 0xFF)]
+    for byte in payload_without_crc:
+        crc = table[crc ^ byte]
+    return crc ^ 0xFF

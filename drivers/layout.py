@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from drivers.crc import frame_crc
@@ -26,7 +26,7 @@ class Signal:
     scale: float = 1.0
     unit: str = ""
 
-    # Cached: the codec asks for these for every signal of every frame, at the loop rate.
+    # Cached: `CompiledLayout` and the DBC rendering read them for every signal.
     @functools.cached_property
     def per_unit(self) -> float:
         """Raw counts per physical unit. Dividing by an exact 10**n (not multiplying by an
@@ -53,6 +53,11 @@ class Layout:
     protected: bool  # last byte is the CRC-8
     doc: str = ""
 
+    @functools.cached_property
+    def compiled(self) -> CompiledLayout:
+        """Shifts, masks and scales as flat tuples, built on first use (see `CompiledLayout`)."""
+        return CompiledLayout(self)
+
     def signal(self, name: str) -> Signal:
         for sig in self.signals:
             if sig.name == name:
@@ -63,47 +68,104 @@ class Layout:
 CRC_SIGNAL_NAME = "crc"
 
 
-def _to_raw(sig: Signal, value: float) -> int:
+class CompiledLayout:
+    """A layout turned into flat per-signal tuples once, for the loop's encode and decode.
+
+    The codec runs for every frame at the loop rate (on both ends of the bus), so the field
+    arithmetic is done here from precomputed shift, mask, sign bit, scale and range instead of
+    through `Signal` attributes and a dict per frame. Values are in signal order.
+    """
+
+    __slots__ = ("_decode", "_encode", "_payload_bytes", "layout")
+
+    def __init__(self, layout: Layout) -> None:
+        payload_bits = 8 * (layout.dlc - 1 if layout.protected else layout.dlc)
+        for sig in layout.signals:
+            if sig.length < 1 or sig.start_bit < 0 or sig.start_bit + sig.length > payload_bits:
+                raise ValueError(f"{layout.name}.{sig.name}: bits {sig.start_bit}.."
+                                 f"{sig.start_bit + sig.length - 1} outside the "
+                                 f"{payload_bits}-bit payload")
+        self.layout = layout
+        self._payload_bytes = payload_bits // 8
+        # (shift, mask, sign bit or 0, raw counts per unit, scaled?) per signal
+        self._decode = tuple(
+            (sig.start_bit, (1 << sig.length) - 1, (1 << (sig.length - 1)) if sig.signed else 0,
+             sig.per_unit, sig.scale != 1.0) for sig in layout.signals)
+        # (raw counts per unit, raw min, raw max, mask, shift) per signal
+        self._encode = tuple(
+            (sig.per_unit, sig.raw_min, sig.raw_max, (1 << sig.length) - 1, sig.start_bit)
+            for sig in layout.signals)
+
+    def pack(self, frame_id: int, values: Sequence[float]) -> bytes:
+        """Physical `values` (one per signal, in order) as the frame's bytes, CRC included."""
+        if len(values) != len(self._encode):
+            raise ValueError(f"{self.layout.name} has {len(self._encode)} signals, "
+                             f"got {len(values)} values")
+        word = 0
+        for index, (per_unit, raw_min, raw_max, mask, shift) in enumerate(self._encode):
+            value = values[index]
+            try:
+                raw = round(value * per_unit)
+            except (ValueError, OverflowError):  # NaN, or infinite once scaled
+                raise _encode_error(self.layout.signals[index], value) from None
+            if raw < raw_min or raw > raw_max:
+                raise _encode_error(self.layout.signals[index], value)
+            word |= (raw & mask) << shift
+        payload = word.to_bytes(self._payload_bytes, "little")
+        if self.layout.protected:
+            return payload + bytes((frame_crc(frame_id, payload),))
+        return payload
+
+    def unpack(self, frame_id: int, data: bytes | bytearray) -> list[float]:
+        """The physical values in signal order (raw ints for scale-1 signals), after the DLC
+        and CRC checks."""
+        layout = self.layout
+        if len(data) != layout.dlc:
+            raise FrameError(RejectReason.WRONG_DLC,
+                             f"{layout.name} needs {layout.dlc} bytes, got {len(data)}")
+        if layout.protected:
+            expected = frame_crc(frame_id, data[:-1])
+            if data[-1] != expected:
+                raise FrameError(RejectReason.BAD_CRC,
+                                 f"{layout.name} crc 0x{data[-1]:02x}, expected 0x{expected:02x}")
+        word = int.from_bytes(data, "little")
+        values: list[float] = []
+        for shift, mask, sign, per_unit, scaled in self._decode:
+            raw = (word >> shift) & mask
+            if raw & sign:
+                raw -= sign << 1
+            values.append(raw / per_unit if scaled else raw)
+        return values
+
+
+def _encode_error(sig: Signal, value: float) -> FrameEncodeError:
     if not math.isfinite(value):
-        raise FrameEncodeError(f"{sig.name} = {value!r} is not finite")
-    raw = round(value * sig.per_unit)
-    if not sig.raw_min <= raw <= sig.raw_max:
-        low, high = sig.raw_min * sig.scale, sig.raw_max * sig.scale
-        raise FrameEncodeError(
-            f"{sig.name} = {value!r} {sig.unit} out of range [{low:g}, {high:g}] {sig.unit}")
-    return raw
+        return FrameEncodeError(f"{sig.name} = {value!r} is not finite")
+    low, high = sig.raw_min * sig.scale, sig.raw_max * sig.scale
+    return FrameEncodeError(
+        f"{sig.name} = {value!r} {sig.unit} out of range [{low:g}, {high:g}] {sig.unit}")
+
+
+def pack_values(layout: Layout, frame_id: int, values: Sequence[float]) -> bytes:
+    """Encode physical `values` in signal order into the frame's bytes, CRC included."""
+    return layout.compiled.pack(frame_id, values)
+
+
+def unpack_values(layout: Layout, frame_id: int, data: bytes | bytearray) -> list[float]:
+    """Decode bytes into physical values in signal order, checking DLC and CRC."""
+    return layout.compiled.unpack(frame_id, data)
 
 
 def pack(layout: Layout, frame_id: int, values: Mapping[str, float]) -> bytes:
-    """Encode physical `values` (one per signal) into the frame's bytes, CRC included."""
-    word = 0
-    for sig in layout.signals:
-        raw = _to_raw(sig, values[sig.name])
-        word |= (raw & ((1 << sig.length) - 1)) << sig.start_bit
-    data = word.to_bytes(layout.dlc, "little")
-    if layout.protected:
-        data = data[:-1] + bytes((frame_crc(frame_id, data[:-1]),))
-    return data
+    """Encode physical `values` (one per signal, by name) into the frame's bytes, CRC included."""
+    return layout.compiled.pack(frame_id, [values[sig.name] for sig in layout.signals])
 
 
 def unpack(layout: Layout, frame_id: int, data: bytes) -> dict[str, float]:
-    """Decode bytes into physical values (raw ints for scale-1 signals), checking DLC and CRC."""
-    if len(data) != layout.dlc:
-        raise FrameError(RejectReason.WRONG_DLC,
-                         f"{layout.name} needs {layout.dlc} bytes, got {len(data)}")
-    if layout.protected:
-        expected = frame_crc(frame_id, bytes(data[:-1]))
-        if data[-1] != expected:
-            raise FrameError(RejectReason.BAD_CRC,
-                             f"{layout.name} crc 0x{data[-1]:02x}, expected 0x{expected:02x}")
-    word = int.from_bytes(data, "little")
-    values: dict[str, float] = {}
-    for sig in layout.signals:
-        raw = (word >> sig.start_bit) & ((1 << sig.length) - 1)
-        if sig.signed and raw & (1 << (sig.length - 1)):
-            raw -= 1 << sig.length
-        values[sig.name] = raw / sig.per_unit if sig.scale != 1.0 else raw
-    return values
+    """Decode bytes into physical values by name (raw ints for scale-1 signals), checking DLC
+    and CRC."""
+    values = layout.compiled.unpack(frame_id, data)
+    return {sig.name: value for sig, value in zip(layout.signals, values, strict=True)}
 
 
 def _i(name: str, start: int, length: int, scale: float, unit: str) -> Signal:
