@@ -44,12 +44,13 @@ class BusReader:
                  listeners: Sequence[Callable[[can.Message], object]] = (),
                  max_frames: int = 256, log_interval_s: float = 1.0) -> None:
         self._bus = bus
-        self._routes: dict[int, Receiver] = {}
+        # frame id -> the owning receiver's bound `handle` (looked up once, not per frame)
+        self._handlers: dict[int, Callable[[can.Message, float], bool]] = {}
         for receiver in receivers:
             for frame_id in receiver.receive_ids():
-                if frame_id in self._routes:
+                if frame_id in self._handlers:
                     raise ValueError(f"frame id 0x{frame_id:03x} has two receivers")
-                self._routes[frame_id] = receiver
+                self._handlers[frame_id] = receiver.handle
         self._listeners = tuple(listeners)
         self._max_frames = max_frames
         self.rejections = RejectionCounter("bus.rx", log_interval_s=log_interval_s, logger=log)
@@ -58,21 +59,22 @@ class BusReader:
         self.error_passive = False
 
     def receive_ids(self) -> tuple[int, ...]:
-        return tuple(sorted(self._routes))
+        return tuple(sorted(self._handlers))
 
     def drain(self, now: float) -> int:
         """Receive and dispatch all pending frames (up to `max_frames`); return the count."""
         count = 0
+        recv, dispatch = self._bus.recv, self.dispatch
         while count < self._max_frames:
             try:
-                msg = self._bus.recv(timeout=0)
+                msg = recv(timeout=0)
             except can.CanError as err:
                 self.rejections.reject(RejectReason.RX_ERROR, now, None, str(err))
                 break
             if msg is None:
                 break
             count += 1
-            self.dispatch(msg, now)
+            dispatch(msg, now)
         self.frames_received += count
         self._poll_bus_state(now)
         return count
@@ -81,17 +83,17 @@ class BusReader:
         """Route one frame; True if a receiver used it."""
         for listener in self._listeners:
             listener(msg)
-        reason = self._frame_kind_problem(msg, now)
-        if reason is not None:
-            self.rejections.reject(reason, now, msg)
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
+            self.rejections.reject(self._frame_kind_problem(msg, now), now, msg)
             return False
-        receiver = self._routes.get(msg.arbitration_id)
-        if receiver is None:
+        handle = self._handlers.get(msg.arbitration_id)
+        if handle is None:
             self.rejections.reject(RejectReason.UNKNOWN_ID, now, msg)
             return False
-        return receiver.handle(msg, now)
+        return handle(msg, now)
 
-    def _frame_kind_problem(self, msg: can.Message, now: float) -> RejectReason | None:
+    def _frame_kind_problem(self, msg: can.Message, now: float) -> RejectReason:
+        """Why a frame that is not a classic data frame with an 11-bit ID is refused."""
         if msg.is_error_frame:
             self._note_error_frame(msg, now)
             return RejectReason.ERROR_FRAME
@@ -99,9 +101,7 @@ class BusReader:
             return RejectReason.REMOTE_FRAME
         if msg.is_extended_id:
             return RejectReason.EXTENDED_ID
-        if msg.is_fd:
-            return RejectReason.FD_FRAME
-        return None
+        return RejectReason.FD_FRAME
 
     def _note_error_frame(self, msg: can.Message, now: float) -> None:
         error_class = msg.arbitration_id

@@ -78,12 +78,16 @@ class RejectionCounter:
         self._log_interval_s = log_interval_s
         self._logger = logger or logging.getLogger("drivers")
         self._counts: dict[RejectReason, int] = {}
+        # The read-only copy `counts` hands out, rebuilt only after a rejection (None: stale):
+        # health is asked for every cycle, and rejections are rare.
+        self._counts_view: Mapping[RejectReason, int] | None = None
         self._unlogged: dict[RejectReason, int] = {}
         self._last_log_s: dict[RejectReason, float] = {}
 
     def reject(self, reason: RejectReason, now: float, msg: can.Message | None = None,
                detail: str = "") -> None:
         self._counts[reason] = self._counts.get(reason, 0) + 1
+        self._counts_view = None
         self._unlogged[reason] = self._unlogged.get(reason, 0) + 1
         last = self._last_log_s.get(reason)
         if last is not None and now - last < self._log_interval_s:
@@ -97,7 +101,9 @@ class RejectionCounter:
 
     def counts(self) -> Mapping[RejectReason, int]:
         """A read-only copy of the counts so far."""
-        return MappingProxyType(dict(self._counts))
+        if self._counts_view is None:
+            self._counts_view = MappingProxyType(dict(self._counts))
+        return self._counts_view
 
     def count(self, reason: RejectReason) -> int:
         return self._counts.get(reason, 0)

@@ -21,6 +21,10 @@ class TensionReading:
     sensor_fault: bool
 
 
+_SATURATED = int(TensionFlag.SATURATED)
+_SENSOR_FAULT = int(TensionFlag.SENSOR_FAULT)
+
+
 class LoadCell:
     """One wire's load cell. Implausible, corrupted, repeated or jumped frames are never used."""
 
@@ -62,9 +66,15 @@ class LoadCell:
         latest, received_s = self._rx.latest, self._rx.last_valid_s
         if latest is None or received_s is None:
             return None
-        return TensionReading(latest.tension_n, received_s,
-                              bool(latest.flags & TensionFlag.SATURATED),
-                              bool(latest.flags & TensionFlag.SENSOR_FAULT))
+        flags = int(latest.flags)  # plain int masks: an IntFlag `&` costs ~0.5 us a test
+        return TensionReading(latest.tension_n, received_s, bool(flags & _SATURATED),
+                              bool(flags & _SENSOR_FAULT))
+
+    def tension_n(self) -> float | None:
+        """Just the latest valid tension (N), or None before the first (the loop's fast path:
+        no `TensionReading` built). Check `health` for its age."""
+        latest = self._rx.latest
+        return None if latest is None else latest.tension_n
 
     def health(self, now: float) -> Health:
         """FAULTED while the latest frame reports saturation or a sensor fault."""

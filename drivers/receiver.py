@@ -86,7 +86,8 @@ class FrameSupervisor(Generic[V]):
             self.rejections.reject(RejectReason.OUT_OF_RANGE, now, msg, problem)
             return None
         if self._counter_of is not None:
-            if self.freshness(now) is HealthState.STALE:
+            last_valid_s = self.last_valid_s  # the freshness test, inline: once per frame
+            if last_valid_s is None or now - last_valid_s > self.stale_after_s:
                 self.counter.reset()
             reason = self.counter.check(self._counter_of(value))
             if reason is not None:

@@ -19,7 +19,7 @@ from drivers.codec import (
 )
 from drivers.config import BusConfig, FrameIds
 from drivers.drive import WirearmDrive, make_drives
-from drivers.health import HealthState, RejectReason
+from drivers.health import HealthState, RejectionCounter, RejectReason
 from drivers.jog import OperatorInput
 from drivers.loadcell import LoadCell
 
@@ -220,3 +220,28 @@ def test_corrupted_estop_is_counted_not_acted_on():
                     0.0)
     assert not operator.estop_requested
     assert operator.health(0.0).rejected == {RejectReason.BAD_CRC: 1}
+
+
+def test_rejection_counts_are_snapshots_that_later_rejections_do_not_change():
+    counter = RejectionCounter("test")
+    empty = counter.counts()
+    counter.reject(RejectReason.BAD_CRC, 0.0)
+    after_one = counter.counts()
+    assert counter.counts() is after_one  # no new copy while nothing changed
+    counter.reject(RejectReason.BAD_CRC, 0.1)
+    counter.reject(RejectReason.WRONG_DLC, 0.2)
+    assert empty == {}
+    assert after_one == {RejectReason.BAD_CRC: 1}
+    assert counter.counts() == {RejectReason.BAD_CRC: 2, RejectReason.WRONG_DLC: 1}
+    with pytest.raises(TypeError):
+        counter.counts()[RejectReason.BAD_CRC] = 0  # type: ignore[index]
+
+
+def test_load_cell_tension_is_the_latest_valid_value_only():
+    cell = LoadCell.from_config(CONFIG, 0)
+    assert cell.tension_n() is None
+    cell.handle(tension(0, 3.25), 0.0)
+    cell.handle(tension(1, 500.0), 0.001)  # implausible: not used
+    assert cell.tension_n() == 3.25
+    cell.handle(tension(2, 4.5), 0.002)
+    assert cell.tension_n() == 4.5
