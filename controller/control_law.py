@@ -39,6 +39,7 @@ from controller.statics import TipLoad
 from controller.tip_observer import TipAngleLoop, tip_angle_from_wires
 
 TAKE_UP_FRACTION = 0.25  # a wire carrying a quarter of the pretension is taut
+REACH_LIMIT_TOLERANCE_RAD = 1e-5  # well above the inverse update's 1 urad tolerance
 
 
 class Mode(Enum):
@@ -260,7 +261,11 @@ class TensionController:
                                                      self._solution.theta_rad, self.arm)
         low, high = self.reachable_tip_angle_rad
         # At a reach limit the outer loop cannot win: integrating there would only wind up.
-        at_limit = not low < self._solution.tip.angle_rad < high
+        # The model tip meets a clamped target only to the solver's tolerance (1e-14 below
+        # it, say), so "at" the limit is within REACH_LIMIT_TOLERANCE_RAD of it.
+        model_tip = self._solution.tip.angle_rad
+        at_limit = not (low + REACH_LIMIT_TOLERANCE_RAD < model_tip
+                        < high - REACH_LIMIT_TOLERANCE_RAD)
         corrected = self._tip_loop.update(target_rad, self.tip_estimate_rad, dt,
                                           hold=not inputs.tension_valid or at_limit)
         return min(high, max(low, corrected))

@@ -1,6 +1,8 @@
-"""The control law's interface on plain floats."""
+"""The control law's interface on plain floats, and its tip loop at the reach limits."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
@@ -22,6 +24,11 @@ def _zeroed(arm: ArmConfig) -> TensionController:
     law.update(ControlInput(Mode.PRETENSION, 0.0, pretension, True, (1.0, -1.0)), PERIOD_S)
     law.take_zero()
     return law
+
+
+def _track(law: TensionController, target: float) -> ControlOutput:
+    pretension = (law.pretension_n, law.pretension_n)
+    return law.update(ControlInput(Mode.TRACK, target, pretension, True, (1.0, -1.0)), PERIOD_S)
 
 
 def _floats(output: ControlOutput) -> list[object]:
@@ -66,3 +73,22 @@ def test_tip_estimate_takes_pairs_as_tuples_or_arrays(arm: ArmConfig) -> None:
                                        theta, arm)
     assert from_tuples == from_arrays
     assert from_arrays == pytest.approx(float(theta.sum()), abs=1e-12)  # exact shape given
+
+
+@pytest.mark.parametrize("side", [1.0, -1.0])
+def test_pushing_past_the_reach_does_not_wind_up_the_tip_loop(arm: ArmConfig,
+                                                              side: float) -> None:
+    law = _zeroed(arm)
+    low, high = law.reachable_tip_angle_rad
+    limit = high if side > 0 else low
+    # The wires keep reading the reference shape: the estimate disagrees with the target by
+    # ~1.9 rad for 4 s, long enough to saturate an integrator that is not held.
+    for _ in range(2000):
+        output = _track(law, 5.0 * side)
+    assert output.target_tip_angle_rad == limit
+    assert output.model_tip_angle_rad == pytest.approx(limit, abs=1e-6)
+    # Back inside the range, the model goes where it is asked, not where a wound-up
+    # correction would push it (up to 0.8 rad further).
+    inside = limit - 0.5 * side
+    output = _track(law, inside)
+    assert math.isclose(output.model_tip_angle_rad, inside, abs_tol=0.05), output
