@@ -338,8 +338,7 @@ class TensionController:
         proportional1 = proportional2 = 0.0
         if inputs.tension_valid:
             filtered1, filtered2 = self._filter_tension(inputs, dt)
-            error1 = desired_n[0] - filtered1
-            error2 = desired_n[1] - filtered2
+            error1, error2 = desired_n[0] - filtered1, desired_n[1] - filtered2
             rad1 = self._rad_per_n11 * error1 + self._rad_per_n12 * error2
             rad2 = self._rad_per_n21 * error1 + self._rad_per_n22 * error2
             gain = self._bandwidth_rad_s * dt
@@ -395,13 +394,11 @@ class TensionController:
             command1 = zero1 + _clamped(command1 - zero1, travel)
             command2 = zero2 + _clamped(command2 - zero2, travel)
         last1, last2 = self._last_command_rad
-        change1 = command1 - last1
-        change2 = command2 - last2
+        change1, change2 = command1 - last1, command2 - last2
         rate = self.control.pulley_velocity_limit_rad_s
         if rate_limit_rad_s is not None:
             rate = min(rate, rate_limit_rad_s)
-        limited1 = _clamped(change1, rate * dt)
-        limited2 = _clamped(change2, rate * dt)
+        limited1, limited2 = _clamped(change1, rate * dt), _clamped(change2, rate * dt)
         rate_limited = limited1 != change1 or limited2 != change2  # NaN counts as limited
         if rate_limited:
             # Anti-windup by conditional integration: while the command is rate limited the
