@@ -268,6 +268,9 @@ class Cia402Drive(MotorDrive):
         return Health(state, self._tpdo1.last_valid_s, self._tpdo1.accepted,
                       self.rejections.counts(), detail)
 
+    def health_state(self, now: float) -> HealthState:
+        return self._health_state(now)[0]
+
     def _health_state(self, now: float) -> tuple[HealthState, str]:
         if self.startup_error is not None:
             return HealthState.FAULTED, self.startup_error

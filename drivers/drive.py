@@ -69,6 +69,11 @@ class MotorDrive(abc.ABC):
     def health(self, now: float) -> Health:
         """FRESH / STALE / FAULTED and the rejection counts."""
 
+    def health_state(self, now: float) -> HealthState:
+        """`health(now).state` alone: what the loop checks every cycle, so back-ends override
+        it to skip building the `Health` (the counts and the detail text)."""
+        return self.health(now).state
+
     @abc.abstractmethod
     def request_fault_reset(self) -> None:
         """Ask the drive to clear latched faults with the next command frames."""
@@ -155,15 +160,22 @@ class WirearmDrive(MotorDrive):
                             latest.faults, received_s, lag)
 
     def health(self, now: float) -> Health:
-        state = self._rx.freshness(now)
+        state = self.health_state(now)
         detail = ""
         latest = self._rx.latest
-        if state is HealthState.FRESH and latest is not None and (
-                latest.state is DriveState.FAULT or latest.faults):
-            state = HealthState.FAULTED
+        if state is HealthState.FAULTED and latest is not None:
             detail = f"drive state {latest.state.name}, faults {latest.faults!r}"
         return Health(state, self._rx.last_valid_s, self._rx.accepted,
                       self._rx.rejections.counts(), detail)
+
+    def health_state(self, now: float) -> HealthState:
+        state = self._rx.freshness(now)
+        latest = self._rx.latest
+        # `faults != 0`, not `bool(faults)`: int comparison instead of Flag.__bool__
+        if state is HealthState.FRESH and latest is not None and (
+                latest.state is DriveState.FAULT or latest.faults != 0):
+            return HealthState.FAULTED
+        return state
 
 
 def make_drives(config: BusConfig) -> list[MotorDrive]:

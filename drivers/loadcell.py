@@ -78,11 +78,18 @@ class LoadCell:
 
     def health(self, now: float) -> Health:
         """FAULTED while the latest frame reports saturation or a sensor fault."""
-        state = self._rx.freshness(now)
-        detail = ""
+        state = self.health_state(now)
         latest = self._rx.latest
-        if state is HealthState.FRESH and latest is not None and latest.flags:
-            state = HealthState.FAULTED
+        detail = ""
+        if state is HealthState.FAULTED and latest is not None:
             detail = f"flags {latest.flags!r}"
         return Health(state, self._rx.last_valid_s, self._rx.accepted,
                       self._rx.rejections.counts(), detail)
+
+    def health_state(self, now: float) -> HealthState:
+        """`health(now).state` alone, without building the `Health` (the loop's fast path)."""
+        state = self._rx.freshness(now)
+        latest = self._rx.latest
+        if state is HealthState.FRESH and latest is not None and latest.flags != 0:
+            return HealthState.FAULTED
+        return state

@@ -243,6 +243,9 @@ class OdriveDrive(MotorDrive):
         return Health(state, self._encoder.last_valid_s, self._encoder.accepted,
                       self.rejections.counts(), detail)
 
+    def health_state(self, now: float) -> HealthState:
+        return self._health_state(now)[0]
+
     def _health_state(self, now: float) -> tuple[HealthState, str]:
         if self._heartbeat_s is not None:
             age_s = now - self._heartbeat_s

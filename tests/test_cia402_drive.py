@@ -171,6 +171,7 @@ def test_emcy_from_a_motor_fault_faults_the_drive_until_reset() -> None:
         assert health.detail == "EMCY 0x2310 (continuous over-current), register 0x03"
         assert drive.state402() is State402.FAULT
         assert drive.health(loop.now_s).state is HealthState.FAULTED
+        assert drive.health_state(loop.now_s) is HealthState.FAULTED  # the loop's fast path
         loop.run(5)
         assert drive.state402() is State402.FAULT  # enable alone does not clear a fault
         drive.request_fault_reset()
@@ -184,6 +185,7 @@ def test_heartbeat_loss_and_a_rebooted_node_are_faults() -> None:
     settings = cia402_settings(CONFIG, 0)
     drive = Cia402Drive("drive1", settings, produces_sync=False)
     assert drive.health(0.0).state is HealthState.STALE
+    assert drive.health_state(0.0) is HealthState.STALE
     tpdo = encode_tpdo1(1, Tpdo1(0x0637, 0))
     drive.handle(encode_heartbeat(1, NmtState.OPERATIONAL), 0.0)
     t = 0.0
@@ -192,8 +194,10 @@ def test_heartbeat_loss_and_a_rebooted_node_are_faults() -> None:
         assert drive.handle(tpdo, t)
         if t < settings.heartbeat_timeout_s:
             assert drive.health(t).state is HealthState.FRESH
+            assert drive.health_state(t) is HealthState.FRESH
     health = drive.health(t)
     assert health.state is HealthState.FAULTED and "heartbeat lost" in health.detail
+    assert drive.health_state(t) is HealthState.FAULTED
     drive.handle(encode_heartbeat(1, NmtState.BOOT_UP), t)
     assert drive.health(t).detail == "NMT state BOOT_UP"
     drive.handle(encode_heartbeat(1, NmtState.OPERATIONAL), t)

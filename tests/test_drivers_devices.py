@@ -245,3 +245,30 @@ def test_load_cell_tension_is_the_latest_valid_value_only():
     assert cell.tension_n() == 3.25
     cell.handle(tension(2, 4.5), 0.002)
     assert cell.tension_n() == 4.5
+
+
+def test_health_state_is_the_state_of_health_for_drives_and_load_cells():
+    """The loop asks only `health_state(now)`: it must agree with `health(now).state` when
+    fresh, stale (never seen, and aged out) and faulted (device flags)."""
+    drive = WirearmDrive.from_config(CONFIG, 0)
+    cell = LoadCell.from_config(CONFIG, 0)
+    seen = []
+    steps = [
+        (None, None, 0.0),
+        (status(0), tension(0), 0.0),
+        (status(1, state=DriveState.FAULT), tension(1, flags=TensionFlag.SATURATED), 0.001),
+        (status(2, faults=DriveFault.OVERTEMPERATURE), tension(2, flags=TensionFlag.SENSOR_FAULT),
+         0.002),
+        (status(3), tension(3), 0.003),
+        (None, None, 1.0),  # aged out
+    ]
+    for drive_frame, cell_frame, now in steps:
+        if drive_frame is not None and cell_frame is not None:
+            drive.handle(drive_frame, now)
+            cell.handle(cell_frame, now)
+        for device in (drive, cell):
+            assert device.health_state(now) is device.health(now).state
+        seen.append((drive.health_state(now), cell.health_state(now)))
+    stale, fresh, faulted = HealthState.STALE, HealthState.FRESH, HealthState.FAULTED
+    assert seen == [(stale, stale), (fresh, fresh), (faulted, faulted), (faulted, faulted),
+                    (fresh, fresh), (stale, stale)]

@@ -112,6 +112,7 @@ def test_a_stopped_loop_trips_the_odrive_watchdog_and_clear_errors_recovers() ->
         drive = loop.drives[0]
         health = drive.health(loop.now_s)
         assert health.state is HealthState.FAULTED
+        assert drive.health_state(loop.now_s) is HealthState.FAULTED
         assert health.detail == "axis error WATCHDOG_TIMER_EXPIRED"
         status = drive.status()
         assert status is not None and status.state is DriveState.FAULT
@@ -144,4 +145,7 @@ def test_heartbeat_loss_is_a_fault() -> None:
         t = loop.now_s
         assert drive.health(t).state is HealthState.FRESH
         assert drive.health(t + 0.2).state is HealthState.FAULTED
+        assert drive.health_state(t) is HealthState.FRESH  # the loop's fast path agrees
+        assert drive.health_state(t + 0.2) is HealthState.FAULTED
+        assert drive.health_state(t + 1e-4 + 0.5) is drive.health(t + 1e-4 + 0.5).state
         assert "heartbeat lost" in drive.health(t + 0.2).detail
