@@ -146,22 +146,27 @@ class Executive:
         return report
 
     def _snapshot(self, now: float) -> DeviceSnapshot:
+        # Once per cycle, so spelled out for the two drives and cells (no lists, no Health
+        # objects: the cycle only decides on the health states).
         jog = self.operator.jog(now)
-        statuses = [drive.status() for drive in self.drives]
-        positions = [None if s is None else s.position_rad for s in statuses]
-        states = [None if s is None else s.state for s in statuses]
+        drive1, drive2 = self.drives
+        cell1, cell2 = self.load_cells
+        status1, status2 = drive1.status(), drive2.status()
         return DeviceSnapshot(
-            load_cells=(self.load_cells[0].health(now), self.load_cells[1].health(now)),
-            drives=(self.drives[0].health(now), self.drives[1].health(now)),
-            tension_n=self._tensions(),
+            load_cell_health=(cell1.health_state(now), cell2.health_state(now)),
+            drive_health=(drive1.health_state(now), drive2.health_state(now)),
+            tension_n=(cell1.tension_n(), cell2.tension_n()),
             bus_off=self.reader.bus_off,
             jog_fresh=jog.fresh,
             jog_deadman=jog.deadman,
             overrun_streak=self.overrun_streak,
-            drive_states=(states[0], states[1]),
-            pulley_angle_rad=(positions[0], positions[1]),
+            drive_states=(None if status1 is None else status1.state,
+                          None if status2 is None else status2.state),
+            pulley_angle_rad=(None if status1 is None else status1.position_rad,
+                              None if status2 is None else status2.position_rad),
             pulley_command_rad=self.controller.last_command_rad,
             desired_tension_n=self._last_desired_tension_n(),
+            jog_rate_rad_s=jog.tip_angle_rate_rad_s,
         )
 
     def _last_desired_tension_n(self) -> tuple[float, float] | None:
@@ -248,7 +253,7 @@ class Executive:
         if state is State.RUN:
             if goal is not None:
                 self.targets.set_goal(goal)
-            self.targets.update(self.operator.jog(now).tip_angle_rate_rad_s, dt)
+            self.targets.update(snapshot.jog_rate_rad_s, dt)
         if state is State.ESTOP:
             mode = Mode.HOLD  # the drives are disabled: nothing may move
         elif state is State.FAULT:
@@ -257,18 +262,19 @@ class Executive:
             mode = Mode.PRETENSION
         else:
             mode = Mode.TRACK
-        positions = snapshot.pulley_angle_rad
-        if any(p is None for p in positions) and not self.controller.has_command:
+        position1, position2 = snapshot.pulley_angle_rad
+        if (position1 is None or position2 is None) and not self.controller.has_command:
             return None
-        measured = tuple(0.0 if p is None else p for p in positions)
-        tensions = snapshot.tension_n
-        valid = all(h.state is HealthState.FRESH for h in snapshot.load_cells)
+        tension1, tension2 = snapshot.tension_n
+        cell1, cell2 = snapshot.load_cell_health
         inputs = ControlInput(
             mode=mode,
             target_tip_angle_rad=self.targets.target_rad,
-            tension_n=(tensions[0] or 0.0, tensions[1] or 0.0),
-            tension_valid=valid and all(t is not None for t in tensions),
-            pulley_angle_rad=(measured[0], measured[1]),
+            tension_n=(tension1 or 0.0, tension2 or 0.0),
+            tension_valid=(cell1 is HealthState.FRESH and cell2 is HealthState.FRESH
+                           and tension1 is not None and tension2 is not None),
+            pulley_angle_rad=(0.0 if position1 is None else position1,
+                              0.0 if position2 is None else position2),
         )
         return self.controller.update(inputs, dt)
 
@@ -326,10 +332,8 @@ class Executive:
         becomes a hold for the rest of the fault.
         """
         state, reason = self.machine.state, self.machine.fault_reason
-        healthy = (all(h.state is HealthState.FRESH for h in (*snapshot.load_cells,
-                                                              *snapshot.drives))
-                   and all(t is not None and t <= self.control.max_tension_n
-                           for t in snapshot.tension_n))
+        healthy = snapshot.all_fresh and all(t is not None and t <= self.control.max_tension_n
+                                             for t in snapshot.tension_n)
         if self._safe_mode is None:
             returnable = (self.control.safe_action == "pretension" and state is State.FAULT
                           and reason in _RETURNABLE_FAULTS and self.controller.zeroed)
@@ -356,20 +360,14 @@ class Executive:
                          self.cycle_count & 0xFFFFFFFF)
         return [encode_heartbeat(self.ids.heartbeat, beat)]
 
-    # -- measurements ------------------------------------------------------------------------
-    def _tensions(self) -> tuple[float | None, float | None]:
-        readings = [cell.reading() for cell in self.load_cells]
-        values = [None if r is None else r.tension_n for r in readings]
-        return values[0], values[1]
-
     def _record(self, report: CycleReport, lateness_s: float, compute_s: float) -> None:
         if self.telemetry is None:
             return
         nan = math.nan
         output = report.output
         truth = self.truth_tip_angle() if self.truth_tip_angle is not None else nan
-        tension = tuple(nan if t is None else t for t in report.tension_n)
-        position = tuple(nan if p is None else p for p in report.pulley_angle_rad)
+        tension1, tension2 = report.tension_n
+        position1, position2 = report.pulley_angle_rad
         if output is None:
             target, model_tip = nan, nan
             desired = command = feedforward = correction = (nan, nan)
@@ -379,7 +377,10 @@ class Executive:
             feedforward, correction = output.feedforward_rad, output.correction_rad
         self.telemetry.record((
             report.time_s, lateness_s, compute_s, report.state.name, int(report.fault),
-            target, model_tip, truth, *desired, *tension, *command, *position,
+            target, model_tip, truth, *desired,
+            nan if tension1 is None else tension1, nan if tension2 is None else tension2,
+            *command,
+            nan if position1 is None else position1, nan if position2 is None else position2,
             *feedforward, *correction, self.missed_deadlines,
         ))
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 from controller.control_config import ControlConfig
 from drivers.codec import DriveState
-from drivers.health import Health, HealthState
+from drivers.health import HealthState
 from firmware_host.state_machine import FaultReason
 
 SLACK_CYCLES = 10
@@ -33,10 +33,14 @@ TENSION_ERROR_CYCLES = 25
 
 @dataclass(frozen=True)
 class DeviceSnapshot:
-    """What the watchdog looks at in one cycle."""
+    """What the watchdog looks at in one cycle.
 
-    load_cells: tuple[Health, Health]
-    drives: tuple[Health, Health]
+    Device health as its state only (`Health.state`): that is all a cycle decides on, and the
+    full `Health` (counts, detail text) is for reports, asked of the drivers when needed.
+    """
+
+    load_cell_health: tuple[HealthState, HealthState]
+    drive_health: tuple[HealthState, HealthState]
     tension_n: tuple[float | None, float | None]
     bus_off: bool
     jog_fresh: bool
@@ -46,6 +50,14 @@ class DeviceSnapshot:
     pulley_angle_rad: tuple[float | None, float | None] = (None, None)
     pulley_command_rad: tuple[float, float] | None = None  # last command sent
     desired_tension_n: tuple[float, float] | None = None   # what the last cycle asked for
+    jog_rate_rad_s: float = 0.0  # 0 unless the jog is fresh and its deadman held
+
+    @property
+    def all_fresh(self) -> bool:
+        """Both load cells and both drives FRESH (not stale, not faulted)."""
+        fresh = HealthState.FRESH
+        (cell1, cell2), (drive1, drive2) = self.load_cell_health, self.drive_health
+        return cell1 is fresh and cell2 is fresh and drive1 is fresh and drive2 is fresh
 
 
 class Watchdog:
@@ -67,9 +79,8 @@ class Watchdog:
     def devices_present(self, snapshot: DeviceSnapshot) -> bool:
         """All four devices send valid, fresh, unfaulted data and both drives have finished
         starting (a drive only takes the enable transition once it is DISABLED)."""
-        fresh = all(h.state is HealthState.FRESH for h in (*snapshot.load_cells, *snapshot.drives))
         ready = all(s in (DriveState.DISABLED, DriveState.ENABLED) for s in snapshot.drive_states)
-        return fresh and ready
+        return snapshot.all_fresh and ready
 
     def check(self, snapshot: DeviceSnapshot, tracking: bool,
               drives_enabled: bool = False) -> FaultReason:
@@ -78,41 +89,50 @@ class Watchdog:
         `drives_enabled`: the drives should by now report ENABLED (a drive that disabled
         itself, e.g. on its own watchdog or an e-stop from elsewhere, is a drive fault).
         """
+        # Plain loops over the 2-tuples rather than any()/generators: this runs every cycle.
+        # The order of the tests is the severity order, and the stateful tests (following,
+        # slack, tension tracking, jog) only count in cycles that reach them.
         if snapshot.bus_off:
             return FaultReason.BUS_OFF
-        for health, state in zip(snapshot.drives, snapshot.drive_states, strict=True):
-            if health.state is HealthState.FAULTED:
+        for health, state in zip(snapshot.drive_health, snapshot.drive_states, strict=True):
+            if health is HealthState.FAULTED:
                 return FaultReason.DRIVE_FAULT
-            if health.state is HealthState.STALE:
+            if health is HealthState.STALE:
                 return FaultReason.DRIVE_STALE
             if drives_enabled and state is not DriveState.ENABLED:
                 return FaultReason.DRIVE_FAULT
         if drives_enabled and self._not_following(snapshot):
             return FaultReason.FOLLOWING_ERROR
-        for health in snapshot.load_cells:
-            if health.state is HealthState.FAULTED:
+        for health in snapshot.load_cell_health:
+            if health is HealthState.FAULTED:
                 return FaultReason.LOADCELL_FAULT
-            if health.state is HealthState.STALE:
+            if health is HealthState.STALE:
                 return FaultReason.LOADCELL_STALE
+        control = self.control
         tensions = [t for t in snapshot.tension_n if t is not None]
-        if any(t > self.control.over_tension_fault_n for t in tensions):
-            return FaultReason.OVER_TENSION
+        for tension in tensions:
+            if tension > control.over_tension_fault_n:
+                return FaultReason.OVER_TENSION
         if self._slack(tensions, tracking):
             return FaultReason.SLACK_WIRE
         if self._tension_lost(snapshot, tracking):
             return FaultReason.TENSION_TRACKING
         if self._jog_lost(snapshot):
             return FaultReason.JOG_LOST
-        if snapshot.overrun_streak >= self.control.overrun_fault_streak:
+        if snapshot.overrun_streak >= control.overrun_fault_streak:
             return FaultReason.OVERRUN_STREAK
         return FaultReason.NONE
 
     def _not_following(self, snapshot: DeviceSnapshot) -> bool:
         """A pulley that stays far from its command: stuck, jammed or overloaded."""
         command, measured = snapshot.pulley_command_rad, snapshot.pulley_angle_rad
-        behind = command is not None and any(
-            m is not None and abs(c - m) > self.control.following_error_limit_rad
-            for c, m in zip(command, measured, strict=True))
+        behind = False
+        if command is not None:
+            limit = self.control.following_error_limit_rad
+            for c, m in zip(command, measured, strict=True):
+                if m is not None and abs(c - m) > limit:
+                    behind = True
+                    break
         self._following_cycles = self._following_cycles + 1 if behind else 0
         return self._following_cycles >= FOLLOWING_CYCLES
 
@@ -120,14 +140,24 @@ class Watchdog:
         """A tension far from what the loop asks, persistently: a pulley that cannot pay out
         or reel in (jammed, overloaded), long before its following error shows."""
         desired = snapshot.desired_tension_n
-        off = tracking and desired is not None and any(
-            m is not None and math.isfinite(d) and abs(d - m) > self.control.tension_error_fault_n
-            for d, m in zip(desired, snapshot.tension_n, strict=True))
+        off = False
+        if tracking and desired is not None:
+            limit = self.control.tension_error_fault_n
+            for d, m in zip(desired, snapshot.tension_n, strict=True):
+                if m is not None and math.isfinite(d) and abs(d - m) > limit:
+                    off = True
+                    break
         self._tension_error_cycles = self._tension_error_cycles + 1 if off else 0
         return self._tension_error_cycles >= TENSION_ERROR_CYCLES
 
     def _slack(self, tensions: list[float], tracking: bool) -> bool:
-        slack = tracking and any(t < 0.5 * self.control.min_tension_n for t in tensions)
+        slack = False
+        if tracking:
+            threshold = 0.5 * self.control.min_tension_n
+            for tension in tensions:
+                if tension < threshold:
+                    slack = True
+                    break
         self._slack_cycles = self._slack_cycles + 1 if slack else 0
         return self._slack_cycles >= SLACK_CYCLES
 

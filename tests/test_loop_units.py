@@ -18,7 +18,7 @@ from controller.kinematics import pulley_reel_in_m, wire_length_change_m
 from controller.teleop import TargetGenerator
 from controller.tip_observer import tip_angle_from_wires
 from drivers.codec import DriveState
-from drivers.health import Health, HealthState
+from drivers.health import HealthState
 from firmware_host.state_machine import TRANSITIONS, Event, FaultReason, State, StateMachine
 from firmware_host.telemetry import COLUMNS, TelemetryWriter, read_telemetry
 from firmware_host.timing import DeadlineSchedule
@@ -249,8 +249,8 @@ def test_telemetry_round_trips_and_counts_every_record(tmp_path: Path) -> None:
 
 # -- watchdog -----------------------------------------------------------------------------------
 def _snapshot(**changes: object) -> DeviceSnapshot:
-    fresh = Health(HealthState.FRESH, 0.0, 1)
-    base = DeviceSnapshot(load_cells=(fresh, fresh), drives=(fresh, fresh),
+    fresh = HealthState.FRESH
+    base = DeviceSnapshot(load_cell_health=(fresh, fresh), drive_health=(fresh, fresh),
                           tension_n=(2.0, 2.0), bus_off=False, jog_fresh=True,
                           jog_deadman=False, overrun_streak=0,
                           drive_states=(DriveState.ENABLED, DriveState.ENABLED))
@@ -259,15 +259,14 @@ def _snapshot(**changes: object) -> DeviceSnapshot:
 
 def test_watchdog_reasons_in_order_of_severity() -> None:
     watchdog = Watchdog(CONTROL)
-    stale = Health(HealthState.STALE, None, 0)
-    faulted = Health(HealthState.FAULTED, 0.0, 1)
+    stale, faulted = HealthState.STALE, HealthState.FAULTED
     assert watchdog.check(_snapshot(), tracking=True) is FaultReason.NONE
     assert watchdog.check(_snapshot(tension_n=(CONTROL.over_tension_fault_n + 0.01, 2.0)),
                           tracking=True) is FaultReason.OVER_TENSION
-    assert watchdog.check(_snapshot(drives=(faulted, stale)), True) is FaultReason.DRIVE_FAULT
-    assert watchdog.check(_snapshot(load_cells=(stale, stale)), True) is \
+    assert watchdog.check(_snapshot(drive_health=(faulted, stale)), True) is FaultReason.DRIVE_FAULT
+    assert watchdog.check(_snapshot(load_cell_health=(stale, stale)), True) is \
         FaultReason.LOADCELL_STALE
-    assert watchdog.check(_snapshot(bus_off=True, drives=(faulted, faulted)), True) is \
+    assert watchdog.check(_snapshot(bus_off=True, drive_health=(faulted, faulted)), True) is \
         FaultReason.BUS_OFF
     assert watchdog.check(_snapshot(overrun_streak=CONTROL.overrun_fault_streak), True) is \
         FaultReason.OVERRUN_STREAK
