@@ -205,8 +205,15 @@ _COMMAND_KIND = _EnumTable(ControllerCommandKind, CONTROLLER_COMMAND, "command")
 
 
 def encode_drive_command(frame_id: int, command: DriveCommand) -> can.Message:
-    return _message(DRIVE_COMMAND, frame_id, (command.position_rad, command.velocity_rad_s,
-                                              int(command.control), command.counter))
+    return encode_drive_command_fields(frame_id, command.position_rad, command.velocity_rad_s,
+                                       command.control, command.counter)
+
+
+def encode_drive_command_fields(frame_id: int, position_rad: float, velocity_rad_s: float,
+                                control: DriveControl, counter: int) -> can.Message:
+    """`encode_drive_command` without the `DriveCommand`: the drivers send two of these every
+    cycle, and building the frozen value first costs more than the rest of the encode."""
+    return _message(DRIVE_COMMAND, frame_id, (position_rad, velocity_rad_s, int(control), counter))
 
 
 def decode_drive_command(msg: can.Message) -> DriveCommand:

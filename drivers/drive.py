@@ -17,13 +17,12 @@ import can
 
 from drivers.codec import (
     COUNTER_MODULO,
-    DriveCommand,
     DriveControl,
     DriveFault,
     DriveState,
     DriveStatus,
     decode_drive_status,
-    encode_drive_command,
+    encode_drive_command_fields,
     next_counter,
 )
 from drivers.config import BusConfig, FrameIds
@@ -141,8 +140,8 @@ class WirearmDrive(MotorDrive):
         else:
             control = DriveControl.ENABLE if enable else DriveControl.DISABLE
         counter = next_counter(self._tx_counter)
-        frame = encode_drive_command(
-            self.command_id, DriveCommand(position_rad, velocity_rad_s, control, counter))
+        frame = encode_drive_command_fields(self.command_id, position_rad, velocity_rad_s,
+                                            control, counter)
         # Only advance after a successful encode: a rejected setpoint must not leave a gap.
         self._tx_counter = counter
         self._reset_requested = False

@@ -166,3 +166,13 @@ def test_tension_round_trip_resolution_is_better_than_1_millinewton(tension, fla
     back = codec.decode_tension(msg)
     assert abs(back.tension_n - tension) <= 0.5e-5 + 1e-9
     assert (int(back.flags), back.counter) == (flags, counter)
+
+
+@pytest.mark.parametrize(("frame_id", "value", "encode", "decode", "hexdata"),
+                         [row for row in TABLE if isinstance(row[1], DriveCommand)])
+def test_drive_command_from_fields_gives_the_same_exact_bytes(frame_id, value, encode, decode,
+                                                              hexdata):
+    msg = codec.encode_drive_command_fields(frame_id, value.position_rad, value.velocity_rad_s,
+                                            value.control, value.counter)
+    assert msg.arbitration_id == frame_id and not msg.is_extended_id
+    assert msg.data == bytes.fromhex(hexdata)
