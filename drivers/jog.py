@@ -10,6 +10,7 @@ import can
 
 from drivers.codec import (
     ControllerCommandKind,
+    Jog,
     decode_controller_command,
     decode_estop,
     decode_jog,
@@ -25,6 +26,10 @@ class JogReading:
     tip_angle_rate_rad_s: float  # 0 unless fresh and the deadman is held
     deadman: bool  # False when stale: a silent pendant is a released deadman
     fresh: bool
+
+
+_RELEASED_FRESH = JogReading(0.0, False, True)
+_RELEASED_STALE = JogReading(0.0, False, False)  # a silent pendant is a released deadman
 
 
 class OperatorInput:
@@ -71,6 +76,8 @@ class OperatorInput:
         self.estop_requested = False
         self.estop_source_node: int | None = None
         self.estop_presses = 0  # valid stop frames ever received (the executive diffs it)
+        self._held_reading = _RELEASED_STALE  # `jog` while the deadman is held, and from which
+        self._held_reading_of: Jog | None = None  # frame it was built
 
     @classmethod
     def from_config(cls, config: BusConfig) -> OperatorInput:
@@ -109,11 +116,16 @@ class OperatorInput:
         return self._jog.handle(msg, now) is not None
 
     def jog(self, now: float) -> JogReading:
+        # Asked every cycle while jog frames come at 50 Hz: the readings are immutable values,
+        # so the released ones are constants and a held one is built once per frame.
         latest = self._jog.latest
         fresh = self._jog.freshness(now) is HealthState.FRESH
         if latest is None or not fresh or not latest.deadman:
-            return JogReading(0.0, fresh and latest is not None and latest.deadman, fresh)
-        return JogReading(latest.tip_angle_rate_rad_s, True, True)
+            return _RELEASED_FRESH if fresh else _RELEASED_STALE
+        if self._held_reading_of is not latest:
+            self._held_reading = JogReading(latest.tip_angle_rate_rad_s, True, True)
+            self._held_reading_of = latest
+        return self._held_reading
 
     def take_target(self) -> float | None:
         """The newest absolute target (rad) received since the last call, once."""

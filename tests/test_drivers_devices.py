@@ -188,6 +188,19 @@ def test_jog_rate_only_while_fresh_and_deadman_held():
     assert (released.tip_angle_rate_rad_s, released.deadman, released.fresh) == (0.0, False, True)
 
 
+def test_each_held_jog_frame_gives_its_own_rate():
+    operator = OperatorInput.from_config(CONFIG)
+    operator.handle(jog(0, 0.5), 0.0)
+    first = operator.jog(0.001)
+    assert (first.tip_angle_rate_rad_s, first.deadman, first.fresh) == (0.5, True, True)
+    assert operator.jog(0.002) == first  # the same frame, the same reading
+    operator.handle(jog(1, -0.25), 0.02)
+    assert (operator.jog(0.021).tip_angle_rate_rad_s, operator.jog(0.021).deadman) == (-0.25, True)
+    operator.handle(jog(2, 0.0, deadman=False), 0.04)
+    operator.handle(jog(3, -0.25), 0.06)  # the same rate as before, held again
+    assert operator.jog(0.061).tip_angle_rate_rad_s == -0.25 and operator.jog(0.061).deadman
+
+
 def test_jog_beyond_the_rate_limit_is_rejected():
     operator = OperatorInput.from_config(CONFIG)
     assert not operator.handle(jog(0, 2.5), 0.0)
