@@ -73,6 +73,8 @@ class Executive:
         self.control = control
         self.ids = FrameIds(bus_config)
         self.drives = list(drives) if drives is not None else make_drives(bus_config)
+        if len(self.drives) != 2:  # one per wire: the cycle reads and commands exactly two
+            raise ValueError(f"the executive needs 2 drives, got {len(self.drives)}")
         self.load_cells = [LoadCell.from_config(bus_config, index) for index in range(2)]
         self.operator = OperatorInput.from_config(bus_config)
         self.reader = BusReader(bus, [*self.drives, *self.load_cells, self.operator],

@@ -357,6 +357,12 @@ def test_freshness_window_shorter_than_two_periods_is_a_config_error() -> None:
         LockstepLoop(ARM, CONTROL, bus, SIM)
 
 
+def test_an_executive_with_other_than_two_drives_is_refused() -> None:
+    one = [WirearmDrive.from_config(BUS, 0)]
+    with pytest.raises(ValueError, match="the executive needs 2 drives, got 1"):
+        LockstepLoop(ARM, CONTROL, BUS, SIM, drives=one)
+
+
 def _command(kind: ControllerCommandKind, counter: int) -> can.Message:
     return encode_controller_command(IDS.command, ControllerCommand(kind, counter))
 
