@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.linalg.lapack import dpotrf, dpotrs
+from scipy.linalg.lapack import dposv
 
 from controller.config import ArmConfig
 from controller.errors import ConvergenceError
@@ -67,10 +67,9 @@ def _descent_direction(hessian: FloatArray, gradient: FloatArray) -> FloatArray:
     """
     if gradient.shape[0] == 0:
         return np.zeros_like(gradient)
-    factor, info = dpotrf(hessian, lower=False, clean=False)
+    _, solution, info = dposv(hessian, gradient)  # Cholesky factor and solve in one call
     if info == 0:
-        solution, _ = dpotrs(factor, gradient, lower=False)
-        newton: FloatArray = -np.asarray(solution, dtype=np.float64)
+        newton: FloatArray = -solution
         return newton
     eigenvalues, eigenvectors = np.linalg.eigh(hessian)
     floor = max(1e-6 * float(np.max(np.abs(eigenvalues))), 1e-12)

@@ -180,14 +180,10 @@ class InverseStatics:
             return self.pretension_n + pull, self.pretension_n
         return self.pretension_n, self.pretension_n + pull
 
-    def _moment_sensitivity(self, evaluation: Evaluation, moment_nm: float) -> FloatArray:
-        """d(dV/dtheta)/dM at fixed theta, shape (N,): -d tau / dM."""
-        cos_half = evaluation.half_angle.real
-        if self.model.wire_model == "ideal":
-            return -cos_half  # tau = M cos(theta/2) exactly: (T1 - T2) d/2 = M
-        sign = 1.0 if moment_nm >= 0.0 else -1.0
-        sum_rate = sign / self.half_spacing_m  # d(T1 + T2)/dM
-        return -cos_half - sum_rate * self.model.half_gap_m * evaluation.half_angle.imag
+    def _tension_rates(self, moment_nm: float) -> tuple[float, float]:
+        """(dT1/dM, dT2/dM): only the pulled wire's tension moves with M."""
+        rate = 1.0 / self.half_spacing_m
+        return (rate, 0.0) if moment_nm >= 0.0 else (0.0, -rate)
 
     # -- target geometry ------------------------------------------------------------------
     def _target_error_jacobian(
@@ -219,14 +215,15 @@ class InverseStatics:
         """
         theta = geometry.theta
         evaluation = self.model.evaluate_geometry(
-            geometry, self.tensions_for_moment(moment_nm), load, with_energy=False)
+            geometry, self.tensions_for_moment(moment_nm), load, with_energy=False,
+            tension_rates=self._tension_rates(moment_nm))
         gradient, hessian = evaluation.gradient, evaluation.hessian
         assert hessian is not None
         lower, upper = self.model.lower_rad, self.model.upper_rad
         error, jacobian = self._target_error_jacobian(target, evaluation)
         rhs = np.empty((2, gradient.size))
         rhs[0] = gradient
-        rhs[1] = self._moment_sensitivity(evaluation, moment_nm)
+        rhs[1] = evaluation.tension_derivative  # d(dV/dtheta)/dM
         # Fast path, the usual case in a control cycle: no joint near a stop, all free.
         theta_list = theta.tolist()
         clear = self._lower_margin < min(theta_list) and max(theta_list) < self._upper_margin

@@ -76,7 +76,8 @@ class Evaluation(NamedTuple):
 
     energy V (J); gradient dV/dtheta (N,) N*m; hessian (N, N) N*m/rad or None; tip p_N as a
     complex number x + iy (m); tip_lever p_N - p_{i-1} (N,) complex (m), so that
-    d p_N / d theta_i = 1j * tip_lever[i]; tip_angle_rad a_N; half_angle exp(i theta/2) (N,).
+    d p_N / d theta_i = 1j * tip_lever[i]; tip_angle_rad a_N; half_angle exp(i theta/2) (N,);
+    tension_derivative d(dV/dtheta)/ds (N,) N*m for the tension rates asked for, or None.
     """
 
     energy: float
@@ -86,6 +87,7 @@ class Evaluation(NamedTuple):
     tip_lever: np.ndarray
     tip_angle_rad: float
     half_angle: np.ndarray
+    tension_derivative: FloatArray | None = None
 
 
 def _suffix_sum_matrices(link_count: int) -> tuple[FloatArray, FloatArray]:
@@ -165,44 +167,60 @@ class StaticsModel:
     def evaluate_geometry(
         self, geometry: Geometry, tensions: tuple[float, float], load: TipLoad,
         with_hessian: bool = True, with_energy: bool = True,
+        tension_rates: tuple[float, float] | None = None,
     ) -> Evaluation:
-        """`evaluate` at a pose whose `geometry` is already known."""
+        """`evaluate` at a pose whose `geometry` is already known; with `tension_rates`
+        (dT1/ds, dT2/ds) also d(dV/dtheta)/ds, as `tension_moment_derivative` gives it."""
         theta, half, link, tip_angle = geometry
-        t1, t2 = tensions
         n = self.link_count
         levers_and_tip = self._levers(load) @ link
         # conj(W) z has real part z . W and imaginary part z x W (likewise for F).
         levers = levers_and_tip[:n]
         tip_lever = levers_and_tip[n:]
         tip = complex(tip_lever[0])  # p_N - p_0, with p_0 at the origin
-        delta_t = (t1 - t2) * self.half_spacing_m
-        sum_t = (t1 + t2) * self.half_gap_m if self.wire_model == "chord" else 0.0
-        # Wire torque -delta_t cos(theta/2) - sum_t sin(theta/2), as one complex product.
-        gradient = (half * complex(-delta_t, sum_t)).real
+        # Every wire term is Re(c exp(i theta/2)) for a complex c.
+        torque_coefficient = self._wire_coefficient(*tensions)
+        gradient = (half * torque_coefficient).real
         gradient += levers.imag
         gradient += self.stiffness * theta
         if load.me_nm != 0.0:
             gradient -= load.me_nm
         energy = math.nan
         if with_energy:
-            half_sum = complex(half.sum())
-            wire_energy = -2.0 * delta_t * half_sum.imag + 2.0 * sum_t * (half_sum.real - n)
-            midpoint_sum = complex(self._midpoint_weights @ link)
-            energy = (
-                0.5 * self.stiffness * float(theta @ theta)
-                - (self._weight_c_conj * midpoint_sum).real
-                - load.fex_n * tip.real - load.fey_n * tip.imag
-                - load.me_nm * tip_angle
-                + wire_energy
-            )
-        if not with_hessian:
-            return Evaluation(energy, gradient, None, tip, tip_lever, tip_angle, half)
-        hessian = levers.real[self._max_index]
-        # k + delta_t/2 sin(theta/2) - sum_t/2 cos(theta/2)
-        diagonal = (half * complex(-0.5 * sum_t, -0.5 * delta_t)).real
-        diagonal += self.stiffness
-        hessian.ravel()[:: n + 1] += diagonal
-        return Evaluation(energy, gradient, hessian, tip, tip_lever, tip_angle, half)
+            energy = self._energy(geometry, torque_coefficient, tip, load)
+        hessian = None
+        if with_hessian:
+            hessian = levers.real[self._max_index]
+            diagonal = (half * (0.5j * torque_coefficient)).real  # d/dtheta of the torque term
+            diagonal += self.stiffness
+            hessian.ravel()[:: n + 1] += diagonal
+        tension_derivative = None
+        if tension_rates is not None:
+            tension_derivative = (half * self._wire_coefficient(*tension_rates)).real
+        return Evaluation(energy, gradient, hessian, tip, tip_lever, tip_angle, half,
+                          tension_derivative)
+
+    def _wire_coefficient(self, t1: float, t2: float) -> complex:
+        """c with -tau_i = Re(c exp(i theta_i / 2)) for tensions (T1, T2): the wires' couple
+        (T1 - T2) d/2 cos(theta/2) plus, in the chord model, (T1 + T2) h0/2 sin(theta/2)."""
+        sum_term = (t1 + t2) * self.half_gap_m if self.wire_model == "chord" else 0.0
+        return complex(-(t1 - t2) * self.half_spacing_m, sum_term)
+
+    def _energy(self, geometry: Geometry, torque_coefficient: complex, tip: complex,
+                load: TipLoad) -> float:
+        """V at the pose, J."""
+        theta, half, link, tip_angle = geometry
+        half_sum = complex(sum(half.tolist()))
+        # The wire energy integrates Re(c e^{i t/2}) dt from 0: Re(-2i c (e^{i theta/2} - 1)).
+        wire_energy = (-2j * torque_coefficient * (half_sum - self.link_count)).real
+        midpoint_sum = complex(self._midpoint_weights @ link)
+        return (
+            0.5 * self.stiffness * float(theta @ theta)
+            - (self._weight_c_conj * midpoint_sum).real
+            - load.fex_n * tip.real - load.fey_n * tip.imag
+            - load.me_nm * tip_angle
+            + wire_energy
+        )
 
     def energy(self, theta: FloatArray, tensions: tuple[float, float], load: TipLoad) -> float:
         """V(theta), J."""
@@ -224,10 +242,7 @@ class StaticsModel:
 
     def wire_torque_nm(self, theta: FloatArray, t1: float, t2: float) -> FloatArray:
         """Moment of the two cut wires about each pin, tau_i, shape (N,), N*m."""
-        half = 0.5 * theta
-        torque = (t1 - t2) * self.half_spacing_m * np.cos(half)
-        if self.wire_model == "chord":
-            torque += (t1 + t2) * self.half_gap_m * np.sin(half)
+        torque: FloatArray = -(np.exp(0.5j * theta) * self._wire_coefficient(t1, t2)).real
         return torque
 
     def tension_moment_derivative(self, theta: FloatArray, dt1: float, dt2: float) -> FloatArray:
