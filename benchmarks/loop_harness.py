@@ -37,7 +37,7 @@ from drivers import BusConfig, load_bus_config
 from drivers.config import FrameIds
 from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_frames
 from firmware_host.executive import CycleReport, Executive
-from firmware_host.realtime import apply_realtime_settings, restore_gc, run_loop
+from firmware_host.realtime import apply_realtime_settings, release_realtime_settings, run_loop
 from firmware_host.state_machine import Event, State
 from firmware_host.telemetry import TelemetryWriter
 from firmware_host.timing import DeadlineSchedule, RealClock
@@ -151,8 +151,9 @@ def normal_scheduling() -> None:
 def run_bare(rate_hz: float, seconds: float, rt: bool) -> LoopRun:
     """The timer loop alone: same schedule and clock as `run_loop`, no work per cycle."""
     run = LoopRun("bare timer", rate_hz)
-    if rt:
-        run.realtime = apply_realtime_settings(cpu=CONTROLLER_CPU).lines()
+    realtime = apply_realtime_settings(cpu=CONTROLLER_CPU) if rt else None
+    if realtime is not None:
+        run.realtime = realtime.lines()
     clock = RealClock()
     schedule = DeadlineSchedule(clock, 1.0 / rate_hz)
     cpu0, wall0 = time.process_time(), clock.now()
@@ -165,8 +166,8 @@ def run_bare(rate_hz: float, seconds: float, rt: bool) -> LoopRun:
             schedule.record_compute(clock.now() - begin)
             del deadline
     finally:
-        if rt:
-            restore_gc()
+        if realtime is not None:
+            release_realtime_settings(realtime)
             normal_scheduling()
     run.cpu_s, run.wall_s = time.process_time() - cpu0, clock.now() - wall0
     cycles = len(run.starts)
@@ -336,14 +337,16 @@ def _run_controller(configs: Configs, bus: IpcBus, telemetry: TelemetryWriter | 
     window = _Window(executive, run, seconds, timer)
     if profiler is not None:
         _profile_cycles(executive, profiler, lambda: window.opened_s is not None)
+    realtime = None
     if rt:  # as `wirearm run --rt`: after the telemetry thread exists, so it stays normal
-        run.realtime = apply_realtime_settings(cpu=CONTROLLER_CPU).lines() + run.realtime
+        realtime = apply_realtime_settings(cpu=CONTROLLER_CPU)
+        run.realtime = realtime.lines() + run.realtime
     try:
         timing = run_loop(executive, RealClock(), configs.control.period_s, stop=window.stop,
                           duration_s=WARMUP_LIMIT_S + seconds + 2.0, on_cycle=window)
     finally:
-        if rt:
-            restore_gc()
+        if realtime is not None:
+            release_realtime_settings(realtime)
             normal_scheduling()
         executive.shutdown(RealClock().now())
     run.lateness = [timing.lateness_s[i] for i in run.indices]

@@ -27,7 +27,7 @@ from drivers.config import FrameIds
 from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_frames
 from firmware_host.executive import CycleReport
 from firmware_host.lockstep import LockstepLoop
-from firmware_host.realtime import apply_realtime_settings, restore_gc, run_loop
+from firmware_host.realtime import apply_realtime_settings, release_realtime_settings, run_loop
 from firmware_host.state_machine import State
 from firmware_host.telemetry import TelemetryWriter
 from firmware_host.timing import CycleTiming, StallFreezingClock
@@ -161,8 +161,9 @@ def _run_realtime(settings: DemoSettings, arm: ArmConfig, control: ControlConfig
     with LockstepLoop(arm, control, bus_config, config, faults=settings.faults or None,
                       operator_frames=frames,  # type: ignore[arg-type]
                       telemetry=telemetry) as loop:
-        if settings.realtime_settings:
-            result.realtime_report = apply_realtime_settings().lines()
+        realtime = apply_realtime_settings() if settings.realtime_settings else None
+        if realtime is not None:
+            result.realtime_report = realtime.lines()
         collect = _collector(result, lambda: loop.plant.truth().tip.angle_rad, on_cycle)
         # Our loop reads the clock at least once a period; a gap of ten periods is a stall.
         clock = StallFreezingClock(time.monotonic(), max_gap_s=10.0 * control.period_s)
@@ -172,8 +173,8 @@ def _run_realtime(settings: DemoSettings, arm: ArmConfig, control: ControlConfig
                                      duration_s=settings.duration_s, on_cycle=collect,
                                      before_cycle=loop.advance_world)
         finally:
-            if settings.realtime_settings:
-                restore_gc()
+            if realtime is not None:
+                release_realtime_settings(realtime)
             result.stalls = (clock.stalls, clock.frozen_s, clock.longest_stall_s)
 
 

@@ -6,10 +6,12 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import struct
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import BinaryIO
 
 from firmware_host.executive import CycleReport, Executive
 from firmware_host.state_machine import State
@@ -18,14 +20,17 @@ from firmware_host.timing import Clock, CycleTiming, DeadlineSchedule
 MCL_CURRENT = 1
 MCL_FUTURE = 2
 FIFO_PRIORITY = 80
+PM_QOS_DEVICE = "/dev/cpu_dma_latency"
 
 
 @dataclass
 class RealtimeReport:
-    """What was applied and what was refused (and why), one line each."""
+    """What was applied and what was refused (and why), one line each; and the open PM QoS
+    request, which holds only while its file stays open (`release_realtime_settings`)."""
 
     applied: list[str] = field(default_factory=list)
     refused: list[str] = field(default_factory=list)
+    latency_request: BinaryIO | None = field(default=None, repr=False)
 
     def lines(self) -> list[str]:
         return [f"applied: {a}" for a in self.applied] + [f"not applied: {r}"
@@ -33,8 +38,10 @@ class RealtimeReport:
 
 
 def apply_realtime_settings(cpu: int | None = None, priority: int = FIFO_PRIORITY,
-                            lock_memory: bool = True) -> RealtimeReport:
-    """SCHED_FIFO for the calling thread, mlockall, CPU affinity, frozen GC; each reported.
+                            lock_memory: bool = True,
+                            pm_qos_device: str = PM_QOS_DEVICE) -> RealtimeReport:
+    """SCHED_FIFO for the calling thread, mlockall, CPU affinity, a zero wake-up latency
+    request, frozen GC; each reported. Undo with `release_realtime_settings`.
 
     None of them is required: a loop without them still runs, with worse lateness, and the
     report says which ones the OS refused (typically: not root, no CAP_SYS_NICE/IPC_LOCK, or
@@ -54,6 +61,7 @@ def apply_realtime_settings(cpu: int | None = None, priority: int = FIFO_PRIORIT
             report.applied.append(f"CPU affinity {{{cpu}}}")
         except (OSError, ValueError) as err:
             report.refused.append(f"CPU affinity {cpu} ({err})")
+    report.latency_request = request_zero_wakeup_latency(report, pm_qos_device)
     # Everything allocated so far (modules, config, the model) moves out of the GC's reach, and
     # the loop runs without collections: a full collection costs milliseconds.
     gc.collect()
@@ -75,7 +83,33 @@ def _mlockall(report: RealtimeReport) -> None:
         report.refused.append(f"mlockall ({os.strerror(ctypes.get_errno())})")
 
 
-def restore_gc() -> None:
+def request_zero_wakeup_latency(report: RealtimeReport, device: str) -> BinaryIO | None:
+    """Ask PM QoS for 0 µs CPU wake-up latency (as cyclictest does): idle CPUs poll instead of
+    entering an idle state. On a VM a halted vCPU gives its core back to the host, and the
+    loop wakes to cold caches: measured here, one inverse-statics update took 100 µs median
+    after each sleep, 47 µs with this request, 33 µs back to back. The cost is a CPU that
+    never idles. The request holds while the file is open."""
+    try:
+        handle = open(device, "wb", buffering=0)  # noqa: SIM115 (the request lasts while open)
+    except OSError as err:
+        report.refused.append(f"PM QoS {device} = 0 µs ({err.strerror or err})")
+        return None
+    try:
+        handle.write(struct.pack("=i", 0))
+    except OSError as err:
+        handle.close()
+        report.refused.append(f"PM QoS {device} = 0 µs ({err.strerror or err})")
+        return None
+    report.applied.append(f"PM QoS {device} = 0 µs (CPUs poll instead of idling)")
+    return handle
+
+
+def release_realtime_settings(report: RealtimeReport) -> None:
+    """Drop the latency request and give collection back to the GC (scheduling class and
+    affinity stay: they belong to the thread, which the caller may reset)."""
+    if report.latency_request is not None:
+        report.latency_request.close()
+        report.latency_request = None
     gc.enable()
     gc.unfreeze()
 

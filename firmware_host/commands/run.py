@@ -19,7 +19,7 @@ from drivers.health import RejectReason
 from firmware_host.commands.common import add_bus_arguments, add_config_arguments, load_loop_configs
 from firmware_host.errors import UserError
 from firmware_host.executive import CycleReport, Executive
-from firmware_host.realtime import apply_realtime_settings, restore_gc, run_loop
+from firmware_host.realtime import apply_realtime_settings, release_realtime_settings, run_loop
 from firmware_host.telemetry import TelemetryWriter
 from firmware_host.timing import RealClock
 
@@ -61,16 +61,17 @@ def run(args: argparse.Namespace) -> int:
         with TelemetryWriter(args.log) as telemetry:
             executive = Executive(bus, configs.arm, configs.control, configs.bus,
                                   telemetry=telemetry)
-            if args.rt:
-                for line in apply_realtime_settings().lines():
+            realtime = apply_realtime_settings() if args.rt else None
+            if realtime is not None:
+                for line in realtime.lines():
                     print(line, file=sys.stderr)
             try:
                 timing = run_loop(executive, RealClock(), configs.control.period_s,
                                   duration_s=args.duration, stop=stop,
                                   on_cycle=_status_printer(configs.control.period_s))
             finally:
-                if args.rt:
-                    restore_gc()
+                if realtime is not None:
+                    release_realtime_settings(realtime)
                 executive.shutdown(RealClock().now())
     finally:
         for signum, handler in previous.items():
