@@ -16,7 +16,6 @@ and an exact equilibrium at each M, so it stays on the branch reached by continu
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -29,14 +28,27 @@ from controller.forward import (
     _descent_direction,
     solve_equilibrium,
 )
+from controller.inverse_types import TARGET_KINDS, InverseSolution, Target, target_error
 from controller.kinematics import (
     FloatArray,
     TipPose,
     pulley_angle_rad,
     pulley_reel_in_m,
     wire_length_change_from_half_angles,
+    wire_length_change_from_sums,
 )
 from controller.statics import NO_LOAD, Evaluation, Geometry, StaticsModel, TipLoad
+from controller.tracking_step import ScalarPose, TrackingKernel, TrackingStep
+
+__all__ = ["TARGET_KINDS", "InverseSolution", "InverseStatics", "Target"]
+
+
+class _State(NamedTuple):
+    """Where an update iteration starts: read-only angles, M, and their cached trigonometry."""
+
+    theta: FloatArray
+    moment_nm: float
+    cache: Geometry | ScalarPose | None
 
 
 class _Step(NamedTuple):
@@ -53,83 +65,10 @@ class _Step(NamedTuple):
     sides: np.ndarray
     clear_of_stops: bool
 
-TARGET_KINDS = ("tip_angle", "tip_x", "tip_y", "tip_xy")
+
 MOMENT_TRUST_NM = 0.01
 SENSITIVITY_FLOOR = 1e-12
 STOP_CLEARANCE_RAD = 0.02
-
-
-@dataclass(frozen=True)
-class Target:
-    """What the tip should do: kind in TARGET_KINDS, value in rad or m (two values for tip_xy)."""
-
-    kind: str
-    value: tuple[float, ...]
-
-    def __post_init__(self) -> None:
-        if self.kind not in TARGET_KINDS:
-            raise ValueError(f"target kind must be one of {TARGET_KINDS}, got {self.kind!r}")
-        expected = 2 if self.kind == "tip_xy" else 1
-        if len(self.value) != expected or not all(math.isfinite(v) for v in self.value):
-            raise ValueError(
-                f"{self.kind} target needs {expected} finite value(s), got {self.value}"
-            )
-
-    @classmethod
-    def tip_angle(cls, angle_rad: float) -> Target:
-        return cls("tip_angle", (float(angle_rad),))
-
-    @classmethod
-    def tip_x(cls, x_m: float) -> Target:
-        return cls("tip_x", (float(x_m),))
-
-    @classmethod
-    def tip_y(cls, y_m: float) -> Target:
-        return cls("tip_y", (float(y_m),))
-
-    @classmethod
-    def tip_xy(cls, x_m: float, y_m: float) -> Target:
-        return cls("tip_xy", (float(x_m), float(y_m)))
-
-
-@dataclass(frozen=True)
-class InverseSolution:
-    """Result of inverse statics.
-
-    moment_nm: actuation moment M; tension_n (2,) T1, T2 in N; theta_rad (N,); stop_side (N,);
-    tip: the tip pose reached; target_error: reached minus wanted (rad or m, (1,) or (2,));
-    reachable: whether the target is met within tolerance; converged: whether the equilibrium
-    and the target equations were met (False means a bounded update ran out of steps: the
-    state is the stepped one, equilibrium_residual_nm was measured before that step and
-    stop_side marks the joints the step put on a stop).
-    """
-
-    moment_nm: float
-    tension_n: FloatArray
-    theta_rad: FloatArray
-    stop_side: np.ndarray
-    tip: TipPose
-    target_error: FloatArray
-    reachable: bool
-    converged: bool
-    iterations: int
-    equilibrium_residual_nm: float
-    wire_length_change_m: FloatArray = field(repr=False)
-    pulley_reel_in_m: FloatArray = field(repr=False)
-    pulley_angle_rad: FloatArray = field(repr=False)
-    # The trigonometry of theta_rad (read-only), so the next update need not recompute it.
-    geometry: Geometry | None = field(default=None, repr=False, compare=False)
-
-
-def _target_error(target: Target, tip: TipPose) -> FloatArray:
-    """Reached minus wanted for a tip pose, shape (1,) or (2,)."""
-    if target.kind == "tip_angle":
-        return np.array([tip.angle_rad - target.value[0]])
-    if target.kind == "tip_x":
-        return np.array([tip.x_m - target.value[0]])
-    if target.kind == "tip_y":
-        return np.array([tip.y_m - target.value[0]])
-    return np.array([tip.x_m - target.value[0], tip.y_m - target.value[1]])
 
 
 class InverseStatics:
@@ -164,6 +103,7 @@ class InverseStatics:
         self._upper_stop = float(self.model.upper_rad.min())
         self._lower_margin = float(self.model.lower_rad.max()) + STOP_CLEARANCE_RAD
         self._upper_margin = float(self.model.upper_rad.min()) - STOP_CLEARANCE_RAD
+        self._kernel = TrackingKernel(self.model)
         self._no_stops = np.zeros(self.model.link_count, dtype=np.int8)
         self._no_stops.flags.writeable = False
         self._ones = np.ones((1, self.model.link_count))
@@ -282,22 +222,65 @@ class InverseStatics:
         meets the tolerances, takes one bordered Newton step. With the default single iteration
         the returned state is the stepped one (`converged` False) and its quality shows in the
         residuals measured at the next call; a slowly moving target is tracked to round-off by
-        the quadratic convergence across cycles.
+        the quadratic convergence across cycles. A tip-angle target with every joint clear of
+        its stops takes the O(N) scalar step (controller.tracking_step), the same step to
+        round-off; anything else the general one.
         """
-        geometry = previous.geometry
-        if geometry is None or geometry.theta is not previous.theta_rad:
-            geometry = self.model.geometry(previous.theta_rad)
-        moment = previous.moment_nm
-        step: _Step | None = None
+        state = _State(previous.theta_rad, previous.moment_nm, previous.geometry)
         for iteration in range(1, max_iterations + 1):
-            step = self._bordered_step(target, geometry, moment, load,
-                                       trust_nm=self.moment_limit_nm)
-            if self._met(step.equilibrium_residual_nm, step.target_residual,
-                         moment, step.moment_nm, self.tracking_tolerance):
-                return self._package(target, geometry, moment, step, True, iteration)
-            geometry, moment = self.model.geometry(step.theta), step.moment_nm
-        assert step is not None
-        return self._package(target, geometry, moment, step, False, max_iterations)
+            last = iteration == max_iterations
+            outcome = None
+            if target.kind == "tip_angle":
+                outcome = self._tracking_iteration(state, target, load, iteration, last)
+            if outcome is None:
+                outcome = self._general_iteration(state, target, load, iteration, last)
+            if isinstance(outcome, InverseSolution):
+                return outcome
+            state = outcome
+        raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
+
+    def _general_iteration(self, state: _State, target: Target, load: TipLoad, iteration: int,
+                           last: bool) -> InverseSolution | _State:
+        geometry = state.cache
+        if not isinstance(geometry, Geometry) or geometry.theta is not state.theta:
+            geometry = self.model.geometry(state.theta)
+        step = self._bordered_step(target, geometry, state.moment_nm, load,
+                                   trust_nm=self.moment_limit_nm)
+        if self._met(step.equilibrium_residual_nm, step.target_residual,
+                     state.moment_nm, step.moment_nm, self.tracking_tolerance):
+            return self._package(target, geometry, state.moment_nm, step, True, iteration)
+        stepped = self.model.geometry(step.theta)
+        if last:
+            return self._package(target, stepped, step.moment_nm, step, False, iteration)
+        return _State(step.theta, step.moment_nm, stepped)
+
+    def _tracking_iteration(self, state: _State, target: Target, load: TipLoad,
+                            iteration: int, last: bool) -> InverseSolution | _State | None:
+        """One scalar step, or None where it does not apply (a joint near a stop, or a
+        Hessian that is not positive definite)."""
+        pose = state.cache
+        if not isinstance(pose, ScalarPose) or pose.theta is not state.theta:
+            pose = self._kernel.pose(state.theta)
+        if not (self._lower_margin < min(pose.angles) and max(pose.angles) < self._upper_margin):
+            return None
+        moment = state.moment_nm
+        step = self._kernel.step(pose, moment, self.tensions_for_moment(moment),
+                                 self._tension_rates(moment), target.value[0], load,
+                                 self.moment_limit_nm, SENSITIVITY_FLOOR)
+        if step is None:
+            return None
+        if self._met(step.equilibrium_residual_nm, abs(step.target_error), moment,
+                     step.moment_nm, self.tracking_tolerance):
+            return self._package_pose(target, pose, moment, step, True, iteration)
+        theta = np.array(step.pose.angles)
+        if step.beyond_stop:
+            theta = np.minimum(np.maximum(theta, self.model.lower_rad), self.model.upper_rad)
+        theta.flags.writeable = False
+        stepped = self._kernel.pose(theta) if step.beyond_stop else step.pose._replace(
+            theta=theta)
+        if last:
+            return self._package_pose(target, stepped, step.moment_nm, step, False, iteration)
+        return _State(theta, step.moment_nm, stepped)
 
     def _met(self, eq_res: float, tgt_res: float, moment: float, new_moment: float,
              tolerance: float | None = None) -> bool:
@@ -370,7 +353,7 @@ class InverseStatics:
         else:
             tip_point = complex(sum(geometry.link.tolist()))
             tip = TipPose(tip_point.real, tip_point.imag, geometry.tip_angle_rad)
-            error = _target_error(target, tip)
+            error = target_error(target, tip)
             sides = self._no_stops if step.clear_of_stops else self._sides_at_bounds(theta)
         length_change = wire_length_change_from_half_angles(geometry.half_angle, self.arm)
         reel_in = pulley_reel_in_m(length_change, tension, self.arm)
@@ -389,6 +372,33 @@ class InverseStatics:
             pulley_reel_in_m=reel_in,
             pulley_angle_rad=pulley_angle_rad(reel_in, self.arm),
             geometry=geometry,
+        )
+
+    def _package_pose(self, target: Target, pose: ScalarPose, moment_nm: float,
+                      step: TrackingStep, converged: bool, iterations: int) -> InverseSolution:
+        """`_package` for the scalar path: the solution at (pose.theta, M)."""
+        assert pose.theta is not None
+        tension = np.array(self.tensions_for_moment(moment_nm))
+        tip = TipPose(*pose.tip_m, pose.tip_angle_rad)
+        error = tip.angle_rad - target.value[0]
+        length_change = wire_length_change_from_sums(*pose.half_angle_sums,
+                                                      self.model.link_count, self.arm)
+        reel_in = pulley_reel_in_m(length_change, tension, self.arm)
+        return InverseSolution(
+            moment_nm=moment_nm,
+            tension_n=tension,
+            theta_rad=pose.theta,
+            stop_side=self._no_stops,
+            tip=tip,
+            target_error=np.array([error]),
+            reachable=abs(error) <= self._reach_tolerance(1),
+            converged=converged,
+            iterations=iterations,
+            equilibrium_residual_nm=step.equilibrium_residual_nm,
+            wire_length_change_m=length_change,
+            pulley_reel_in_m=reel_in,
+            pulley_angle_rad=pulley_angle_rad(reel_in, self.arm),
+            geometry=pose,
         )
 
     def _sides_at_bounds(self, theta: FloatArray) -> np.ndarray:

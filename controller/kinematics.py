@@ -87,8 +87,14 @@ def wire_length_change_from_half_angles(half_angle: NDArray[np.complex128],
                                         arm: ArmConfig) -> FloatArray:
     """`wire_length_change_m` from the phasors exp(i theta/2), shape (N,), when already known."""
     half_sum = complex(sum(half_angle.tolist()))  # cheaper than a numpy reduction on N = 9
-    symmetric = arm.joint_gap_m * (half_sum.real - half_angle.size)
-    antisymmetric = -arm.wire_spacing_m * half_sum.imag
+    return wire_length_change_from_sums(half_sum.real, half_sum.imag, half_angle.size, arm)
+
+
+def wire_length_change_from_sums(cos_half_sum: float, sin_half_sum: float, joint_count: int,
+                                 arm: ArmConfig) -> FloatArray:
+    """`wire_length_change_m` from sum cos(theta_i/2) and sum sin(theta_i/2) over N joints."""
+    symmetric = arm.joint_gap_m * (cos_half_sum - joint_count)
+    antisymmetric = -arm.wire_spacing_m * sin_half_sum
     return np.array([symmetric + antisymmetric, symmetric - antisymmetric])
 
 

@@ -179,7 +179,7 @@ class StaticsModel:
         tip_lever = levers_and_tip[n:]
         tip = complex(tip_lever[0])  # p_N - p_0, with p_0 at the origin
         # Every wire term is Re(c exp(i theta/2)) for a complex c.
-        torque_coefficient = self._wire_coefficient(*tensions)
+        torque_coefficient = self.wire_coefficient(*tensions)
         gradient = (half * torque_coefficient).real
         gradient += levers.imag
         gradient += self.stiffness * theta
@@ -196,11 +196,11 @@ class StaticsModel:
             hessian.ravel()[:: n + 1] += diagonal
         tension_derivative = None
         if tension_rates is not None:
-            tension_derivative = (half * self._wire_coefficient(*tension_rates)).real
+            tension_derivative = (half * self.wire_coefficient(*tension_rates)).real
         return Evaluation(energy, gradient, hessian, tip, tip_lever, tip_angle, half,
                           tension_derivative)
 
-    def _wire_coefficient(self, t1: float, t2: float) -> complex:
+    def wire_coefficient(self, t1: float, t2: float) -> complex:
         """c with -tau_i = Re(c exp(i theta_i / 2)) for tensions (T1, T2): the wires' couple
         (T1 - T2) d/2 cos(theta/2) plus, in the chord model, (T1 + T2) h0/2 sin(theta/2)."""
         sum_term = (t1 + t2) * self.half_gap_m if self.wire_model == "chord" else 0.0
@@ -242,7 +242,7 @@ class StaticsModel:
 
     def wire_torque_nm(self, theta: FloatArray, t1: float, t2: float) -> FloatArray:
         """Moment of the two cut wires about each pin, tau_i, shape (N,), N*m."""
-        torque: FloatArray = -(np.exp(0.5j * theta) * self._wire_coefficient(t1, t2)).real
+        torque: FloatArray = -(np.exp(0.5j * theta) * self.wire_coefficient(t1, t2)).real
         return torque
 
     def tension_moment_derivative(self, theta: FloatArray, dt1: float, dt2: float) -> FloatArray:

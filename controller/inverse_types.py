@@ -1,0 +1,87 @@
+"""What inverse statics is asked (`Target`) and what it answers (`InverseSolution`)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from controller.kinematics import FloatArray, TipPose
+from controller.statics import Geometry
+from controller.tracking_step import ScalarPose
+
+TARGET_KINDS = ("tip_angle", "tip_x", "tip_y", "tip_xy")
+
+
+@dataclass(frozen=True)
+class Target:
+    """What the tip should do: kind in TARGET_KINDS, value in rad or m (two values for tip_xy)."""
+
+    kind: str
+    value: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if self.kind not in TARGET_KINDS:
+            raise ValueError(f"target kind must be one of {TARGET_KINDS}, got {self.kind!r}")
+        expected = 2 if self.kind == "tip_xy" else 1
+        if len(self.value) != expected or not all(math.isfinite(v) for v in self.value):
+            raise ValueError(
+                f"{self.kind} target needs {expected} finite value(s), got {self.value}"
+            )
+
+    @classmethod
+    def tip_angle(cls, angle_rad: float) -> Target:
+        return cls("tip_angle", (float(angle_rad),))
+
+    @classmethod
+    def tip_x(cls, x_m: float) -> Target:
+        return cls("tip_x", (float(x_m),))
+
+    @classmethod
+    def tip_y(cls, y_m: float) -> Target:
+        return cls("tip_y", (float(y_m),))
+
+    @classmethod
+    def tip_xy(cls, x_m: float, y_m: float) -> Target:
+        return cls("tip_xy", (float(x_m), float(y_m)))
+
+
+@dataclass(frozen=True)
+class InverseSolution:
+    """Result of inverse statics.
+
+    moment_nm: actuation moment M; tension_n (2,) T1, T2 in N; theta_rad (N,); stop_side (N,);
+    tip: the tip pose reached; target_error: reached minus wanted (rad or m, (1,) or (2,));
+    reachable: whether the target is met within tolerance; converged: whether the equilibrium
+    and the target equations were met (False means a bounded update ran out of steps: the
+    state is the stepped one, equilibrium_residual_nm was measured before that step and
+    stop_side marks the joints the step put on a stop).
+    """
+
+    moment_nm: float
+    tension_n: FloatArray
+    theta_rad: FloatArray
+    stop_side: np.ndarray
+    tip: TipPose
+    target_error: FloatArray
+    reachable: bool
+    converged: bool
+    iterations: int
+    equilibrium_residual_nm: float
+    wire_length_change_m: FloatArray = field(repr=False)
+    pulley_reel_in_m: FloatArray = field(repr=False)
+    pulley_angle_rad: FloatArray = field(repr=False)
+    # The trigonometry of theta_rad (read-only), so the next update need not recompute it.
+    geometry: Geometry | ScalarPose | None = field(default=None, repr=False, compare=False)
+
+
+def target_error(target: Target, tip: TipPose) -> FloatArray:
+    """Reached minus wanted for a tip pose, shape (1,) or (2,)."""
+    if target.kind == "tip_angle":
+        return np.array([tip.angle_rad - target.value[0]])
+    if target.kind == "tip_x":
+        return np.array([tip.x_m - target.value[0]])
+    if target.kind == "tip_y":
+        return np.array([tip.y_m - target.value[0]])
+    return np.array([tip.x_m - target.value[0], tip.y_m - target.value[1]])
