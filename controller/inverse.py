@@ -97,10 +97,10 @@ class InverseStatics:
         self.moment_limit_nm = (self.max_tension_n - self.pretension_n) * self.half_spacing_m
         self.target_tolerance = target_tolerance
         self.equilibrium_tolerance_nm = equilibrium_tolerance_nm
-        # Joints this far inside their stops are certainly free (no contact to decide).
         # Any angle beyond these may be past its stop (the stops are uniform in practice).
         self._lower_stop = float(self.model.lower_rad.max())
         self._upper_stop = float(self.model.upper_rad.min())
+        # Joints this far inside their stops are certainly free (no contact to decide).
         self._lower_margin = float(self.model.lower_rad.max()) + STOP_CLEARANCE_RAD
         self._upper_margin = float(self.model.upper_rad.min()) - STOP_CLEARANCE_RAD
         self._kernel = TrackingKernel(self.model)
@@ -276,8 +276,8 @@ class InverseStatics:
         if step.beyond_stop:
             theta = np.minimum(np.maximum(theta, self.model.lower_rad), self.model.upper_rad)
         theta.flags.writeable = False
-        stepped = self._kernel.pose(theta) if step.beyond_stop else step.pose._replace(
-            theta=theta)
+        stepped = (self._kernel.pose(theta) if step.beyond_stop
+                   else ScalarPose(theta, *step.pose[1:]))
         if last:
             return self._package_pose(target, stepped, step.moment_nm, step, False, iteration)
         return _State(theta, step.moment_nm, stepped)
@@ -344,8 +344,6 @@ class InverseStatics:
     ) -> InverseSolution:
         """The solution at (theta, M) = (geometry.theta, moment_nm), with the residuals of
         `step`'s evaluation there (or, for an unverified update, before its last step)."""
-        theta = geometry.theta
-        tension = np.array(self.tensions_for_moment(moment_nm))
         if converged:
             evaluation = step.evaluation
             tip = TipPose(evaluation.tip.real, evaluation.tip.imag, evaluation.tip_angle_rad)
@@ -354,52 +352,36 @@ class InverseStatics:
             tip_point = complex(sum(geometry.link.tolist()))
             tip = TipPose(tip_point.real, tip_point.imag, geometry.tip_angle_rad)
             error = target_error(target, tip)
-            sides = self._no_stops if step.clear_of_stops else self._sides_at_bounds(theta)
+            sides = (self._no_stops if step.clear_of_stops
+                     else self._sides_at_bounds(geometry.theta))
         length_change = wire_length_change_from_half_angles(geometry.half_angle, self.arm)
-        reel_in = pulley_reel_in_m(length_change, tension, self.arm)
-        return InverseSolution(
-            moment_nm=moment_nm,
-            tension_n=tension,
-            theta_rad=theta,
-            stop_side=sides,
-            tip=tip,
-            target_error=error,
-            reachable=max(map(abs, error.tolist())) <= self._reach_tolerance(error.size),
-            converged=converged,
-            iterations=iterations,
-            equilibrium_residual_nm=step.equilibrium_residual_nm,
-            wire_length_change_m=length_change,
-            pulley_reel_in_m=reel_in,
-            pulley_angle_rad=pulley_angle_rad(reel_in, self.arm),
-            geometry=geometry,
-        )
+        return self._solution(geometry.theta, moment_nm, sides, tip, error, length_change,
+                              converged, iterations, step.equilibrium_residual_nm, geometry)
 
     def _package_pose(self, target: Target, pose: ScalarPose, moment_nm: float,
                       step: TrackingStep, converged: bool, iterations: int) -> InverseSolution:
         """`_package` for the scalar path: the solution at (pose.theta, M)."""
         assert pose.theta is not None
-        tension = np.array(self.tensions_for_moment(moment_nm))
         tip = TipPose(*pose.tip_m, pose.tip_angle_rad)
-        error = tip.angle_rad - target.value[0]
         length_change = wire_length_change_from_sums(*pose.half_angle_sums,
                                                       self.model.link_count, self.arm)
+        return self._solution(pose.theta, moment_nm, self._no_stops, tip,
+                              np.array([tip.angle_rad - target.value[0]]), length_change,
+                              converged, iterations, step.equilibrium_residual_nm, pose)
+
+    def _solution(self, theta: FloatArray, moment_nm: float, sides: np.ndarray, tip: TipPose,
+                  error: FloatArray, length_change: FloatArray, converged: bool,
+                  iterations: int, residual_nm: float,
+                  cache: Geometry | ScalarPose) -> InverseSolution:
+        tension = np.array(self.tensions_for_moment(moment_nm))
         reel_in = pulley_reel_in_m(length_change, tension, self.arm)
         return InverseSolution(
-            moment_nm=moment_nm,
-            tension_n=tension,
-            theta_rad=pose.theta,
-            stop_side=self._no_stops,
-            tip=tip,
-            target_error=np.array([error]),
-            reachable=abs(error) <= self._reach_tolerance(1),
-            converged=converged,
-            iterations=iterations,
-            equilibrium_residual_nm=step.equilibrium_residual_nm,
-            wire_length_change_m=length_change,
-            pulley_reel_in_m=reel_in,
-            pulley_angle_rad=pulley_angle_rad(reel_in, self.arm),
-            geometry=pose,
-        )
+            moment_nm=moment_nm, tension_n=tension, theta_rad=theta, stop_side=sides, tip=tip,
+            target_error=error,
+            reachable=max(map(abs, error.tolist())) <= self._reach_tolerance(error.size),
+            converged=converged, iterations=iterations, equilibrium_residual_nm=residual_nm,
+            wire_length_change_m=length_change, pulley_reel_in_m=reel_in,
+            pulley_angle_rad=pulley_angle_rad(reel_in, self.arm), geometry=cache)
 
     def _sides_at_bounds(self, theta: FloatArray) -> np.ndarray:
         """Stop sides of a stepped (not yet evaluated) state: the joints the step put on a

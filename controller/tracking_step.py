@@ -169,7 +169,8 @@ class TrackingKernel:
                         - force_y * tip_x - couple)
             rate_term = rate_re * cos_half - rate_im * sin_half
             diagonal = stiffness - 0.5 * (torque_im * cos_half + torque_re * sin_half)
-            residual = max(residual, abs(gradient))
+            if gradient > residual or -gradient > residual:
+                residual = abs(gradient)
             # Row i of (S + C) z = U^-1 r; its coupling to row i+1 is -D_{i+1}.
             entry = diagonal + next_d + dot - next_dot
             value_g = gradient - next_g
