@@ -27,13 +27,13 @@ import numpy as np
 
 from controller.config import ArmConfig
 from controller.control_config import ControlConfig
+from controller.control_setup import reachable_tip_range_rad, tension_compliance_m_per_n
 from controller.forward import forward_statics
 from controller.inverse import InverseSolution, InverseStatics, Target
 from controller.kinematics import (
     FloatArray,
     pulley_reel_in_m,
     wire_length_change_m,
-    wire_length_jacobian,
 )
 from controller.statics import TipLoad
 from controller.tip_observer import TipAngleLoop, tip_angle_from_wires
@@ -114,42 +114,20 @@ class TensionController:
             np.array([pretension, pretension]), arm).tolist()
         self._reference_reel_in_m: Pair = (reel_in1, reel_in2)
         self._pulley_radius_m = float(arm.pulley_radius_m)
-        self.compliance_m_per_n = self._compliance(reference.theta_rad, pretension)
+        self.compliance_m_per_n = tension_compliance_m_per_n(
+            self.inverse.model, reference.theta_rad, pretension, self.load)
         # C / r, row by row: the PI's map from a tension error (N) to pulley angles (rad).
         (self._rad_per_n11, self._rad_per_n12), (self._rad_per_n21, self._rad_per_n22) = \
             (self.compliance_m_per_n / arm.pulley_radius_m).tolist()
         self._bandwidth_rad_s = 2.0 * math.pi * control.tension_bandwidth_hz
         self._filter_dt = math.nan
         self._filter_alpha = 1.0
-        self.reachable_tip_angle_rad = self._reachable_range()
+        self.reachable_tip_angle_rad = reachable_tip_range_rad(self.inverse, self.load,
+                                                               control)
         self._tip_loop = TipAngleLoop(control.tip_feedback_bandwidth_hz,
                                       control.tip_correction_limit_rad)
         self.tip_estimate_rad = math.nan
         self.reset()
-
-    # -- set-up ---------------------------------------------------------------------------
-    def _compliance(self, theta: FloatArray, pretension: float) -> FloatArray:
-        """C = c_w I + J_path H^-1 J_model^T at the reference state, (2, 2) m/N."""
-        model = self.inverse.model
-        _, hessian = model.gradient_and_hessian(theta, (pretension, pretension), self.load)
-        path = wire_length_jacobian(theta, self.arm)
-        model_path = np.vstack([model.tension_moment_derivative(theta, 1.0, 0.0),
-                                model.tension_moment_derivative(theta, 0.0, 1.0)])
-        bending = path @ np.linalg.solve(hessian, model_path.T)
-        compliance: FloatArray = self.arm.wire_compliance_m_per_n * np.eye(2) + bending
-        return compliance
-
-    def _reachable_range(self) -> tuple[float, float]:
-        """Tip angles at the largest moment either way, clamped by the configured range."""
-        limit = self.inverse.moment_limit_nm
-        angles = []
-        for moment in (-limit, limit):
-            tensions = self.inverse.tensions_for_moment(moment)
-            theta = forward_statics(self.inverse.model, tensions, self.load).theta_rad
-            angles.append(self.arm.base_angle_rad + float(np.sum(theta)))
-        low = max(min(angles), self.control.target_min_rad)
-        high = min(max(angles), self.control.target_max_rad)
-        return low, high
 
     def reset(self) -> None:
         """Forget the zero, the integrators and the tracked solution (a fresh start)."""
