@@ -13,7 +13,8 @@ socket pair, and a scripted jog moving the target. Columns: cycle compute time (
 the deadline), missed deadlines per 10,000 (all, and those not inside a stall), stalls (gaps
 > 20 ms between two cycle starts), CPU time / wall of the controller process and of the plant's.
 `--rt` applies `apply_realtime_settings` (SCHED_FIFO 80 + mlockall + a zero wake-up latency
-request + frozen GC, controller on CPU 1; the plant SCHED_FIFO 70 on CPU 0). The profile at 1 kHz times each part of the cycle.
+request + frozen GC, controller on CPU 1; the plant SCHED_FIFO 70 on CPU 0). The profile at
+1 kHz times each part of the cycle.
 """
 
 from __future__ import annotations
