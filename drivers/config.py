@@ -9,12 +9,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from controller.config.paths import shipped_root
 from controller.config.schema import load_yaml, spec
 from drivers.cia402_codec import cia402_frame_ids
 from drivers.odrive_codec import odrive_frame_ids
 
 DRIVE_PROTOCOLS = ("wirearm", "cia402", "odrive")
-REPO_ROOT = Path(__file__).resolve().parent.parent
+REPO_ROOT = shipped_root()  # relative paths in the configs resolve against it
 MAX_STD_ID = 0x7FF
 
 
@@ -58,7 +59,8 @@ class DriveConfig:
     counts_per_rev: int = spec(default=16384, min=4, max=1 << 24,
                                doc="drive increments per motor revolution (cia402)")
     eds: str = spec(default="configs/cia402_servo.eds",
-                    doc="the drive's EDS file, relative to the repository root (cia402)")
+                    doc="the drive's EDS file, relative to the directory holding configs/ "
+                        "(the repository, or an install's share/wirearm) (cia402)")
     cycle_period_s: float = spec(default=0.002, unit="s", min=0.0001, max=0.1,
                                  doc="the control loop period: SYNC period, 0x1006 (cia402)")
     heartbeat_period_s: float = spec(

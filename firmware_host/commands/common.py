@@ -8,10 +8,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from controller.config import ArmConfig, load_arm_config
+from controller.config.paths import shipped_root
 from controller.control_config import ControlConfig, load_control_config
 from drivers import BusConfig, load_bus_config
 
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
+CONFIG_DIR = shipped_root() / "configs"
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ from typing import Any
 
 import can
 
+from controller.config.paths import default_config_path
 from drivers.bus import BusWriter, open_bus
 from drivers.codec import ControllerCommandKind
 from drivers.config import BusConfig, FrameIds, load_bus_config
@@ -36,7 +37,7 @@ from drivers.teleop_script import (
 from drivers.teleop_sender import HeartbeatWatch, ScheduleSender, drain
 from firmware_host.errors import UserError
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "bus.yaml"
+DEFAULT_CONFIG = default_config_path("bus.yaml")
 DEFAULT_RATE_RAD_S = 0.2
 RATE_STEP_RAD_S = 0.05
 DEFAULT_HOLD_S = 0.15  # > the ~30-40 ms key-repeat interval, < the 100 ms stop requirement x2

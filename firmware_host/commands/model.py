@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from controller.config import ArmConfig, load_arm_config
+from controller.config.paths import default_config_path
 from controller.forward import ForwardSolution, forward_statics
 from controller.inverse import InverseSolution, InverseStatics, Target
 from controller.kinematics import (
@@ -29,7 +30,7 @@ from controller.kinematics import (
 )
 from controller.statics import TipLoad
 
-DEFAULT_ARM_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "arm.yaml"
+DEFAULT_ARM_CONFIG = default_config_path("arm.yaml")
 
 
 def finite_float(text: str) -> float:

@@ -22,6 +22,7 @@ from typing import Any
 
 import can
 
+from controller.config.paths import default_config_path
 from drivers import codec
 from drivers.bus import open_bus
 from drivers.config import BusConfig, FrameIds, load_bus_config
@@ -29,7 +30,7 @@ from drivers.errors import DriverError, FrameError
 from drivers.receiver import CounterCheck
 from firmware_host.errors import UserError
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "bus.yaml"
+DEFAULT_CONFIG = default_config_path("bus.yaml")
 
 _DECODERS: Mapping[str, Callable[[can.Message], Any]] = {
     "EStop": codec.decode_estop, "DriveCommand": codec.decode_drive_command,

@@ -13,8 +13,9 @@ from pathlib import Path
 from typing import Any
 
 from controller.config import load_arm_config
+from controller.config.paths import default_config_path
 
-DEFAULT_ARM_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "arm.yaml"
+DEFAULT_ARM_CONFIG = default_config_path("arm.yaml")
 DEFAULT_OUT_DIR = Path("out/paper")
 
 JSON_HELP = """\

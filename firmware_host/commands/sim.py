@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from controller.config import load_yaml
+from controller.config.paths import shipped_root
 from drivers.bus import open_bus
 from drivers.config import BusConfig, load_bus_config
 from drivers.errors import BusOpenError
@@ -26,7 +27,7 @@ from sim.faults import fault_kinds, parse_fault
 from sim.plant import Plant
 from sim.realtime import run_realtime
 
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+CONFIGS = shipped_root() / "configs"
 
 
 def register(subparsers: Any) -> None:
