@@ -238,14 +238,16 @@ class TensionController:
         self.tip_estimate_rad = tip_angle_from_wires(reel_in, inputs.tension_n,
                                                      self._solution.theta_rad, self.arm)
         low, high = self.reachable_tip_angle_rad
-        # At a reach limit the outer loop cannot win: integrating there would only wind up.
-        # The model tip meets a clamped target only to the solver's tolerance (1e-14 below
-        # it, say), so "at" the limit is within REACH_LIMIT_TOLERANCE_RAD of it.
+        # At a reach limit the outer loop cannot push further out: integrating that way would
+        # only wind up; back inward it must still act (a real tip beyond the limit). The model
+        # tip meets a clamped target only to the solver's tolerance (1e-14 below it, say), so
+        # "at" the limit is within REACH_LIMIT_TOLERANCE_RAD of it.
         model_tip = self._solution.tip.angle_rad
-        at_limit = not (low + REACH_LIMIT_TOLERANCE_RAD < model_tip
-                        < high - REACH_LIMIT_TOLERANCE_RAD)
+        outward = target_rad - self.tip_estimate_rad  # the sign the correction would move
+        pushing_out = ((outward > 0.0 and model_tip >= high - REACH_LIMIT_TOLERANCE_RAD)
+                       or (outward < 0.0 and model_tip <= low + REACH_LIMIT_TOLERANCE_RAD))
         corrected = self._tip_loop.update(target_rad, self.tip_estimate_rad, dt,
-                                          hold=not inputs.tension_valid or at_limit)
+                                          hold=not inputs.tension_valid or pushing_out)
         return min(high, max(low, corrected))
 
     def _pretension(self, inputs: ControlInput, dt: float) -> ControlOutput:

@@ -92,3 +92,28 @@ def test_pushing_past_the_reach_does_not_wind_up_the_tip_loop(arm: ArmConfig,
     inside = limit - 0.5 * side
     output = _track(law, inside)
     assert math.isclose(output.model_tip_angle_rad, inside, abs_tol=0.05), output
+
+
+def test_at_the_reach_limit_the_tip_loop_still_backs_off_a_tip_beyond_it(arm: ArmConfig) -> None:
+    """Held at the limit, the model cannot push further out; but when the wires say the real
+    tip is past the limit, the outer loop must pull the model target back inside."""
+    law = _zeroed(arm)
+    _, high = law.reachable_tip_angle_rad
+    output = _track(law, high)
+
+    def cycle(offset_rad: float) -> ControlOutput:
+        # An ideal plant: tensions as asked, pulleys where commanded (plus an offset).
+        command = law.last_command_rad
+        assert command is not None
+        measured = (command[0] + offset_rad, command[1] - offset_rad)
+        return law.update(ControlInput(Mode.TRACK, high, output.desired_tension_n, True,
+                                       measured), PERIOD_S)
+
+    for _ in range(3000):
+        output = cycle(0.0)
+    assert output.model_tip_angle_rad == pytest.approx(high, abs=1e-3)
+    # Wire 1 measured reeled in further, wire 2 paid out: the real tip is above the model's.
+    for _ in range(3000):
+        output = cycle(0.02)
+    assert law.tip_estimate_rad > high
+    assert output.model_tip_angle_rad < high - 0.01
