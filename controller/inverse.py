@@ -226,7 +226,10 @@ class InverseStatics:
         its stops takes the O(N) scalar step (controller.tracking_step), the same step to
         round-off; anything else the general one.
         """
-        state = _State(previous.theta_rad, previous.moment_nm, previous.geometry)
+        # The cache is keyed by the identity of a read-only theta: one the caller can still
+        # change in place is recomputed.
+        cache = None if previous.theta_rad.flags.writeable else previous.geometry
+        state = _State(previous.theta_rad, previous.moment_nm, cache)
         for iteration in range(1, max_iterations + 1):
             last = iteration == max_iterations
             outcome = None
@@ -266,7 +269,7 @@ class InverseStatics:
         moment = state.moment_nm
         step = self._kernel.step(pose, moment, self.tensions_for_moment(moment),
                                  self._tension_rates(moment), target.value[0], load,
-                                 self.moment_limit_nm, SENSITIVITY_FLOOR)
+                                 self.moment_limit_nm, self.moment_limit_nm, SENSITIVITY_FLOOR)
         if step is None:
             return None
         if self._met(step.equilibrium_residual_nm, abs(step.target_error), moment,

@@ -90,9 +90,11 @@ class TrackingKernel:
 
     def step(self, pose: ScalarPose, moment_nm: float, tensions: tuple[float, float],
              tension_rates: tuple[float, float], target_rad: float, load: TipLoad,
-             moment_limit_nm: float, sensitivity_floor: float) -> TrackingStep | None:
+             trust_nm: float, moment_limit_nm: float,
+             sensitivity_floor: float) -> TrackingStep | None:
         """A bordered Newton step on (theta, M) toward tip angle `target_rad`, or None where
-        the Hessian is not positive definite. `tension_rates` is (dT1/dM, dT2/dM)."""
+        the Hessian is not positive definite. `tension_rates` is (dT1/dM, dT2/dM); the step
+        in M is clamped to +-trust_nm, then M to +-moment_limit_nm (as the general step)."""
         solved = self._solve(pose, tensions, tension_rates, load)
         if solved is None:
             return None
@@ -104,6 +106,7 @@ class TrackingKernel:
         delta_moment = 0.0
         if tip_response * tip_response >= sensitivity_floor:
             delta_moment = (error - partial_u[-1]) / tip_response
+        delta_moment = max(-trust_nm, min(trust_nm, delta_moment))
         new_moment = max(-moment_limit_nm, min(moment_limit_nm, moment_nm + delta_moment))
         delta_moment = new_moment - moment_nm
         new_pose, beyond = self._stepped_pose(pose.angles, partial_u, partial_v, delta_moment)

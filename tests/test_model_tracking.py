@@ -29,7 +29,9 @@ def _dense_step(inverse: InverseStatics, theta: np.ndarray, moment: float, targe
     u = np.linalg.solve(evaluation.hessian, evaluation.gradient)
     v = np.linalg.solve(evaluation.hessian, sensitivity)
     error = evaluation.tip_angle_rad - target_rad
-    delta_moment = (error - u.sum()) / v.sum()
+    limit = inverse.moment_limit_nm  # the step's trust region and the moment's range
+    delta_moment = max(-limit, min(limit, (error - u.sum()) / v.sum()))
+    delta_moment = max(-limit, min(limit, moment + delta_moment)) - moment
     return theta - u - v * delta_moment, moment + delta_moment
 
 
@@ -79,9 +81,39 @@ def test_scalar_step_declines_a_hessian_that_is_not_positive_definite(arm: ArmCo
     hessian = model.evaluate(straight, (2.0, 2.0), buckling).hessian
     assert hessian is not None and np.linalg.eigvalsh(hessian).min() < 0.0
     rates = (1.0 / model.half_spacing_m, 0.0)
-    step = kernel.step(kernel.pose(straight), 0.0, (2.0, 2.0), rates, 0.1, buckling, 1.0, 1e-12)
+    step = kernel.step(kernel.pose(straight), 0.0, (2.0, 2.0), rates, 0.1, buckling, 1.0, 1.0,
+                       1e-12)
     assert step is None
     steady = kernel.step(kernel.pose(straight), 0.0, (2.0, 2.0), rates, 0.1, TipLoad(), 1.0,
-                         1e-12)
+                         1.0, 1e-12)
     assert steady is not None and abs(steady.moment_nm) > 0.0
 
+
+
+def test_a_large_jump_is_clamped_as_the_general_step_clamps_it(arm: ArmConfig) -> None:
+    """From near one end of the moment range toward a target far past the other end, the
+    step in M is limited to the range's width before M itself is clamped."""
+    free_arm = dataclasses.replace(arm, joint_stops_enabled=False)  # no stop to hand over to
+    inverse = InverseStatics(free_arm)
+    start = inverse.solve(Target.tip_angle(-0.9 * abs(inverse.solve(
+        Target.tip_angle(-50.0)).tip.angle_rad)))
+    stepped = inverse.update(start, Target.tip_angle(50.0))
+    theta, moment = _dense_step(inverse, start.theta_rad, start.moment_nm, 50.0, TipLoad())
+    assert stepped.moment_nm == pytest.approx(moment, abs=1e-12)
+    assert np.allclose(stepped.theta_rad, theta, rtol=0.0, atol=1e-12)
+
+
+def test_a_theta_the_caller_can_change_is_not_trusted_to_the_cache(arm: ArmConfig) -> None:
+    inverse = InverseStatics(arm)
+    target = Target.tip_angle(0.3)
+    solution = inverse.solve(target)
+    writable = solution.theta_rad.copy()
+    # Already converged: the update hands back the caller's own array, with a pose cached.
+    converged = inverse.update(dataclasses.replace(solution, theta_rad=writable,
+                                                   geometry=None), target)
+    assert converged.converged and converged.theta_rad is writable
+    writable[:] = 0.0  # the caller changes it in place: the cached pose is now wrong
+    stepped = inverse.update(converged, target)
+    fresh = inverse.update(dataclasses.replace(converged, theta_rad=np.zeros(arm.link_count),
+                                               geometry=None), target)
+    assert np.array_equal(stepped.theta_rad, fresh.theta_rad)
