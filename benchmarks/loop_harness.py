@@ -180,7 +180,8 @@ def _plant_main(bus: IpcBus, other_end: IpcBus, configs: Configs, duration_s: fl
                 stop: Any, result: Connection, rt: bool) -> None:
     """The forked child: the plant on the wall clock, sending the operator's jog frames."""
     other_end.shutdown()  # this process's copy of the controller's end
-    lines = apply_realtime_settings(cpu=PLANT_CPU, priority=PLANT_PRIORITY).lines() if rt else []
+    realtime = apply_realtime_settings(cpu=PLANT_CPU, priority=PLANT_PRIORITY) if rt else None
+    lines = realtime.lines() if realtime is not None else []
     steps = parse_jog_script(JOG_SCRIPT, configs.bus.limits)
     frames = list(scheduled_frames(steps, OperatorFrames(FrameIds(configs.bus))))
     plant = Plant(configs.sim, configs.bus)
@@ -194,7 +195,12 @@ def _plant_main(bus: IpcBus, other_end: IpcBus, configs: Configs, duration_s: fl
             next_frame += 1
 
     cpu0, wall0 = time.process_time(), time.monotonic()
-    stats = run_realtime(plant, bus, duration_s=duration_s, stop=stop, on_tick=send_operator)
+    try:
+        stats = run_realtime(plant, bus, duration_s=duration_s, stop=stop,
+                             on_tick=send_operator)
+    finally:
+        if realtime is not None:  # held for the plant's whole run, then dropped
+            release_realtime_settings(realtime)
     result.send({"cpu_s": time.process_time() - cpu0, "wall_s": time.monotonic() - wall0,
                  "ticks": stats.ticks, "missed_ticks": stats.missed_ticks,
                  "overruns": stats.overruns, "send_errors": stats.send_errors,

@@ -161,14 +161,14 @@ def _run_realtime(settings: DemoSettings, arm: ArmConfig, control: ControlConfig
     with LockstepLoop(arm, control, bus_config, config, faults=settings.faults or None,
                       operator_frames=frames,  # type: ignore[arg-type]
                       telemetry=telemetry) as loop:
-        realtime = apply_realtime_settings() if settings.realtime_settings else None
-        if realtime is not None:
-            result.realtime_report = realtime.lines()
         collect = _collector(result, lambda: loop.plant.truth().tip.angle_rad, on_cycle)
         # Our loop reads the clock at least once a period; a gap of ten periods is a stall.
         clock = StallFreezingClock(time.monotonic(), max_gap_s=10.0 * control.period_s)
-        loop.advance_world(clock.now())  # drive start-up sequences against the plant
+        realtime = apply_realtime_settings() if settings.realtime_settings else None
+        if realtime is not None:
+            result.realtime_report = realtime.lines()
         try:
+            loop.advance_world(clock.now())  # drive start-up sequences against the plant
             result.timing = run_loop(loop.executive, clock, control.period_s,
                                      duration_s=settings.duration_s, on_cycle=collect,
                                      before_cycle=loop.advance_world)

@@ -6,6 +6,7 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import stat
 import struct
 import threading
 import time
@@ -88,13 +89,17 @@ def request_zero_wakeup_latency(report: RealtimeReport, device: str) -> BinaryIO
     entering an idle state. On a VM a halted vCPU gives its core back to the host, and the
     loop wakes to cold caches: measured here, one inverse-statics update took 100 µs median
     after each sleep, 47 µs with this request, 33 µs back to back. The cost is a CPU that
-    never idles. The request holds while the file is open."""
+    never idles. The request holds while the file is open. Only the kernel's character
+    device counts: a missing node is refused, never created."""
     try:
-        handle = open(device, "wb", buffering=0)  # noqa: SIM115 (the request lasts while open)
+        descriptor = os.open(device, os.O_WRONLY)
     except OSError as err:
         report.refused.append(f"PM QoS {device} = 0 µs ({err.strerror or err})")
         return None
+    handle = os.fdopen(descriptor, "wb", buffering=0)
     try:
+        if not stat.S_ISCHR(os.fstat(descriptor).st_mode):
+            raise OSError(f"{device} is not a character device")
         handle.write(struct.pack("=i", 0))
     except OSError as err:
         handle.close()

@@ -11,12 +11,10 @@ from firmware_host.realtime import (
 )
 
 
-def test_latency_request_writes_zero_and_holds_until_released(tmp_path: Path) -> None:
-    device = tmp_path / "cpu_dma_latency"  # a file stands in for the PM QoS device
-    report = RealtimeReport()
-    report.latency_request = request_zero_wakeup_latency(report, str(device))
+def test_latency_request_holds_a_character_device_until_released() -> None:
+    report = RealtimeReport()  # /dev/null stands in for /dev/cpu_dma_latency: both are chr
+    report.latency_request = request_zero_wakeup_latency(report, "/dev/null")
     assert report.latency_request is not None and not report.latency_request.closed
-    assert device.read_bytes() == b"\x00\x00\x00\x00"  # a native int32 of 0 µs
     assert any("PM QoS" in line for line in report.applied)
     handle = report.latency_request
     release_realtime_settings(report)
@@ -25,7 +23,17 @@ def test_latency_request_writes_zero_and_holds_until_released(tmp_path: Path) ->
 
 def test_refused_latency_request_is_reported_not_raised(tmp_path: Path) -> None:
     report = RealtimeReport()
-    handle = request_zero_wakeup_latency(report, str(tmp_path / "absent" / "device"))
-    assert handle is None
+    absent = tmp_path / "cpu_dma_latency"
+    handle = request_zero_wakeup_latency(report, str(absent))
+    assert handle is None and not absent.exists()  # refused, and no file made in its place
     assert report.refused and "PM QoS" in report.refused[0]
     assert report.lines()[-1].startswith("not applied: PM QoS")
+
+
+def test_a_regular_file_is_not_taken_for_the_pm_qos_device(tmp_path: Path) -> None:
+    impostor = tmp_path / "cpu_dma_latency"
+    impostor.write_bytes(b"")
+    report = RealtimeReport()
+    assert request_zero_wakeup_latency(report, str(impostor)) is None
+    assert "not a character device" in report.refused[0]
+    assert impostor.read_bytes() == b""
