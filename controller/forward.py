@@ -57,6 +57,15 @@ def _active_sides(
     return at_upper.astype(np.int8) - at_lower.astype(np.int8)
 
 
+def sides_at_bounds(theta: FloatArray, lower: FloatArray, upper: FloatArray) -> np.ndarray:
+    """Stop sides of a stepped (not yet evaluated) state: the joints a step put on a bound.
+    Whether each stays there is decided by the next evaluation (`_active_sides`)."""
+    at_upper = theta >= upper - ACTIVE_MARGIN_RAD
+    at_lower = theta <= lower + ACTIVE_MARGIN_RAD
+    sides: np.ndarray = at_upper.astype(np.int8) - at_lower.astype(np.int8)
+    return sides
+
+
 def _descent_direction(hessian: FloatArray, gradient: FloatArray) -> FloatArray:
     """Newton direction -H^-1 g, with H shifted to positive definite where it is not.
 

@@ -23,9 +23,9 @@ import numpy as np
 from controller.config import ArmConfig
 from controller.errors import ConvergenceError
 from controller.forward import (
-    ACTIVE_MARGIN_RAD,
     _active_sides,
     _descent_direction,
+    sides_at_bounds,
     solve_equilibrium,
 )
 from controller.inverse_types import TARGET_KINDS, InverseSolution, Target, target_error
@@ -63,7 +63,7 @@ class _Step(NamedTuple):
     evaluation: Evaluation
     error: FloatArray
     sides: np.ndarray
-    clear_of_stops: bool
+    clear_of_stops: bool  # clear at the evaluation, and the step put no joint on a stop
 
 
 MOMENT_TRUST_NM = 0.01
@@ -196,7 +196,8 @@ class InverseStatics:
             new_theta = theta.copy()
             new_theta[free] += step
         new_list = new_theta.tolist()
-        if min(new_list) < self._lower_stop or max(new_list) > self._upper_stop:
+        clipped = min(new_list) < self._lower_stop or max(new_list) > self._upper_stop
+        if clipped:
             new_theta = np.minimum(np.maximum(new_theta, lower), upper)
         new_theta.flags.writeable = False
         return _Step(
@@ -208,7 +209,7 @@ class InverseStatics:
             evaluation=evaluation,
             error=error,
             sides=sides,
-            clear_of_stops=clear,
+            clear_of_stops=clear and not clipped,
         )
 
     # -- public solvers -------------------------------------------------------------------
@@ -274,7 +275,8 @@ class InverseStatics:
             return None
         if self._met(step.equilibrium_residual_nm, abs(step.target_error), moment,
                      step.moment_nm, self.tracking_tolerance):
-            return self._package_pose(target, pose, moment, step, True, iteration)
+            return self._package_pose(target, pose, moment, step, True, iteration,
+                                      self._no_stops)
         theta = np.array(step.pose.angles)
         if step.beyond_stop:
             theta = np.minimum(np.maximum(theta, self.model.lower_rad), self.model.upper_rad)
@@ -282,7 +284,10 @@ class InverseStatics:
         stepped = (self._kernel.pose(theta) if step.beyond_stop
                    else ScalarPose(theta, *step.pose[1:]))
         if last:
-            return self._package_pose(target, stepped, step.moment_nm, step, False, iteration)
+            sides = (sides_at_bounds(theta, self.model.lower_rad, self.model.upper_rad)
+                     if step.beyond_stop else self._no_stops)
+            return self._package_pose(target, stepped, step.moment_nm, step, False, iteration,
+                                      sides)
         return _State(theta, step.moment_nm, stepped)
 
     def _met(self, eq_res: float, tgt_res: float, moment: float, new_moment: float,
@@ -356,19 +361,21 @@ class InverseStatics:
             tip = TipPose(tip_point.real, tip_point.imag, geometry.tip_angle_rad)
             error = target_error(target, tip)
             sides = (self._no_stops if step.clear_of_stops
-                     else self._sides_at_bounds(geometry.theta))
+                     else sides_at_bounds(geometry.theta, self.model.lower_rad,
+                                             self.model.upper_rad))
         length_change = wire_length_change_from_half_angles(geometry.half_angle, self.arm)
         return self._solution(geometry.theta, moment_nm, sides, tip, error, length_change,
                               converged, iterations, step.equilibrium_residual_nm, geometry)
 
     def _package_pose(self, target: Target, pose: ScalarPose, moment_nm: float,
-                      step: TrackingStep, converged: bool, iterations: int) -> InverseSolution:
+                      step: TrackingStep, converged: bool, iterations: int,
+                      sides: np.ndarray) -> InverseSolution:
         """`_package` for the scalar path: the solution at (pose.theta, M)."""
         assert pose.theta is not None
         tip = TipPose(*pose.tip_m, pose.tip_angle_rad)
         length_change = wire_length_change_from_sums(*pose.half_angle_sums,
                                                       self.model.link_count, self.arm)
-        return self._solution(pose.theta, moment_nm, self._no_stops, tip,
+        return self._solution(pose.theta, moment_nm, sides, tip,
                               np.array([tip.angle_rad - target.value[0]]), length_change,
                               converged, iterations, step.equilibrium_residual_nm, pose)
 
@@ -385,14 +392,6 @@ class InverseStatics:
             converged=converged, iterations=iterations, equilibrium_residual_nm=residual_nm,
             wire_length_change_m=length_change, pulley_reel_in_m=reel_in,
             pulley_angle_rad=pulley_angle_rad(reel_in, self.arm), geometry=cache)
-
-    def _sides_at_bounds(self, theta: FloatArray) -> np.ndarray:
-        """Stop sides of a stepped (not yet evaluated) state: the joints the step put on a
-        bound. Whether each stays there is decided by the next evaluation."""
-        at_upper = theta >= self.model.upper_rad - ACTIVE_MARGIN_RAD
-        at_lower = theta <= self.model.lower_rad + ACTIVE_MARGIN_RAD
-        sides: np.ndarray = at_upper.astype(np.int8) - at_lower.astype(np.int8)
-        return sides
 
     def _reach_tolerance(self, target_size: int) -> float:
         # A least-squares position target is met when within a tenth of a millimetre.

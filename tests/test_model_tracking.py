@@ -117,3 +117,20 @@ def test_a_theta_the_caller_can_change_is_not_trusted_to_the_cache(arm: ArmConfi
     fresh = inverse.update(dataclasses.replace(converged, theta_rad=np.zeros(arm.link_count),
                                                geometry=None), target)
     assert np.array_equal(stepped.theta_rad, fresh.theta_rad)
+
+
+@pytest.mark.parametrize("far_target", [Target.tip_angle(5.0), Target.tip_y(0.5)])
+def test_a_step_clipped_at_a_stop_marks_the_clipped_joints(arm: ArmConfig,
+                                                           far_target: Target) -> None:
+    """tip_angle takes the scalar step, tip_y the general one: from a pose clear of the stops,
+    a step that lands joints on them reports them in stop_side."""
+    inverse = InverseStatics(arm)
+    start = inverse.solve(Target.tip_angle(0.2))
+    assert not start.stop_side.any()
+    stepped = inverse.update(start, far_target)
+    stop = inverse.model.upper_rad
+    on_stop = np.isclose(np.abs(stepped.theta_rad), stop, rtol=0.0, atol=1e-12)
+    assert on_stop.any()
+    assert np.array_equal(stepped.stop_side != 0, on_stop)
+    assert np.array_equal(np.sign(stepped.stop_side[on_stop]),
+                          np.sign(stepped.theta_rad[on_stop]))
