@@ -372,8 +372,8 @@ class InverseStatics:
                       sides: np.ndarray) -> InverseSolution:
         """`_package` for the scalar path: the solution at (pose.theta, M)."""
         assert pose.theta is not None
-        tip = TipPose(*pose.tip_m, pose.tip_angle_rad)
-        length_change = wire_length_change_from_sums(*pose.half_angle_sums,
+        tip = TipPose(pose.tip.real, pose.tip.imag, pose.tip_angle_rad)
+        length_change = wire_length_change_from_sums(pose.half_sum.real, pose.half_sum.imag,
                                                       self.model.link_count, self.arm)
         return self._solution(pose.theta, moment_nm, sides, tip,
                               np.array([tip.angle_rad - target.value[0]]), length_change,

@@ -2,8 +2,8 @@
 
 Why a second formulation: at N = 9 each numpy call costs about half a microsecond whatever it
 computes, and the general bordered Newton step of `controller.inverse` spends most of its
-~33 µs in some fifty of them. The same step on Python floats, using the structure of the
-Hessian, costs a fraction of that, and it is what the control loop runs every cycle. The
+~33 µs in some fifty of them. The same step on Python floats and complex numbers, using the
+structure of the Hessian, costs a fraction of that; the control loop runs it every cycle. The
 general step stays the reference: it serves position targets, joints at a stop and a
 Hessian that is not positive definite, and tests check that the two agree to round-off.
 
@@ -14,7 +14,9 @@ of the distal weights about pin i (0-based),
     g_i = dV/dtheta_i = k theta_i + Re(c e^{i theta_i/2}) + A_i x W + T_i x F - Me
     H = diag(D) + [G_max(i,l)],  D_i = k + Re(c i/2 e^{i theta_i/2}),  G_i = A_i . W + T_i . F
 
-with c the wires' complex coefficient (`StaticsModel.wire_coefficient`). With U the
+with c the wires' complex coefficient (`StaticsModel.wire_coefficient`); the two lever
+sums are one complex suffix sum, sum_{j>=i} u_j ((N - j - 1/2) conj(W) + conj(F)), whose
+real part is G_i and imaginary part the moment A_i x W + T_i x F. With U the
 upper-triangular matrix of ones, [G_max(i,l)] = U diag(G_i - G_{i+1}) U^T, so
 H = U (S + C) U^T where S = U^-1 diag(D) U^-T is tridiagonal: diagonal D_i + D_{i+1},
 off-diagonal -D_{i+1}. H x = r is then z = (S + C)^-1 U^-1 r (U^-1 r_i = r_i - r_{i+1}) and
@@ -26,7 +28,7 @@ positive definite: the step declines and the caller takes the general path.
 
 from __future__ import annotations
 
-import math
+import cmath
 from typing import NamedTuple
 
 from controller.kinematics import FloatArray
@@ -34,19 +36,18 @@ from controller.statics import StaticsModel, TipLoad
 
 
 class ScalarPose(NamedTuple):
-    """The trigonometry of one pose as floats: theta (N,) is the read-only array it came from
-    (None until the caller makes it), angles its values; cos/sin of theta_i/2 and their sums;
-    the link vectors' x and y (m) and their sum, the tip (m); the tip angle a_N (rad)."""
+    """The trigonometry of one pose as Python numbers: theta (N,) is the read-only array it
+    came from (None until the caller makes it), angles its values; half the phasors
+    e^{i theta_j/2}; link the link vectors L e^{i a_j} as x + iy (m); the tip angle a_N
+    (rad); tip p_N = sum of the links (m); half_sum the phasors' sum (the wire lengths')."""
 
     theta: FloatArray | None
     angles: list[float]
-    cos_half: list[float]
-    sin_half: list[float]
-    link_x: list[float]
-    link_y: list[float]
+    half: list[complex]
+    link: list[complex]
     tip_angle_rad: float
-    tip_m: tuple[float, float]
-    half_angle_sums: tuple[float, float]
+    tip: complex
+    half_sum: complex
 
 
 class TrackingStep(NamedTuple):
@@ -66,27 +67,39 @@ class TrackingKernel:
     def __init__(self, model: StaticsModel) -> None:
         self.model = model
         self._link_m = model.link_length_m
-        self._lever_weights = [model.link_count - j - 0.5 for j in range(model.link_count)]
+        self._base = cmath.exp(1j * model.base_angle_rad)
+        weight = complex(float(model.weight_n[0]), -float(model.weight_n[1]))  # conj(W)
+        self._weight_levers = [(model.link_count - j - 0.5) * weight
+                               for j in range(model.link_count)]
+        self._lever_key: tuple[float, float] | None = None
+        self._levers: list[complex] = []
         # Any angle outside these may be past its stop (uniform stops in practice).
         self._lower = float(model.lower_rad.max())
         self._upper = float(model.upper_rad.min())
 
     def pose(self, theta: FloatArray) -> ScalarPose:
         """The pose's trigonometry, from read-only joint angles (N,) rad."""
-        return self._pose_of(theta.tolist(), theta)
-
-    def _pose_of(self, angles: list[float], theta: FloatArray | None) -> ScalarPose:
-        cos_half, sin_half, link_x, link_y = [], [], [], []
-        link_angle = self.model.base_angle_rad
+        angles = theta.tolist()
+        half, link = [], []
+        direction = self._base
         length = self._link_m
         for angle in angles:
-            cos_half.append(math.cos(0.5 * angle))
-            sin_half.append(math.sin(0.5 * angle))
-            link_angle += angle
-            link_x.append(length * math.cos(link_angle))
-            link_y.append(length * math.sin(link_angle))
-        return ScalarPose(theta, angles, cos_half, sin_half, link_x, link_y, link_angle,
-                          (sum(link_x), sum(link_y)), (sum(cos_half), sum(sin_half)))
+            phasor = cmath.exp(0.5j * angle)
+            direction *= phasor * phasor
+            half.append(phasor)
+            link.append(length * direction)
+        tip_angle = self.model.base_angle_rad + sum(angles)
+        return ScalarPose(theta, angles, half, link, tip_angle, sum(link), sum(half))
+
+    def _lever_factors(self, load: TipLoad) -> list[complex]:
+        """k_j = (N - j - 1/2) conj(W) + conj(F): sum_{j>=i} u_j k_j is the lever sum whose
+        real part is A_i . W + T_i . F and imaginary part A_i x W + T_i x F. Per tip force."""
+        key = (load.fex_n, load.fey_n)
+        if key != self._lever_key:
+            force = complex(load.fex_n, -load.fey_n)
+            self._levers = [weight + force for weight in self._weight_levers]
+            self._lever_key = key
+        return self._levers
 
     def step(self, pose: ScalarPose, moment_nm: float, tensions: tuple[float, float],
              tension_rates: tuple[float, float], target_rad: float, load: TipLoad,
@@ -116,8 +129,8 @@ class TrackingKernel:
                       partial_v: list[float], delta_moment: float,
                       ) -> tuple[ScalarPose, bool]:
         """The pose at theta - (u + v dM), built as the angles are: x_i = z_i - z_{i-1}."""
-        new_angles, cos_half, sin_half, link_x, link_y = [], [], [], [], []
-        link_angle = self.model.base_angle_rad
+        new_angles, half, link = [], [], []
+        direction = self._base
         length, lower, upper = self._link_m, self._lower, self._upper
         previous = 0.0
         beyond = False
@@ -127,14 +140,12 @@ class TrackingKernel:
             previous = partial
             beyond = beyond or not lower <= angle <= upper
             new_angles.append(angle)
-            cos_half.append(math.cos(0.5 * angle))
-            sin_half.append(math.sin(0.5 * angle))
-            link_angle += angle
-            link_x.append(length * math.cos(link_angle))
-            link_y.append(length * math.sin(link_angle))
-        pose = ScalarPose(None, new_angles, cos_half, sin_half, link_x, link_y, link_angle,
-                          (sum(link_x), sum(link_y)), (sum(cos_half), sum(sin_half)))
-        return pose, beyond
+            phasor = cmath.exp(0.5j * angle)
+            direction *= phasor * phasor
+            half.append(phasor)
+            link.append(length * direction)
+        tip_angle = self.model.base_angle_rad + sum(new_angles)
+        return ScalarPose(None, new_angles, half, link, tip_angle, sum(link), sum(half)), beyond
 
     def _solve(self, pose: ScalarPose, tensions: tuple[float, float],
                tension_rates: tuple[float, float], load: TipLoad,
@@ -144,9 +155,8 @@ class TrackingKernel:
         model = self.model
         torque = model.wire_coefficient(*tensions)
         rate = model.wire_coefficient(*tension_rates)
-        torque_re, torque_im, rate_re, rate_im = torque.real, torque.imag, rate.real, rate.imag
-        weight_x, weight_y = float(model.weight_n[0]), float(model.weight_n[1])
-        force_x, force_y, couple = load.fex_n, load.fey_n, load.me_nm
+        torque_slope = 0.5j * torque  # d/dtheta of Re(c e^{i theta/2})
+        couple = load.me_nm
         stiffness = model.stiffness
         # Per joint, from the tip inward: pivot, eliminated right-hand sides, D_i (row i
         # couples to z_{i-1} by -D_i).
@@ -154,24 +164,18 @@ class TrackingKernel:
         reduced_g: list[float] = []
         reduced_b: list[float] = []
         couplings: list[float] = []
-        tip_x = tip_y = lever_x = lever_y = 0.0
+        lever = 0j
         next_g = next_b = next_d = next_dot = 0.0  # joint i+1's values (0 past the tip)
         pivot = last_g = last_b = 1.0
         residual = 0.0
-        for angle, cos_half, sin_half, link_x, link_y, weight in zip(
-                reversed(pose.angles), reversed(pose.cos_half), reversed(pose.sin_half),
-                reversed(pose.link_x), reversed(pose.link_y), reversed(self._lever_weights),
-                strict=True):
-            tip_x += link_x
-            tip_y += link_y
-            lever_x += weight * link_x
-            lever_y += weight * link_y
-            dot = lever_x * weight_x + lever_y * weight_y + tip_x * force_x + tip_y * force_y
-            gradient = (stiffness * angle + torque_re * cos_half - torque_im * sin_half
-                        + weight_x * lever_y - weight_y * lever_x + force_x * tip_y
-                        - force_y * tip_x - couple)
-            rate_term = rate_re * cos_half - rate_im * sin_half
-            diagonal = stiffness - 0.5 * (torque_im * cos_half + torque_re * sin_half)
+        for angle, half, link, factor_j in zip(
+                reversed(pose.angles), reversed(pose.half), reversed(pose.link),
+                reversed(self._lever_factors(load)), strict=True):
+            lever += link * factor_j
+            dot = lever.real
+            gradient = stiffness * angle + (torque * half).real + lever.imag - couple
+            rate_term = (rate * half).real
+            diagonal = stiffness + (torque_slope * half).real
             if gradient > residual or -gradient > residual:
                 residual = abs(gradient)
             # Row i of (S + C) z = U^-1 r; its coupling to row i+1 is -D_{i+1}.
