@@ -56,6 +56,7 @@ class DemoSettings:
     script: str = DEMO_SCRIPT
     tip_weight: TipLoadStep | None = DEMO_WEIGHT
     realtime_settings: bool = False
+    realtime_cpu: int | None = None  # with realtime_settings: the loop thread's CPU
 
 
 @dataclass
@@ -164,7 +165,8 @@ def _run_realtime(settings: DemoSettings, arm: ArmConfig, control: ControlConfig
         collect = _collector(result, lambda: loop.plant.truth().tip.angle_rad, on_cycle)
         # Our loop reads the clock at least once a period; a gap of ten periods is a stall.
         clock = StallFreezingClock(time.monotonic(), max_gap_s=10.0 * control.period_s)
-        realtime = apply_realtime_settings() if settings.realtime_settings else None
+        realtime = (apply_realtime_settings(cpu=settings.realtime_cpu)
+                    if settings.realtime_settings else None)
         if realtime is not None:
             result.realtime_report = realtime.lines()
         try:

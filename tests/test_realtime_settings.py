@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
+from firmware_host.cli import main
 from firmware_host.realtime import (
     RealtimeReport,
     release_realtime_settings,
@@ -37,3 +40,14 @@ def test_a_regular_file_is_not_taken_for_the_pm_qos_device(tmp_path: Path) -> No
     assert request_zero_wakeup_latency(report, str(impostor)) is None
     assert "not a character device" in report.refused[0]
     assert impostor.read_bytes() == b""
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["run", "--bus", "virtual", "--cpu", "0"], "--cpu 0 needs --rt"),
+    (["demo", "--lockstep", "--rt", "--cpu", "4096"], "--cpu must be one of the CPUs"),
+])
+def test_cpu_pinning_mistakes_are_one_line_and_non_zero(capsys: pytest.CaptureFixture[str],
+                                                        argv: list[str], message: str) -> None:
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -11,6 +12,7 @@ from controller.config import ArmConfig, load_arm_config
 from controller.config.paths import shipped_root
 from controller.control_config import ControlConfig, load_control_config
 from drivers import BusConfig, load_bus_config
+from firmware_host.errors import UserError
 
 CONFIG_DIR = shipped_root() / "configs"
 
@@ -39,6 +41,30 @@ def add_bus_arguments(parser: argparse.ArgumentParser, default_interface: str | 
     group.add_argument("--bus", dest="interface", default=default_interface, metavar="INTERFACE",
                        help="python-can interface: socketcan, virtual, ... (default: bus.yaml)")
     group.add_argument("--channel", help="can0, vcan0, ... (default: bus.yaml)")
+
+
+def add_realtime_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("real-time settings")
+    group.add_argument("--rt", action="store_true",
+                       help="apply SCHED_FIFO, mlockall, a 0 us wake-up latency request and "
+                       "gc.freeze where permitted (each reported)")
+    group.add_argument("--cpu", type=int, metavar="N",
+                       help="with --rt, pin the control loop's thread to CPU N (the "
+                       "telemetry thread keeps the process's CPUs)")
+
+
+def realtime_cpu(args: argparse.Namespace) -> int | None:
+    """The --cpu asked for, checked against the CPUs this process may use."""
+    if args.cpu is None:
+        return None
+    if not args.rt:
+        raise UserError(f"--cpu {args.cpu} needs --rt")
+    allowed = sorted(os.sched_getaffinity(0))
+    if args.cpu not in allowed:
+        raise UserError(f"--cpu must be one of the CPUs this process may use {allowed}, "
+                        f"got {args.cpu}")
+    cpu: int = args.cpu
+    return cpu
 
 
 def load_loop_configs(args: argparse.Namespace) -> LoopConfigs:

@@ -15,7 +15,13 @@ from typing import Any
 
 from drivers import BusConfig
 from drivers.config import DRIVE_PROTOCOLS
-from firmware_host.commands.common import CONFIG_DIR, add_config_arguments, load_loop_configs
+from firmware_host.commands.common import (
+    CONFIG_DIR,
+    add_config_arguments,
+    add_realtime_arguments,
+    load_loop_configs,
+    realtime_cpu,
+)
 from firmware_host.demo import DEMO_SCRIPT, DemoSettings, run_demo, summarize
 from firmware_host.errors import UserError
 from firmware_host.executive import CycleReport
@@ -47,8 +53,7 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--drive", choices=DRIVE_PROTOCOLS, default=None,
                         help="motor drive protocol for both drives (default: bus.yaml); the "
                         "plant emulates it")
-    parser.add_argument("--rt", action="store_true",
-                        help="apply SCHED_FIFO, mlockall and gc.freeze where permitted")
+    add_realtime_arguments(parser)
     parser.add_argument("--out", type=Path, default=Path("out/demo"), metavar="DIR",
                         help="telemetry.csv and demo.png go here (default: out/demo)")
     parser.add_argument("--no-plot", action="store_true", help="skip the PNG")
@@ -76,7 +81,7 @@ def _settings(args: argparse.Namespace) -> DemoSettings:
     base = DemoSettings()
     return DemoSettings(duration_s=args.duration, lockstep=args.lockstep, faults=tuple(faults),
                         script=script, tip_weight=None if args.no_weight else base.tip_weight,
-                        realtime_settings=args.rt)
+                        realtime_settings=args.rt, realtime_cpu=realtime_cpu(args))
 
 
 def run(args: argparse.Namespace) -> int:

@@ -16,7 +16,13 @@ from typing import Any
 from drivers import BusOpenError, open_bus
 from drivers.config import FrameIds
 from drivers.health import RejectReason
-from firmware_host.commands.common import add_bus_arguments, add_config_arguments, load_loop_configs
+from firmware_host.commands.common import (
+    add_bus_arguments,
+    add_config_arguments,
+    add_realtime_arguments,
+    load_loop_configs,
+    realtime_cpu,
+)
 from firmware_host.errors import UserError
 from firmware_host.executive import CycleReport, Executive
 from firmware_host.realtime import apply_realtime_settings, release_realtime_settings, run_loop
@@ -32,8 +38,7 @@ def register(subparsers: Any) -> None:
                         help="stop after S seconds (default: until Ctrl-C)")
     parser.add_argument("--log", type=Path, default=Path("out/run/telemetry.csv"),
                         metavar="CSV", help="telemetry log (default: out/run/telemetry.csv)")
-    parser.add_argument("--rt", action="store_true",
-                        help="apply SCHED_FIFO, mlockall and gc.freeze where permitted")
+    add_realtime_arguments(parser)
     parser.add_argument("--json", action="store_true",
                         help="print a JSON summary (timing, final state) at the end")
     parser.set_defaults(func=run)
@@ -42,6 +47,7 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise UserError(f"--duration must be a positive number of seconds, got {args.duration}")
+    cpu = realtime_cpu(args)
     configs = load_loop_configs(args)
     try:
         bus = open_bus(configs.bus.bus, FrameIds(configs.bus).controller_receive_ids())
@@ -61,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
         with TelemetryWriter(args.log) as telemetry:
             executive = Executive(bus, configs.arm, configs.control, configs.bus,
                                   telemetry=telemetry)
-            realtime = apply_realtime_settings() if args.rt else None
+            # After the telemetry thread exists, so only the loop's thread is pinned.
+            realtime = apply_realtime_settings(cpu=cpu) if args.rt else None
             if realtime is not None:
                 for line in realtime.lines():
                     print(line, file=sys.stderr)
