@@ -145,8 +145,7 @@ def _root_baseline(inverse: InverseStatics, previous: InverseSolution, target_ra
         evaluation = model.evaluate(theta, tensions, load, with_energy=False)
         assert evaluation.hessian is not None
         residual = np.append(evaluation.gradient, evaluation.tip_angle_rad - target_rad)
-        rate = 1.0 / inverse.half_spacing_m
-        dt1, dt2 = (rate, 0.0) if moment >= 0.0 else (0.0, -rate)
+        dt1, dt2 = inverse.tension_rates_for_moment(moment)
         jacobian = np.zeros((n + 1, n + 1))
         jacobian[:n, :n] = evaluation.hessian
         jacobian[:n, n] = model.tension_moment_derivative(theta, dt1, dt2)

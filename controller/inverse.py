@@ -97,12 +97,10 @@ class InverseStatics:
         self.moment_limit_nm = (self.max_tension_n - self.pretension_n) * self.half_spacing_m
         self.target_tolerance = target_tolerance
         self.equilibrium_tolerance_nm = equilibrium_tolerance_nm
-        # Any angle beyond these may be past its stop (the stops are uniform in practice).
-        self._lower_stop = float(self.model.lower_rad.max())
-        self._upper_stop = float(self.model.upper_rad.min())
+        self._lower_stop, self._upper_stop = self.model.stop_band_rad
         # Joints this far inside their stops are certainly free (no contact to decide).
-        self._lower_margin = float(self.model.lower_rad.max()) + STOP_CLEARANCE_RAD
-        self._upper_margin = float(self.model.upper_rad.min()) - STOP_CLEARANCE_RAD
+        self._lower_margin = self._lower_stop + STOP_CLEARANCE_RAD
+        self._upper_margin = self._upper_stop - STOP_CLEARANCE_RAD
         self._kernel = TrackingKernel(self.model)
         self._no_stops = np.zeros(self.model.link_count, dtype=np.int8)
         self._no_stops.flags.writeable = False
@@ -120,7 +118,7 @@ class InverseStatics:
             return self.pretension_n + pull, self.pretension_n
         return self.pretension_n, self.pretension_n + pull
 
-    def _tension_rates(self, moment_nm: float) -> tuple[float, float]:
+    def tension_rates_for_moment(self, moment_nm: float) -> tuple[float, float]:
         """(dT1/dM, dT2/dM): only the pulled wire's tension moves with M."""
         rate = 1.0 / self.half_spacing_m
         return (rate, 0.0) if moment_nm >= 0.0 else (0.0, -rate)
@@ -156,7 +154,7 @@ class InverseStatics:
         theta = geometry.theta
         evaluation = self.model.evaluate_geometry(
             geometry, self.tensions_for_moment(moment_nm), load, with_energy=False,
-            tension_rates=self._tension_rates(moment_nm))
+            tension_rates=self.tension_rates_for_moment(moment_nm))
         gradient, hessian = evaluation.gradient, evaluation.hessian
         assert hessian is not None
         lower, upper = self.model.lower_rad, self.model.upper_rad
@@ -195,11 +193,7 @@ class InverseStatics:
         else:
             new_theta = theta.copy()
             new_theta[free] += step
-        new_list = new_theta.tolist()
-        clipped = min(new_list) < self._lower_stop or max(new_list) > self._upper_stop
-        if clipped:
-            new_theta = np.minimum(np.maximum(new_theta, lower), upper)
-        new_theta.flags.writeable = False
+        new_theta, clipped = self._within_stops(new_theta, new_theta.tolist())
         return _Step(
             geometry=geometry,
             theta=new_theta,
@@ -269,7 +263,7 @@ class InverseStatics:
             return None
         moment = state.moment_nm
         step = self._kernel.step(pose, moment, self.tensions_for_moment(moment),
-                                 self._tension_rates(moment), target.value[0], load,
+                                 self.tension_rates_for_moment(moment), target.value[0], load,
                                  self.moment_limit_nm, self.moment_limit_nm, SENSITIVITY_FLOOR)
         if step is None:
             return None
@@ -277,18 +271,23 @@ class InverseStatics:
                      step.moment_nm, self.tracking_tolerance):
             return self._package_pose(target, pose, moment, step, True, iteration,
                                       self._no_stops)
-        theta = np.array(step.pose.angles)
-        if step.beyond_stop:
-            theta = np.minimum(np.maximum(theta, self.model.lower_rad), self.model.upper_rad)
-        theta.flags.writeable = False
-        stepped = (self._kernel.pose(theta) if step.beyond_stop
-                   else ScalarPose(theta, *step.pose[1:]))
+        theta, clipped = self._within_stops(np.array(step.pose.angles), step.pose.angles)
+        stepped = self._kernel.pose(theta) if clipped else ScalarPose(theta, *step.pose[1:])
         if last:
             sides = (sides_at_bounds(theta, self.model.lower_rad, self.model.upper_rad)
-                     if step.beyond_stop else self._no_stops)
+                     if clipped else self._no_stops)
             return self._package_pose(target, stepped, step.moment_nm, step, False, iteration,
                                       sides)
         return _State(theta, step.moment_nm, stepped)
+
+    def _within_stops(self, theta: FloatArray, angles: list[float]) -> tuple[FloatArray, bool]:
+        """A stepped theta (N,) clipped into the stops and made read-only, and whether the
+        clip moved a joint; `angles` is theta as floats (a cheap test of the usual case)."""
+        clipped = min(angles) < self._lower_stop or max(angles) > self._upper_stop
+        if clipped:
+            theta = np.minimum(np.maximum(theta, self.model.lower_rad), self.model.upper_rad)
+        theta.flags.writeable = False
+        return theta, clipped
 
     def _met(self, eq_res: float, tgt_res: float, moment: float, new_moment: float,
              tolerance: float | None = None) -> bool:

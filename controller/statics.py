@@ -120,6 +120,8 @@ class StaticsModel:
         limit = arm.joint_stop_rad if arm.joint_stops_enabled else math.inf
         self.lower_rad = np.full(self.link_count, -limit)
         self.upper_rad = np.full(self.link_count, limit)
+        # Any joint angle outside this band may be past its stop (the stops are uniform).
+        self.stop_band_rad = (float(self.lower_rad.max()), float(self.upper_rad.min()))
         index = np.arange(self.link_count)
         self._max_index = np.maximum.outer(index, index)
         self._base_link = self.link_length_m * complex(math.cos(self.base_angle_rad),
@@ -130,6 +132,7 @@ class StaticsModel:
         self._midpoint_weights = self._gravity_matrix[0].copy()  # sum_k c_k = A[0] @ u
         self._lever_key: tuple[float, float] | None = None
         self._lever_matrix = np.empty((2 * self.link_count, self.link_count), dtype=complex)
+        self._lever_factors: list[complex] = []
 
     # -- evaluation ---------------------------------------------------------------------------
     # Points are complex numbers x + iy: a x b = Im(conj(a) b) and a . b = Re(conj(a) b). Every
@@ -152,8 +155,16 @@ class StaticsModel:
             self._lever_matrix[:n] = (self._gravity_matrix * self._weight_c_conj
                                       + self._tip_matrix * complex(load.fex_n, -load.fey_n))
             self._lever_matrix[n:] = self._tip_matrix
+            self._lever_factors = self._lever_matrix[0].tolist()
             self._lever_key = key
         return self._lever_matrix
+
+    def lever_factors(self, load: TipLoad) -> list[complex]:
+        """k_j = (N - j - 1/2) conj(W) + conj(F), j = 0..N-1 (0-based): the lever of the loads
+        about pin i is sum_{j>=i} u_j k_j, its real part the dot products with the loads and its
+        imaginary part their moment (row 0 of the lever matrix, as Python numbers)."""
+        self._levers(load)
+        return self._lever_factors
 
     def evaluate(
         self, theta: FloatArray, tensions: tuple[float, float], load: TipLoad,

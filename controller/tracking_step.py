@@ -15,7 +15,7 @@ of the distal weights about pin i (0-based),
     H = diag(D) + [G_max(i,l)],  D_i = k + Re(c i/2 e^{i theta_i/2}),  G_i = A_i . W + T_i . F
 
 with c the wires' complex coefficient (`StaticsModel.wire_coefficient`); the two lever
-sums are one complex suffix sum, sum_{j>=i} u_j ((N - j - 1/2) conj(W) + conj(F)), whose
+sums are one complex suffix sum, sum_{j>=i} u_j k_j (`StaticsModel.lever_factors`), whose
 real part is G_i and imaginary part the moment A_i x W + T_i x F. With U the
 upper-triangular matrix of ones, [G_max(i,l)] = U diag(G_i - G_{i+1}) U^T, so
 H = U (S + C) U^T where S = U^-1 diag(D) U^-T is tridiagonal: diagonal D_i + D_{i+1},
@@ -51,12 +51,11 @@ class ScalarPose(NamedTuple):
 
 
 class TrackingStep(NamedTuple):
-    """One step: the new pose and moment, whether a joint went past a stop (then the caller
-    clips and recomputes the pose), and the residuals measured before the step."""
+    """One step: the new pose (unclipped: stops are the caller's) and moment, and the
+    residuals measured before the step."""
 
     pose: ScalarPose
     moment_nm: float
-    beyond_stop: bool
     equilibrium_residual_nm: float
     target_error: float
 
@@ -68,18 +67,12 @@ class TrackingKernel:
         self.model = model
         self._link_m = model.link_length_m
         self._base = cmath.exp(1j * model.base_angle_rad)
-        weight = complex(float(model.weight_n[0]), -float(model.weight_n[1]))  # conj(W)
-        self._weight_levers = [(model.link_count - j - 0.5) * weight
-                               for j in range(model.link_count)]
-        self._lever_key: tuple[float, float] | None = None
-        self._levers: list[complex] = []
-        # Any angle outside these may be past its stop (uniform stops in practice).
-        self._lower = float(model.lower_rad.max())
-        self._upper = float(model.upper_rad.min())
 
     def pose(self, theta: FloatArray) -> ScalarPose:
         """The pose's trigonometry, from read-only joint angles (N,) rad."""
-        angles = theta.tolist()
+        return self._pose_of(theta.tolist(), theta)
+
+    def _pose_of(self, angles: list[float], theta: FloatArray | None) -> ScalarPose:
         half, link = [], []
         direction = self._base
         length = self._link_m
@@ -90,16 +83,6 @@ class TrackingKernel:
             link.append(length * direction)
         tip_angle = self.model.base_angle_rad + sum(angles)
         return ScalarPose(theta, angles, half, link, tip_angle, sum(link), sum(half))
-
-    def _lever_factors(self, load: TipLoad) -> list[complex]:
-        """k_j = (N - j - 1/2) conj(W) + conj(F): sum_{j>=i} u_j k_j is the lever sum whose
-        real part is A_i . W + T_i . F and imaginary part A_i x W + T_i x F. Per tip force."""
-        key = (load.fex_n, load.fey_n)
-        if key != self._lever_key:
-            force = complex(load.fex_n, -load.fey_n)
-            self._levers = [weight + force for weight in self._weight_levers]
-            self._lever_key = key
-        return self._levers
 
     def step(self, pose: ScalarPose, moment_nm: float, tensions: tuple[float, float],
              tension_rates: tuple[float, float], target_rad: float, load: TipLoad,
@@ -122,30 +105,19 @@ class TrackingKernel:
         delta_moment = max(-trust_nm, min(trust_nm, delta_moment))
         new_moment = max(-moment_limit_nm, min(moment_limit_nm, moment_nm + delta_moment))
         delta_moment = new_moment - moment_nm
-        new_pose, beyond = self._stepped_pose(pose.angles, partial_u, partial_v, delta_moment)
-        return TrackingStep(new_pose, new_moment, beyond, residual, error)
+        new_pose = self._stepped_pose(pose.angles, partial_u, partial_v, delta_moment)
+        return TrackingStep(new_pose, new_moment, residual, error)
 
     def _stepped_pose(self, angles: list[float], partial_u: list[float],
-                      partial_v: list[float], delta_moment: float,
-                      ) -> tuple[ScalarPose, bool]:
-        """The pose at theta - (u + v dM), built as the angles are: x_i = z_i - z_{i-1}."""
-        new_angles, half, link = [], [], []
-        direction = self._base
-        length, lower, upper = self._link_m, self._lower, self._upper
+                      partial_v: list[float], delta_moment: float) -> ScalarPose:
+        """The pose at theta - (u + v dM), with x_i = z_i - z_{i-1}."""
+        new_angles = []
         previous = 0.0
-        beyond = False
-        for old_angle, z_u, z_v in zip(angles, partial_u, partial_v, strict=True):
+        for angle, z_u, z_v in zip(angles, partial_u, partial_v, strict=True):
             partial = z_u + z_v * delta_moment
-            angle = old_angle - (partial - previous)
+            new_angles.append(angle - (partial - previous))
             previous = partial
-            beyond = beyond or not lower <= angle <= upper
-            new_angles.append(angle)
-            phasor = cmath.exp(0.5j * angle)
-            direction *= phasor * phasor
-            half.append(phasor)
-            link.append(length * direction)
-        tip_angle = self.model.base_angle_rad + sum(new_angles)
-        return ScalarPose(None, new_angles, half, link, tip_angle, sum(link), sum(half)), beyond
+        return self._pose_of(new_angles, None)
 
     def _solve(self, pose: ScalarPose, tensions: tuple[float, float],
                tension_rates: tuple[float, float], load: TipLoad,
@@ -170,7 +142,7 @@ class TrackingKernel:
         residual = 0.0
         for angle, half, link, factor_j in zip(
                 reversed(pose.angles), reversed(pose.half), reversed(pose.link),
-                reversed(self._lever_factors(load)), strict=True):
+                reversed(model.lever_factors(load)), strict=True):
             lever += link * factor_j
             dot = lever.real
             gradient = stiffness * angle + (torque * half).real + lever.imag - couple

@@ -23,9 +23,8 @@ def _dense_step(inverse: InverseStatics, theta: np.ndarray, moment: float, targe
     tensions = inverse.tensions_for_moment(moment)
     evaluation = model.evaluate(theta, tensions, load)
     assert evaluation.hessian is not None
-    rate = 1.0 / inverse.half_spacing_m
-    rates = (rate, 0.0) if moment >= 0.0 else (0.0, -rate)
-    sensitivity = model.tension_moment_derivative(theta, *rates)
+    sensitivity = model.tension_moment_derivative(theta,
+                                                  *inverse.tension_rates_for_moment(moment))
     u = np.linalg.solve(evaluation.hessian, evaluation.gradient)
     v = np.linalg.solve(evaluation.hessian, sensitivity)
     error = evaluation.tip_angle_rad - target_rad
