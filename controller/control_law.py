@@ -88,7 +88,7 @@ def _clipped(value: float, low: float, high: float) -> float:
 
 def _clamped(value: float, limit: float) -> float:
     """value clipped to [-limit, limit]; NaN stays NaN."""
-    return limit if value > limit else (-limit if value < -limit else value)
+    return _clipped(value, -limit, limit)
 
 
 class TensionController:

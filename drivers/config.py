@@ -15,7 +15,7 @@ from drivers.cia402_codec import cia402_frame_ids
 from drivers.odrive_codec import odrive_frame_ids
 
 DRIVE_PROTOCOLS = ("wirearm", "cia402", "odrive")
-REPO_ROOT = shipped_root()  # relative paths in the configs resolve against it
+CONFIG_ROOT = shipped_root()  # relative paths in the configs resolve against it
 MAX_STD_ID = 0x7FF
 
 
@@ -80,7 +80,7 @@ class DriveConfig:
 
     def eds_path(self) -> Path:
         path = Path(self.eds)
-        return path if path.is_absolute() else REPO_ROOT / path
+        return path if path.is_absolute() else CONFIG_ROOT / path
 
     def protocol_frame_ids(self) -> dict[str, int]:
         """The frame ids this drive's own protocol uses (empty for wirearm: in `FrameIds`)."""

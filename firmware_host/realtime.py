@@ -91,18 +91,15 @@ def request_zero_wakeup_latency(report: RealtimeReport, device: str) -> BinaryIO
     after each sleep, 47 µs with this request, 33 µs back to back. The cost is a CPU that
     never idles. The request holds while the file is open. Only the kernel's character
     device counts: a missing node is refused, never created."""
+    handle: BinaryIO | None = None
     try:
-        descriptor = os.open(device, os.O_WRONLY)
-    except OSError as err:
-        report.refused.append(f"PM QoS {device} = 0 µs ({err.strerror or err})")
-        return None
-    handle = os.fdopen(descriptor, "wb", buffering=0)
-    try:
-        if not stat.S_ISCHR(os.fstat(descriptor).st_mode):
+        handle = os.fdopen(os.open(device, os.O_WRONLY), "wb", buffering=0)
+        if not stat.S_ISCHR(os.fstat(handle.fileno()).st_mode):
             raise OSError(f"{device} is not a character device")
         handle.write(struct.pack("=i", 0))
     except OSError as err:
-        handle.close()
+        if handle is not None:
+            handle.close()
         report.refused.append(f"PM QoS {device} = 0 µs ({err.strerror or err})")
         return None
     report.applied.append(f"PM QoS {device} = 0 µs (CPUs poll instead of idling)")
