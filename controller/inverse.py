@@ -32,9 +32,7 @@ from controller.inverse_types import TARGET_KINDS, InverseSolution, Target, targ
 from controller.kinematics import (
     FloatArray,
     TipPose,
-    pulley_angle_rad,
-    pulley_reel_in_m,
-    wire_length_change_from_half_angles,
+    pulley_reel_in_one_m,
     wire_length_change_from_sums,
 )
 from controller.statics import NO_LOAD, Evaluation, Geometry, StaticsModel, TipLoad
@@ -193,7 +191,8 @@ class InverseStatics:
         else:
             new_theta = theta.copy()
             new_theta[free] += step
-        new_theta, clipped = self._within_stops(new_theta, new_theta.tolist())
+        angles = new_theta.tolist()
+        new_theta, clipped = self._within_stops(new_theta, min(angles), max(angles))
         return _Step(
             geometry=geometry,
             theta=new_theta,
@@ -259,7 +258,7 @@ class InverseStatics:
         pose = state.cache
         if not isinstance(pose, ScalarPose) or pose.theta is not state.theta:
             pose = self._kernel.pose(state.theta)
-        if not (self._lower_margin < min(pose.angles) and max(pose.angles) < self._upper_margin):
+        if not (self._lower_margin < pose.lowest_rad and pose.highest_rad < self._upper_margin):
             return None
         moment = state.moment_nm
         step = self._kernel.step(pose, moment, self.tensions_for_moment(moment),
@@ -271,8 +270,10 @@ class InverseStatics:
                      step.moment_nm, self.tracking_tolerance):
             return self._package_pose(target, pose, moment, step, True, iteration,
                                       self._no_stops)
-        theta, clipped = self._within_stops(np.array(step.pose.angles), step.pose.angles)
-        stepped = self._kernel.pose(theta) if clipped else ScalarPose(theta, *step.pose[1:])
+        new_pose = step.pose
+        theta, clipped = self._within_stops(np.array(new_pose.angles), new_pose.lowest_rad,
+                                            new_pose.highest_rad)
+        stepped = self._kernel.pose(theta) if clipped else ScalarPose(theta, *new_pose[1:])
         if last:
             sides = (sides_at_bounds(theta, self.model.lower_rad, self.model.upper_rad)
                      if clipped else self._no_stops)
@@ -280,10 +281,11 @@ class InverseStatics:
                                       sides)
         return _State(theta, step.moment_nm, stepped)
 
-    def _within_stops(self, theta: FloatArray, angles: list[float]) -> tuple[FloatArray, bool]:
+    def _within_stops(self, theta: FloatArray, lowest_rad: float,
+                      highest_rad: float) -> tuple[FloatArray, bool]:
         """A stepped theta (N,) clipped into the stops and made read-only, and whether the
-        clip moved a joint; `angles` is theta as floats (a cheap test of the usual case)."""
-        clipped = min(angles) < self._lower_stop or max(angles) > self._upper_stop
+        clip moved a joint; its lowest and highest angle are a cheap test of the usual case."""
+        clipped = lowest_rad < self._lower_stop or highest_rad > self._upper_stop
         if clipped:
             theta = np.minimum(np.maximum(theta, self.model.lower_rad), self.model.upper_rad)
         theta.flags.writeable = False
@@ -362,7 +364,9 @@ class InverseStatics:
             sides = (self._no_stops if step.clear_of_stops
                      else sides_at_bounds(geometry.theta, self.model.lower_rad,
                                              self.model.upper_rad))
-        length_change = wire_length_change_from_half_angles(geometry.half_angle, self.arm)
+        half_sum = complex(sum(geometry.half_angle.tolist()))
+        length_change = wire_length_change_from_sums(half_sum.real, half_sum.imag,
+                                                      self.model.link_count, self.arm)
         return self._solution(geometry.theta, moment_nm, sides, tip, error, length_change,
                               converged, iterations, step.equilibrium_residual_nm, geometry)
 
@@ -379,18 +383,23 @@ class InverseStatics:
                               converged, iterations, step.equilibrium_residual_nm, pose)
 
     def _solution(self, theta: FloatArray, moment_nm: float, sides: np.ndarray, tip: TipPose,
-                  error: FloatArray, length_change: FloatArray, converged: bool,
+                  error: FloatArray, length_change: tuple[float, float], converged: bool,
                   iterations: int, residual_nm: float,
                   cache: Geometry | ScalarPose) -> InverseSolution:
-        tension = np.array(self.tensions_for_moment(moment_nm))
-        reel_in = pulley_reel_in_m(length_change, tension, self.arm)
+        # On floats, one array per output: on a pair, numpy arithmetic costs more than it does.
+        tension1, tension2 = self.tensions_for_moment(moment_nm)
+        change1, change2 = length_change
+        reel_in1 = pulley_reel_in_one_m(change1, tension1, self.arm)
+        reel_in2 = pulley_reel_in_one_m(change2, tension2, self.arm)
+        radius = self.arm.pulley_radius_m
         return InverseSolution(
-            moment_nm=moment_nm, tension_n=tension, theta_rad=theta, stop_side=sides, tip=tip,
-            target_error=error,
+            moment_nm=moment_nm, tension_n=np.array((tension1, tension2)), theta_rad=theta,
+            stop_side=sides, tip=tip, target_error=error,
             reachable=max(map(abs, error.tolist())) <= self._reach_tolerance(error.size),
             converged=converged, iterations=iterations, equilibrium_residual_nm=residual_nm,
-            wire_length_change_m=length_change, pulley_reel_in_m=reel_in,
-            pulley_angle_rad=pulley_angle_rad(reel_in, self.arm), geometry=cache)
+            wire_length_change_m=np.array(length_change),
+            pulley_reel_in_m=np.array((reel_in1, reel_in2)),
+            pulley_angle_rad=np.array((reel_in1 / radius, reel_in2 / radius)), geometry=cache)
 
     def _reach_tolerance(self, target_size: int) -> float:
         # A least-squares position target is met when within a tenth of a millimetre.

@@ -87,15 +87,17 @@ def wire_length_change_from_half_angles(half_angle: NDArray[np.complex128],
                                         arm: ArmConfig) -> FloatArray:
     """`wire_length_change_m` from the phasors exp(i theta/2), shape (N,), when already known."""
     half_sum = complex(sum(half_angle.tolist()))  # cheaper than a numpy reduction on N = 9
-    return wire_length_change_from_sums(half_sum.real, half_sum.imag, half_angle.size, arm)
+    return np.array(wire_length_change_from_sums(half_sum.real, half_sum.imag, half_angle.size,
+                                                 arm))
 
 
 def wire_length_change_from_sums(cos_half_sum: float, sin_half_sum: float, joint_count: int,
-                                 arm: ArmConfig) -> FloatArray:
-    """`wire_length_change_m` from sum cos(theta_i/2) and sum sin(theta_i/2) over N joints."""
+                                 arm: ArmConfig) -> tuple[float, float]:
+    """`wire_length_change_m` (wire 1, wire 2) in m from sum cos(theta_i/2) and
+    sum sin(theta_i/2) over N joints, as Python floats (the per-cycle update's form)."""
     symmetric = arm.joint_gap_m * (cos_half_sum - joint_count)
     antisymmetric = -arm.wire_spacing_m * sin_half_sum
-    return np.array([symmetric + antisymmetric, symmetric - antisymmetric])
+    return symmetric + antisymmetric, symmetric - antisymmetric
 
 
 def wire_length_jacobian(theta_rad: FloatArray, arm: ArmConfig) -> FloatArray:
@@ -123,6 +125,12 @@ def pulley_reel_in_m(
     reel_in: FloatArray = np.multiply(tension_n, arm.wire_compliance_m_per_n)
     reel_in -= wire_length_change
     return reel_in
+
+
+def pulley_reel_in_one_m(wire_length_change_m: float, tension_n: float,
+                         arm: ArmConfig) -> float:
+    """`pulley_reel_in_m` for one wire, on Python floats (m from m and N)."""
+    return tension_n * arm.wire_compliance_m_per_n - wire_length_change_m
 
 
 def pulley_angle_rad(reel_in_m: FloatArray, arm: ArmConfig) -> FloatArray:
