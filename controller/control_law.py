@@ -75,6 +75,9 @@ class ControlOutput:
     model_tip_angle_rad: float
     reachable: bool
     rate_limited: bool
+    # The tip angle the wire kinematics read from the measured pulleys and tensions (rad), the
+    # outer loop's feedback; NaN outside tracking or with the tip loop off.
+    estimated_tip_angle_rad: float = math.nan
 
 
 Pair = tuple[float, float]
@@ -399,4 +402,5 @@ class TensionController:
             model_tip_angle_rad=model_tip,
             reachable=reachable,
             rate_limited=rate_limited,
+            estimated_tip_angle_rad=self.tip_estimate_rad if tracking else math.nan,
         )

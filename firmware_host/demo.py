@@ -69,6 +69,7 @@ class Sample:
     measured_n: tuple[float | None, float | None]
     target_rad: float
     truth_rad: float
+    estimate_rad: float = math.nan  # the controller's wire-kinematic tip estimate
 
 
 @dataclass
@@ -120,8 +121,9 @@ def _collector(result: DemoResult, truth: Callable[[], float],
         output = report.output
         desired = output.desired_tension_n if output is not None else (math.nan, math.nan)
         target = output.target_tip_angle_rad if output is not None else math.nan
+        estimate = output.estimated_tip_angle_rad if output is not None else math.nan
         result.samples.append(Sample(report.time_s, report.state, desired, report.tension_n,
-                                     target, truth_rad))
+                                     target, truth_rad, estimate))
         if report.state in (State.FAULT, State.ESTOP) and (not previous or
                                                           previous[-1] is not report.state):
             result.fault_times.append((report.time_s, report.fault.name))
@@ -187,6 +189,7 @@ def summarize(result: DemoResult, settings: DemoSettings) -> dict[str, object]:
                                for d, m in zip(s.desired_n, s.measured_n, strict=True)]
                               for s in running]).reshape(-1, 2)
     tip_error = np.array([s.target_rad - s.truth_rad for s in running])
+    estimate_error = np.array([s.estimate_rad - s.truth_rad for s in running])
     measured = [m for s in result.samples for m in s.measured_n if m is not None]
     summary: dict[str, object] = {
         "mode": "lockstep" if settings.lockstep else "realtime",
@@ -198,6 +201,8 @@ def summarize(result: DemoResult, settings: DemoSettings) -> dict[str, object]:
         "tension_rms_error_n": _rms_columns(tension_error),
         "tip_angle_rms_error_rad": _rms(tip_error),
         "tip_angle_max_error_rad": float(np.max(np.abs(tip_error))) if tip_error.size else None,
+        "tip_estimate_rms_error_rad": _rms(estimate_error),
+        "tip_estimate_mean_error_rad": _mean(estimate_error),
         "max_tension_n": max(measured) if measured else None,
         "telemetry_dropped": result.telemetry_dropped,
     }
@@ -224,6 +229,11 @@ def summarize(result: DemoResult, settings: DemoSettings) -> dict[str, object]:
 def _rms(values: np.ndarray) -> float | None:
     finite = values[np.isfinite(values)]
     return float(np.sqrt(np.mean(finite**2))) if finite.size else None
+
+
+def _mean(values: np.ndarray) -> float | None:
+    finite = values[np.isfinite(values)]
+    return float(np.mean(finite)) if finite.size else None
 
 
 def _rms_columns(values: np.ndarray) -> list[float | None]:

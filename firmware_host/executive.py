@@ -371,10 +371,11 @@ class Executive:
         tension1, tension2 = report.tension_n
         position1, position2 = report.pulley_angle_rad
         if output is None:
-            target, model_tip = nan, nan
+            target = model_tip = estimated_tip = nan
             desired = command = feedforward = correction = (nan, nan)
         else:
             target, model_tip = output.target_tip_angle_rad, output.model_tip_angle_rad
+            estimated_tip = output.estimated_tip_angle_rad
             desired, command = output.desired_tension_n, output.pulley_command_rad
             feedforward, correction = output.feedforward_rad, output.correction_rad
         self.telemetry.record((
@@ -383,7 +384,7 @@ class Executive:
             nan if tension1 is None else tension1, nan if tension2 is None else tension2,
             *command,
             nan if position1 is None else position1, nan if position2 is None else position2,
-            *feedforward, *correction, self.missed_deadlines,
+            *feedforward, *correction, self.missed_deadlines, estimated_tip,
         ))
 
 

@@ -35,6 +35,11 @@ def plot_telemetry(log_path: str | Path, png_path: str | Path) -> Path:
     tip.plot(time_s, np.degrees(data["target_tip_angle_rad"]), "k--", label="target")
     tip.plot(time_s, np.degrees(data["model_tip_angle_rad"]), color="tab:green", lw=0.8,
              label="model (feedforward)")
+    # Logs written before the column existed have no estimate.
+    estimate = data.get("estimated_tip_angle_rad")
+    if estimate is not None and np.any(np.isfinite(estimate)):
+        tip.plot(time_s, np.degrees(estimate), color="tab:purple", lw=0.8,
+                 label="estimate (wire kinematics)")
     if np.any(np.isfinite(data["truth_tip_angle_rad"])):
         tip.plot(time_s, np.degrees(data["truth_tip_angle_rad"]), color="tab:red",
                  label="simulated truth")
@@ -45,6 +50,10 @@ def plot_telemetry(log_path: str | Path, png_path: str | Path) -> Path:
         lateness.hist(late_us, bins=60, log=True, color="tab:gray")
         p99 = float(np.percentile(late_us, 99))
         lateness.axvline(p99, color="tab:red", ls="--", label=f"p99 {p99:.0f} us")
+    else:
+        # A lock-step run keeps simulated time: every cycle is on time by construction.
+        lateness.text(0.5, 0.5, "no cycle was late\n(a lock-step run has no wall clock)",
+                      ha="center", va="center", transform=lateness.transAxes, color="tab:gray")
     lateness.set(xlabel="lateness (us)", ylabel="cycles", title=_lateness_title(data))
     for ax in axes.ravel():
         ax.grid(True, alpha=0.3)

@@ -24,7 +24,7 @@ COLUMNS: tuple[str, ...] = (
     "desired_tension1_n", "desired_tension2_n", "measured_tension1_n", "measured_tension2_n",
     "pulley_command1_rad", "pulley_command2_rad", "pulley_position1_rad", "pulley_position2_rad",
     "feedforward1_rad", "feedforward2_rad", "correction1_rad", "correction2_rad",
-    "missed_deadlines",
+    "missed_deadlines", "estimated_tip_angle_rad",
 )
 
 Record = tuple[float | int | str, ...]

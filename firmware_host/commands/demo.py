@@ -174,6 +174,8 @@ def _print_table(summary: dict[str, Any]) -> None:
         ("tension RMS error T1, T2 (N)", summary["tension_rms_error_n"]),
         ("tip angle RMS error vs truth (rad)", summary["tip_angle_rms_error_rad"]),
         ("tip angle max error vs truth (rad)", summary["tip_angle_max_error_rad"]),
+        ("tip estimate error vs truth, RMS / mean (rad)",
+         [summary["tip_estimate_rms_error_rad"], summary["tip_estimate_mean_error_rad"]]),
         ("max measured tension (N)", summary["max_tension_n"]),
         ("missed deadlines", summary["missed_deadlines"]),
     ]

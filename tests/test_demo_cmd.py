@@ -1,0 +1,62 @@
+"""`wirearm demo --json`: the summary object other tools read (docs/controller.md), in lock-step."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from firmware_host.cli import main
+from firmware_host.telemetry import read_telemetry
+
+LOCKSTEP_KEYS = {
+    "mode", "duration_s", "cycles", "run_cycles", "missed_deadlines", "final_state",
+    "tension_rms_error_n", "tip_angle_rms_error_rad", "tip_angle_max_error_rad",
+    "tip_estimate_rms_error_rad", "tip_estimate_mean_error_rad", "max_tension_n",
+    "telemetry_dropped", "telemetry_path", "drive", "fault_reason", "fault_time_s",
+}
+
+
+def _demo(capsys: pytest.CaptureFixture[str], tmp_path: Path, *extra: str) -> dict[str, object]:
+    argv = ["demo", "--lockstep", "--json", "--no-plot", "--duration", "5",
+            "--out", str(tmp_path), *extra]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert out.count("\n") == 1  # exactly one JSON object on stdout
+    summary: dict[str, object] = json.loads(out)
+    return summary
+
+
+def test_lockstep_demo_json_has_the_documented_keys_and_runs(
+        capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    summary = _demo(capsys, tmp_path)
+    assert set(summary) >= LOCKSTEP_KEYS, LOCKSTEP_KEYS - set(summary)
+    assert summary["mode"] == "lockstep" and summary["final_state"] == "RUN"
+    assert summary["fault_reason"] is None and summary["missed_deadlines"] == 0
+    run_cycles, cycles = summary["run_cycles"], summary["cycles"]
+    assert isinstance(run_cycles, int) and isinstance(cycles, int) and 0 < run_cycles < cycles
+    rms = summary["tension_rms_error_n"]
+    assert isinstance(rms, list) and len(rms) == 2 and all(0.0 < value < 0.5 for value in rms)
+    assert Path(str(summary["telemetry_path"])).is_file()
+
+
+def test_the_tip_estimate_is_logged_and_summarised(capsys: pytest.CaptureFixture[str],
+                                                   tmp_path: Path) -> None:
+    summary = _demo(capsys, tmp_path)
+    rms, mean = summary["tip_estimate_rms_error_rad"], summary["tip_estimate_mean_error_rad"]
+    # The estimate is the outer loop's feedback: close to the plant's truth, but biased by
+    # the pulley zero taken where the real arm sags (docs/controller.md).
+    assert isinstance(rms, float) and isinstance(mean, float)
+    assert 0.0 < rms < 0.15 and abs(mean) <= rms
+    log = read_telemetry(summary["telemetry_path"])  # type: ignore[arg-type]
+    estimate = [value for value in log["estimated_tip_angle_rad"] if math.isfinite(value)]
+    assert len(estimate) >= int(summary["run_cycles"])  # type: ignore[call-overload]
+
+
+def test_without_tip_feedback_there_is_no_estimate(capsys: pytest.CaptureFixture[str],
+                                                   tmp_path: Path) -> None:
+    summary = _demo(capsys, tmp_path, "--no-feedback")
+    assert summary["tip_estimate_rms_error_rad"] is None
+    assert summary["final_state"] == "RUN"
