@@ -29,6 +29,7 @@ target_max_rad: 1.9
 known_tip_fex_n: 0.0
 known_tip_fey_n: 0.0
 known_tip_me_nm: 0.0
+zero_pose_tip_angle_rad: null  # the rig's tip angle at the pulley zero, measured once; null: model
 safe_action: pretension        # hold | pretension (only after faults that leave the devices healthy)
 safe_slew_rad_s: 1.0
 following_error_limit_rad: 0.1   # normal tracking stays below 0.05 rad

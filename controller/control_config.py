@@ -73,6 +73,11 @@ class ControlConfig:
                                   doc="tip load the feedforward assumes, y")
     known_tip_me_nm: float = spec(default=0.0, unit="N*m", min=-10.0, max=10.0,
                                   doc="tip couple the feedforward assumes")
+    zero_pose_tip_angle_rad: float | None = spec(
+        default=None, unit="rad", min=-3.2, max=3.2,
+        doc="the real arm's tip angle when the pulley zero is taken (end of pretension), "
+        "measured once on the rig (camera, protractor); null: assume the model's equilibrium "
+        "at the pretension. The wire-kinematic tip estimate is relative to this pose")
     safe_action: str = spec(default="pretension", choices=SAFE_ACTIONS,
                             doc="on a fault that leaves drives and load cells healthy: hold the "
                             "pulleys, or move them back to the pretension zero")

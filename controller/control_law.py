@@ -25,9 +25,9 @@ from enum import Enum
 
 import numpy as np
 
+from controller import control_setup as setup
 from controller.config import ArmConfig
 from controller.control_config import ControlConfig
-from controller.control_setup import reachable_tip_range_rad, tension_compliance_m_per_n
 from controller.forward import forward_statics
 from controller.inverse import InverseSolution, InverseStatics, Target
 from controller.kinematics import (
@@ -110,14 +110,16 @@ class TensionController:
         self.inverse = InverseStatics(arm, pretension_n=pretension,
                                       max_tension_n=control.max_tension_n)
         reference = forward_statics(self.inverse.model, (pretension, pretension), self.load)
-        self._reference_theta = reference.theta_rad
-        self.reference_tip_angle_rad = arm.base_angle_rad + float(np.sum(reference.theta_rad))
+        self._reference_theta = setup.zero_pose_theta_rad(self.inverse, self.load, control,
+                                                          reference.theta_rad)
+        self.reference_tip_angle_rad = arm.base_angle_rad + float(np.sum(self._reference_theta))
+        # The wire each pulley had reeled in at its zero, with both wires at the pretension.
         reel_in1, reel_in2 = pulley_reel_in_m(
-            wire_length_change_m(reference.theta_rad, arm),
+            wire_length_change_m(self._reference_theta, arm),
             np.array([pretension, pretension]), arm).tolist()
         self._reference_reel_in_m: Pair = (reel_in1, reel_in2)
         self._pulley_radius_m = float(arm.pulley_radius_m)
-        self.compliance_m_per_n = tension_compliance_m_per_n(
+        self.compliance_m_per_n = setup.tension_compliance_m_per_n(
             self.inverse.model, reference.theta_rad, pretension, self.load)
         # C / r, row by row: the PI's map from a tension error (N) to pulley angles (rad).
         (self._rad_per_n11, self._rad_per_n12), (self._rad_per_n21, self._rad_per_n22) = \
@@ -125,8 +127,8 @@ class TensionController:
         self._bandwidth_rad_s = 2.0 * math.pi * control.tension_bandwidth_hz
         self._filter_dt = math.nan
         self._filter_alpha = 1.0
-        self.reachable_tip_angle_rad = reachable_tip_range_rad(self.inverse, self.load,
-                                                               control)
+        self.reachable_tip_angle_rad = setup.reachable_tip_range_rad(self.inverse, self.load,
+                                                                     control)
         self._tip_loop = TipAngleLoop(control.tip_feedback_bandwidth_hz,
                                       control.tip_correction_limit_rad)
         self.tip_estimate_rad = math.nan

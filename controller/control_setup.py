@@ -1,13 +1,15 @@
 """What the control law derives from the model once, at start-up: the wires' tension
-compliance (for the feedback gains) and the reachable range of tip angles (for the target)."""
+compliance (for the feedback gains), the reachable range of tip angles (for the target) and the
+arm's shape at the pulley zero (for the feedforward and the tip estimate)."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from controller.config import ConfigError
 from controller.control_config import ControlConfig
 from controller.forward import forward_statics
-from controller.inverse import InverseStatics
+from controller.inverse import InverseStatics, Target
 from controller.kinematics import FloatArray, wire_length_jacobian
 from controller.statics import StaticsModel, TipLoad
 
@@ -35,3 +37,21 @@ def reachable_tip_range_rad(inverse: InverseStatics, load: TipLoad,
         theta = forward_statics(inverse.model, tensions, load).theta_rad
         angles.append(inverse.arm.base_angle_rad + float(np.sum(theta)))
     return max(min(angles), control.target_min_rad), min(max(angles), control.target_max_rad)
+
+
+def zero_pose_theta_rad(inverse: InverseStatics, load: TipLoad, control: ControlConfig,
+                        equilibrium_rad: FloatArray) -> FloatArray:
+    """The shape the pulley zero stands for, (N,) rad: the model's equilibrium at the
+    pretension (`equilibrium_rad`), or, when the rig's tip angle at that moment was measured
+    (`zero_pose_tip_angle_rad`), the model's shape with that tip angle. The real arm at the zero
+    is held by friction where no model equilibrium at the pretension is, so only a measurement
+    can tell where its wires are; the nearest model shape stands in for it."""
+    measured_rad = control.zero_pose_tip_angle_rad
+    if measured_rad is None:
+        return equilibrium_rad
+    solution = inverse.solve(Target.tip_angle(measured_rad), load)
+    if not solution.reachable:
+        raise ConfigError("control config", "zero_pose_tip_angle_rad", measured_rad,
+                          "must be a tip angle the model reaches with its tension limits and "
+                          f"known tip load (nearest: {solution.tip.angle_rad:.4g} rad)")
+    return solution.theta_rad

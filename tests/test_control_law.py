@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
-from controller.config import ArmConfig
+from controller.config import ArmConfig, ConfigError
 from controller.control_config import load_control_config
 from controller.control_law import ControlInput, ControlOutput, Mode, TensionController
 from controller.kinematics import pulley_reel_in_m, wire_length_change_m
@@ -117,3 +118,27 @@ def test_at_the_reach_limit_the_tip_loop_still_backs_off_a_tip_beyond_it(arm: Ar
         output = cycle(0.02)
     assert law.tip_estimate_rad > high
     assert output.model_tip_angle_rad < high - 0.01
+
+
+def test_a_measured_zero_pose_moves_the_reference_to_it(arm: ArmConfig) -> None:
+    default = TensionController(arm, CONTROL)
+    measured_rad = default.reference_tip_angle_rad + 0.1
+    calibrated = dataclasses.replace(CONTROL, zero_pose_tip_angle_rad=measured_rad)
+    law = TensionController(arm, calibrated)
+    assert law.reference_tip_angle_rad == pytest.approx(measured_rad, abs=1e-6)
+    law.update(ControlInput(Mode.PRETENSION, 0.0, (2.0, 2.0), True, (1.0, -1.0)), PERIOD_S)
+    law.take_zero()
+    # At the zero, with both wires at the pretension, the pulleys read exactly the measured pose.
+    pretension = (law.pretension_n, law.pretension_n)
+    output = law.update(ControlInput(Mode.TRACK, measured_rad, pretension, True, (1.0, -1.0)),
+                        PERIOD_S)
+    assert output.estimated_tip_angle_rad == pytest.approx(measured_rad, abs=1e-3)
+    zeroed = _zeroed(arm)
+    uncalibrated = _track(zeroed, measured_rad)
+    assert uncalibrated.estimated_tip_angle_rad == pytest.approx(
+        default.reference_tip_angle_rad, abs=1e-3)
+
+
+def test_an_unreachable_zero_pose_is_one_config_error(arm: ArmConfig) -> None:
+    with pytest.raises(ConfigError, match=r"zero_pose_tip_angle_rad = 3\.0: must be a tip angle"):
+        TensionController(arm, dataclasses.replace(CONTROL, zero_pose_tip_angle_rad=3.0))

@@ -105,6 +105,33 @@ def test_feedback_cuts_the_tension_error_five_fold_and_tracks_the_tip() -> None:
     assert errors[True][1] < 0.15 and errors[True][2] < 0.3, errors
 
 
+def _estimate_errors(trace: Trace) -> np.ndarray:
+    """Wire-kinematic tip estimate minus the plant's truth, RUN cycles, rad."""
+    return np.array([r.output.estimated_tip_angle_rad - t.tip.angle_rad
+                     for r, t in zip(trace.reports, trace.truths, strict=True)
+                     if r.state is State.RUN and r.output is not None])
+
+
+def test_a_measured_zero_pose_removes_the_tip_estimate_bias() -> None:
+    """The pulley zero is taken where the rig's arm hangs at the pretension (held there by
+    friction), not where the model's equilibrium is; measuring that tip angle once removes
+    the estimate's bias, and with it most of the tip error."""
+    with make_loop(sim=no_weight(), script=MOVE_SCRIPT) as loop:
+        default = run(loop, 8.5)
+    zero_index = next(i for i, r in enumerate(default.reports)
+                      if r.state in (State.READY, State.RUN))
+    measured_rad = default.truths[zero_index].tip.angle_rad  # what a camera would have read
+    calibrated_control = dataclasses.replace(CONTROL, zero_pose_tip_angle_rad=measured_rad)
+    with make_loop(control=calibrated_control, sim=no_weight(), script=MOVE_SCRIPT) as loop:
+        calibrated = run(loop, 8.5)
+    assert calibrated.reports[-1].state is State.RUN
+    bias, calibrated_bias = np.mean(_estimate_errors(default)), np.mean(
+        _estimate_errors(calibrated))
+    assert abs(bias) > 0.05 and abs(calibrated_bias) < 0.02, (bias, calibrated_bias)
+    tip_rms = _rms(_tracking_errors(default)[1]), _rms(_tracking_errors(calibrated)[1])
+    assert tip_rms[1] < 0.8 * tip_rms[0], tip_rms
+
+
 def test_jog_moves_the_target_at_the_clamped_rate_and_stops_on_release() -> None:
     with make_loop(script="wait 2.5; jog 1.5 for 1.0; wait 1.0") as loop:
         trace = run(loop, 4.5)
