@@ -12,7 +12,6 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 
 import can
 
@@ -32,11 +31,14 @@ from drivers import (
 from drivers.codec import ControllerCommandKind, Heartbeat, encode_heartbeat
 from drivers.config import FrameIds
 from drivers.health import HealthState
+from firmware_host.cycle_report import CycleReport, telemetry_record
 from firmware_host.state_machine import Event, FaultReason, State, StateMachine
 from firmware_host.telemetry import TelemetryWriter
 from firmware_host.watchdog import DeviceSnapshot, Watchdog
 
 log = logging.getLogger("firmware_host.executive")
+
+__all__ = ["CycleReport", "Executive"]
 
 _TRACKING_STATES = (State.READY, State.RUN)
 _SUPERVISED_STATES = (State.PRETENSION, State.READY, State.RUN)
@@ -48,18 +50,6 @@ _COMMAND_EVENTS = {
     ControllerCommandKind.RUN: Event.RUN,
     ControllerCommandKind.STOP: Event.STOP,
 }
-
-
-@dataclass
-class CycleReport:
-    """What one cycle did, for telemetry and status lines."""
-
-    time_s: float
-    state: State
-    fault: FaultReason
-    output: ControlOutput | None
-    tension_n: tuple[float | None, float | None]
-    pulley_angle_rad: tuple[float | None, float | None]
 
 
 class Executive:
@@ -363,29 +353,10 @@ class Executive:
         return [encode_heartbeat(self.ids.heartbeat, beat)]
 
     def _record(self, report: CycleReport, lateness_s: float, compute_s: float) -> None:
-        if self.telemetry is None:
-            return
-        nan = math.nan
-        output = report.output
-        truth = self.truth_tip_angle() if self.truth_tip_angle is not None else nan
-        tension1, tension2 = report.tension_n
-        position1, position2 = report.pulley_angle_rad
-        if output is None:
-            target = model_tip = estimated_tip = nan
-            desired = command = feedforward = correction = (nan, nan)
-        else:
-            target, model_tip = output.target_tip_angle_rad, output.model_tip_angle_rad
-            estimated_tip = output.estimated_tip_angle_rad
-            desired, command = output.desired_tension_n, output.pulley_command_rad
-            feedforward, correction = output.feedforward_rad, output.correction_rad
-        self.telemetry.record((
-            report.time_s, lateness_s, compute_s, report.state.name, int(report.fault),
-            target, model_tip, truth, *desired,
-            nan if tension1 is None else tension1, nan if tension2 is None else tension2,
-            *command,
-            nan if position1 is None else position1, nan if position2 is None else position2,
-            *feedforward, *correction, self.missed_deadlines, estimated_tip,
-        ))
+        if self.telemetry is not None:
+            truth = self.truth_tip_angle() if self.truth_tip_angle is not None else math.nan
+            self.telemetry.record(telemetry_record(report, lateness_s, compute_s, truth,
+                                                   self.missed_deadlines))
 
 
 def _check_freshness_windows(bus_config: BusConfig, control: ControlConfig) -> None:
