@@ -229,7 +229,9 @@ class OdriveDrive(MotorDrive):
             return DriveState.ENABLED
         if state is AxisState.IDLE:
             return DriveState.DISABLED
-        return DriveState.STARTING  # undefined, start-up or calibration sequences
+        # Undefined, start-up, calibration, homing, lock-in spin or sensorless control: none
+        # of them is position control on our setpoints, so the axis is not enabled.
+        return DriveState.STARTING
 
     def status(self) -> DriveReading | None:
         latest, received_s = self._encoder.latest, self._encoder.last_valid_s

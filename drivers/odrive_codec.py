@@ -46,14 +46,24 @@ class Cmd(enum.IntEnum):
 
 
 class AxisState(enum.IntEnum):
+    """Axis_State of the heartbeat: every state of firmware 0.6.x (the DBC's choices), so a
+    heartbeat in any of them is decoded and its Axis_Error is seen."""
+
     UNDEFINED = 0
     IDLE = 1
     STARTUP_SEQUENCE = 2
     FULL_CALIBRATION_SEQUENCE = 3
     MOTOR_CALIBRATION = 4
+    SENSORLESS_CONTROL = 5
     ENCODER_INDEX_SEARCH = 6
     ENCODER_OFFSET_CALIBRATION = 7
     CLOSED_LOOP_CONTROL = 8
+    LOCKIN_SPIN = 9
+    ENCODER_DIR_FIND = 10
+    HOMING = 11
+    ENCODER_HALL_POLARITY_CALIBRATION = 12
+    ENCODER_HALL_PHASE_CALIBRATION = 13
+    ANTICOGGING_CALIBRATION = 14
 
 
 class ControlMode(enum.IntEnum):

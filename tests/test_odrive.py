@@ -11,7 +11,7 @@ import pytest
 from drivers.codec import DriveFault, DriveState
 from drivers.errors import FrameEncodeError
 from drivers.health import HealthState
-from drivers.odrive import OdriveDrive
+from drivers.odrive import OdriveDrive, odrive_settings
 from drivers.odrive_codec import (
     AxisError,
     AxisState,
@@ -70,6 +70,41 @@ def test_round_trips_units_and_ranges() -> None:
     with pytest.raises(FrameEncodeError):
         encode_set_input_pos(1, InputPos(0.0, 40.0, 0.0))  # Vel_FF is int16 x 0.001 rev/s
     assert describe_axis_error(0x3000000) == "WATCHDOG_TIMER_EXPIRED|ESTOP_REQUESTED"
+
+
+@pytest.mark.parametrize(("raw", "state"), [
+    (5, "SENSORLESS_CONTROL"), (9, "LOCKIN_SPIN"), (10, "ENCODER_DIR_FIND"), (11, "HOMING"),
+    (12, "ENCODER_HALL_POLARITY_CALIBRATION"), (13, "ENCODER_HALL_PHASE_CALIBRATION"),
+    (14, "ANTICOGGING_CALIBRATION"),
+])
+def test_heartbeat_decodes_every_0_6_axis_state(raw: int, state: str) -> None:
+    # Axis_Error DC_BUS_OVER_CURRENT (0x400), Axis_State raw, Procedure_Result 1 (BUSY)
+    msg = can.Message(arbitration_id=0x141, is_extended_id=False,
+                      data=bytes.fromhex("00040000") + bytes((raw, 1, 0, 0)))
+    beat = decode_heartbeat(msg)
+    assert beat.axis_state.name == state and int(beat.axis_state) == raw
+    assert beat.axis_error == AxisError.DC_BUS_OVER_CURRENT
+
+
+def test_an_axis_error_during_homing_is_a_fault_and_homing_is_not_enabled() -> None:
+    drive = OdriveDrive("drive1", odrive_settings(CONFIG, 0))
+    assert drive.handle(encode_encoder_estimates(10, EncoderEstimates(0.0, 0.0)), 0.0)
+    homing = can.Message(arbitration_id=0x141, is_extended_id=False,
+                         data=bytes.fromhex("00000000 0b 01 00 00"))
+    assert drive.handle(homing, 0.0)
+    status = drive.status()
+    assert status is not None and status.state is DriveState.STARTING
+    assert drive.health(0.0).state is HealthState.FRESH
+    homing_error = can.Message(arbitration_id=0x141, is_extended_id=False,
+                               data=bytes.fromhex("00040000 0b 01 00 00"))
+    assert drive.handle(homing_error, 0.002)
+    assert drive.rejections.counts() == {}
+    status = drive.status()
+    assert status is not None and status.state is DriveState.FAULT
+    assert status.faults == DriveFault.OVERCURRENT
+    health = drive.health(0.002)
+    assert health.state is HealthState.FAULTED
+    assert health.detail == "axis error DC_BUS_OVER_CURRENT"
 
 
 def test_enable_goes_closed_loop_and_sends_one_setpoint_per_cycle() -> None:
