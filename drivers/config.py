@@ -12,7 +12,7 @@ from pathlib import Path
 from controller.config.paths import shipped_root
 from controller.config.schema import load_yaml, spec
 from drivers.cia402_codec import cia402_frame_ids
-from drivers.odrive_codec import odrive_frame_ids
+from drivers.odrive_codec import CMD_MASK, odrive_frame_ids, odrive_id_block
 
 DRIVE_PROTOCOLS = ("wirearm", "cia402", "odrive")
 CONFIG_ROOT = shipped_root()  # relative paths in the configs resolve against it
@@ -90,6 +90,16 @@ class DriveConfig:
             return odrive_frame_ids(self.node_id)
         return {}
 
+    def claimed_frame_ids(self) -> dict[str, int]:
+        """Every id this drive's protocol reacts to (for the clash check): its frames, and for
+        an ODrive its whole block node_id << 5 .. + 31 (all of them are commands to it)."""
+        ids = self.protocol_frame_ids()
+        if self.protocol != "odrive":
+            return ids
+        names = {frame_id: name for name, frame_id in ids.items()}
+        return {names.get(frame_id, f"cmd 0x{frame_id & CMD_MASK:02x}"): frame_id
+                for frame_id in odrive_id_block(self.node_id)}
+
 
 @dataclass(frozen=True)
 class TimingConfig:
@@ -166,17 +176,28 @@ class BusConfig:
         used = {frame_id: name for name, frame_id in ids.items()
                 if not any(name == f"Drive{kind}{i + 1}" for kind in ("Command", "Status")
                            for i, d in enumerate(self.drives) if d.protocol != "wirearm")}
+        truth = self.ids.truth_base
+        for frame_id in range(truth, truth + 16):  # reserved whole, for the simulated plant
+            used.setdefault(frame_id, f"the truth range 0x{truth:03x}-0x{truth + 15:03x}")
         shared = {"NMT", "SYNC"}  # CANopen broadcast objects: one per bus, shared by all nodes
         for index, drive in enumerate(self.drives):
             key = f"drives[{index}]"
-            for name, frame_id in drive.protocol_frame_ids().items():
+            label, scope = f"drive{index + 1} {drive.protocol}", ""
+            if drive.protocol == "odrive":
+                block = odrive_id_block(drive.node_id)
+                span = f"0x{block[0]:03x}-0x{block[-1]:03x}"
+                label += f" node {drive.node_id} (ids {span})"
+                scope = f" takes every id {span} as a command to itself:"
+            clashes = []
+            for name, frame_id in drive.claimed_frame_ids().items():
                 other = used.get(frame_id)
-                label = f"drive{index + 1} {name}"
                 if other is not None and not (name in shared and other.endswith(name)):
-                    problems.append((f"{key}.node_id", drive.node_id,
-                                     f"{drive.protocol} {name} 0x{frame_id:03x} is already "
-                                     f"used by {other}"))
-                used.setdefault(frame_id, label)
+                    clashes.append(f"{name} 0x{frame_id:03x} is already used by {other}")
+                used.setdefault(frame_id, f"{label} {name}")
+            if clashes:
+                more = f" (and {len(clashes) - 1} more)" if len(clashes) > 1 else ""
+                problems.append((f"{key}.node_id", drive.node_id,
+                                 f"{drive.protocol}{scope} {clashes[0]}{more}"))
             if drive.protocol == "wirearm":
                 continue
             if drive.heartbeat_timeout_s <= drive.heartbeat_period_s:

@@ -30,6 +30,7 @@ from drivers.errors import FrameEncodeError, FrameError
 from drivers.health import RejectReason
 
 MAX_NODE_ID = 0x3F
+CMD_MASK = 0x1F  # the low 5 bits of a frame id: the command
 VEL_FF_SCALE = 0.001  # rev/s per count
 TORQUE_FF_SCALE = 0.001  # Nm per count
 INT16_MIN, INT16_MAX = -(1 << 15), (1 << 15) - 1
@@ -142,12 +143,20 @@ def frame_id(node_id: int, cmd: Cmd) -> int:
 
 def split_frame_id(arbitration_id: int) -> tuple[int, int]:
     """(node_id, cmd_id) of an 11-bit ODrive frame id."""
-    return arbitration_id >> 5, arbitration_id & 0x1F
+    return arbitration_id >> 5, arbitration_id & CMD_MASK
 
 
 def odrive_frame_ids(node_id: int) -> dict[str, int]:
-    """The frame ids an ODrive axis with `node_id` uses (for ID-clash checks and filters)."""
+    """The frame ids of the commands we use with an ODrive axis `node_id` (for filters)."""
     return {cmd.name: frame_id(node_id, cmd) for cmd in Cmd}
+
+
+def odrive_id_block(node_id: int) -> range:
+    """Every id the ODrive axis `node_id` takes as a command to itself: node_id << 5 .. + 31.
+    CAN Simple reads the low 5 bits of any id in the block as a command id (ours or not), so
+    no other frame on the bus may use one of them (the ID-clash check)."""
+    first = frame_id(node_id, Cmd.HEARTBEAT) & ~CMD_MASK
+    return range(first, first + CMD_MASK + 1)
 
 
 def turns_from_rad(pulley_rad: float, gear_ratio: float) -> float:

@@ -67,3 +67,29 @@ def test_bad_values_fail_at_start_up_naming_file_and_key(tmp_path, text, key):
         load_bus_config(write(tmp_path, text))
     assert info.value.key == key
     assert "bus.yaml" in str(info.value)
+
+
+@pytest.mark.parametrize(("text", "key", "value", "why"), [
+    # TPDO1 of CiA 402 node 5 (0x185) is cmd 0x05 of ODrive node 12 (0x180-0x19f), a
+    # command we never send but the ODrive still takes as one
+    ("drives: [{node_id: 5, protocol: cia402}, {node_id: 12, protocol: odrive}]\n",
+     "drives[1].node_id", 12, "odrive takes every id 0x180-0x19f as a command to itself: "
+     "cmd 0x05 0x185 is already used by drive1 cia402 TPDO1"),
+    ("drives: [{node_id: 12, protocol: odrive}, {node_id: 5, protocol: cia402}]\n",
+     "drives[1].node_id", 5, "cia402 TPDO1 0x185 is already used by drive1 odrive node 12 "
+     "(ids 0x180-0x19f) cmd 0x05"),
+    # ODrive node 3 (0x060-0x07f) would take our heartbeat 0x070 as its cmd 0x10
+    ("drives: [{node_id: 3, protocol: odrive}, {node_id: 11, protocol: odrive}]\n",
+     "drives[0].node_id", 3, "odrive takes every id 0x060-0x07f as a command to itself: "
+     "cmd 0x10 0x070 is already used by Heartbeat"),
+    # the whole truth range is reserved, not only its two frames
+    ("ids: {truth_base: 0x1d8}\n"
+     "drives: [{node_id: 10, protocol: odrive}, {node_id: 15, protocol: odrive}]\n",
+     "drives[1].node_id", 15, "odrive takes every id 0x1e0-0x1ff as a command to itself: "
+     "cmd 0x00 0x1e0 is already used by the truth range 0x1d8-0x1e7 (and 7 more)"),
+])
+def test_an_odrive_node_claims_its_whole_id_block(tmp_path, text, key, value, why):
+    with pytest.raises(ConfigError) as info:
+        load_bus_config(write(tmp_path, text))
+    assert (info.value.key, info.value.value, info.value.allowed) == (key, value, why)
+
