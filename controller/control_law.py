@@ -20,14 +20,13 @@ whatever the wire, the arm stiffness or the pulley radius.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from enum import Enum
 
 import numpy as np
 
 from controller import control_setup as setup
 from controller.config import ArmConfig
 from controller.control_config import ControlConfig
+from controller.control_types import ControlInput, ControlOutput, Mode, Pair
 from controller.forward import forward_statics
 from controller.inverse import InverseSolution, InverseStatics, Target
 from controller.kinematics import (
@@ -41,46 +40,9 @@ from controller.tip_observer import TipAngleLoop, tip_angle_from_wires
 TAKE_UP_FRACTION = 0.25  # a wire carrying a quarter of the pretension is taut
 REACH_LIMIT_TOLERANCE_RAD = 1e-5  # well above the inverse update's 1 urad tolerance
 
-
-class Mode(Enum):
-    """What the executive asks of the control law this cycle."""
-
-    HOLD = "hold"                        # keep the last command, no feedback
-    PRETENSION = "pretension"            # tension control to Tp from wherever the pulleys are
-    TRACK = "track"                      # feedforward + feedback toward the tip target
-    RETURN_TO_ZERO = "return_to_zero"    # safe action: pulleys back to the pretension zero
+__all__ = ["ControlInput", "ControlOutput", "Mode", "TensionController"]
 
 
-@dataclass(frozen=True)
-class ControlInput:
-    """One cycle's measurements and request. Angles in rad, tensions in N."""
-
-    mode: Mode
-    target_tip_angle_rad: float
-    tension_n: tuple[float, float]
-    tension_valid: bool
-    pulley_angle_rad: tuple[float, float]
-
-
-@dataclass(frozen=True)
-class ControlOutput:
-    """One cycle's commands and what produced them."""
-
-    pulley_command_rad: tuple[float, float]
-    pulley_velocity_rad_s: tuple[float, float]
-    desired_tension_n: tuple[float, float]
-    feedforward_rad: tuple[float, float]
-    correction_rad: tuple[float, float]
-    target_tip_angle_rad: float
-    model_tip_angle_rad: float
-    reachable: bool
-    rate_limited: bool
-    # The tip angle the wire kinematics read from the measured pulleys and tensions (rad), the
-    # outer loop's feedback; NaN outside tracking or with the tip loop off.
-    estimated_tip_angle_rad: float = math.nan
-
-
-Pair = tuple[float, float]
 
 
 # Conditionals, not min/max or numpy: these run a dozen times per cycle on plain floats.
@@ -184,8 +146,11 @@ class TensionController:
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt must be a positive period in s, got {dt!r}")
         if self._last_command_rad is None:
-            measured1, measured2 = inputs.pulley_angle_rad
-            self._last_command_rad = (float(measured1), float(measured2))
+            measured1, measured2 = float(inputs.pulley_angle_rad[0]), float(
+                inputs.pulley_angle_rad[1])
+            if not (math.isfinite(measured1) and math.isfinite(measured2)):
+                raise ValueError(f"pulley angles must be finite to hold, got {inputs!r}")
+            self._last_command_rad = (measured1, measured2)
         mode = inputs.mode
         if mode is Mode.TRACK and self._pulley_zero_rad is not None:
             return self._track(inputs, dt)
@@ -370,9 +335,12 @@ class TensionController:
                 feedforward: Pair, correction: Pair, model_tip: float = math.nan,
                 reachable: bool = True, tracking: bool = False,
                 rate_limit_rad_s: float | None = None) -> ControlOutput:
-        """Apply travel and velocity limits, remember the command, report."""
+        """Apply travel and velocity limits, remember the command, report. A command that is
+        not finite raises before anything is remembered: the last command stays holdable."""
         assert self._last_command_rad is not None
         command1, command2 = command
+        if not (math.isfinite(command1) and math.isfinite(command2)):
+            raise ValueError(f"pulley command is not finite: {command!r}")
         if self._pulley_zero_rad is not None:
             zero1, zero2 = self._pulley_zero_rad
             travel = self.control.pulley_travel_rad
@@ -384,7 +352,7 @@ class TensionController:
         if rate_limit_rad_s is not None:
             rate = min(rate, rate_limit_rad_s)
         limited1, limited2 = _clamped(change1, rate * dt), _clamped(change2, rate * dt)
-        rate_limited = limited1 != change1 or limited2 != change2  # NaN counts as limited
+        rate_limited = limited1 != change1 or limited2 != change2
         if rate_limited:
             # Anti-windup by conditional integration: while the command is rate limited the
             # error is not the integrator's to fix, so this cycle's integration is undone.

@@ -17,7 +17,7 @@ from drivers.codec import (
     decode_target,
 )
 from drivers.config import BusConfig, FrameIds
-from drivers.health import Health, HealthState, RejectionCounter
+from drivers.health import Health, HealthState, RejectionCounter, RejectReason
 from drivers.receiver import FrameSupervisor, V, log, outside
 
 
@@ -37,7 +37,9 @@ class OperatorInput:
 
     `jog(now)` is safe by construction: a stale jog or a released deadman reads as rate 0. A
     valid e-stop frame with `stop` set latches `estop_requested` until `clear_estop()` (the
-    executive's explicit reset); a release frame alone never clears it. Targets and controller
+    executive's explicit reset); a release frame alone never clears it. `estop_asserted` says
+    whether a node that pressed its e-stop has not released it yet (stop=0 from that node):
+    while it has not, a reset is refused. Targets and controller
     commands are events: `take_target()` / `take_command()` return the newest valid one once.
     """
 
@@ -76,6 +78,7 @@ class OperatorInput:
         self.estop_requested = False
         self.estop_source_node: int | None = None
         self.estop_presses = 0  # valid stop frames ever received (the executive diffs it)
+        self._estop_pressed_by: set[int] = set()  # source nodes pressed and not yet released
         self._held_reading = _RELEASED_STALE  # `jog` while the deadman is held, and from which
         self._held_reading_of: Jog | None = None  # frame it was built
 
@@ -101,6 +104,9 @@ class OperatorInput:
                 self.estop_requested = True
                 self.estop_source_node = estop.source_node
                 self.estop_presses += 1
+                self._estop_pressed_by.add(estop.source_node)
+            elif estop is not None:
+                self._estop_pressed_by.discard(estop.source_node)
             return estop is not None
         if frame_id == self._target.frame_id:
             target = self._target.handle(msg, now)
@@ -141,6 +147,17 @@ class OperatorInput:
         command, self._pending_command = self._pending_command, None
         return command
 
+    @property
+    def estop_asserted(self) -> bool:
+        """True while some node's e-stop is pressed: stop=1 seen, no stop=0 from it since."""
+        return bool(self._estop_pressed_by)
+
+    def refuse_reset(self, now: float) -> None:
+        """Count (and log, rate-limited) a RESET refused because an e-stop is still pressed."""
+        nodes = ", ".join(str(node) for node in sorted(self._estop_pressed_by))
+        self._rejections.reject(RejectReason.RESET_WHILE_ESTOP, now,
+                                detail=f"e-stop still pressed by node {nodes}: release it first")
+
     def clear_estop(self) -> None:
         self.estop_requested = False
         self.estop_source_node = None
@@ -151,7 +168,8 @@ class OperatorInput:
                       self._jog.accepted + self._target.accepted + self._estop.accepted
                       + self._command.accepted,
                       self._rejections.counts(),
-                      "estop requested" if self.estop_requested else "")
+                      "estop pressed" if self.estop_asserted
+                      else "estop requested" if self.estop_requested else "")
 
 
 def _beyond(what: str, value: float, limit: float) -> str | None:

@@ -28,7 +28,7 @@ from drivers import (
     OperatorInput,
     make_drives,
 )
-from drivers.codec import ControllerCommandKind, Heartbeat, encode_heartbeat
+from drivers.codec import ControllerCommandKind, DriveState, Heartbeat, encode_heartbeat
 from drivers.config import FrameIds
 from drivers.health import HealthState
 from firmware_host.cycle_report import CycleReport, telemetry_record
@@ -90,6 +90,9 @@ class Executive:
         self._first_enable_s: float | None = None  # when this enable period's first command went
         self._estop_presses_seen = 0
         self._safe_mode: Mode | None = None  # chosen when a fault or e-stop begins
+        # In FAULT, the drives allowed to stay enabled (to hold): those ENABLED when the fault
+        # began, each until it leaves ENABLED; None outside FAULT.
+        self._holding: list[bool] | None = None
         self.safe_frame_errors = 0
         _check_freshness_windows(bus_config, control)
 
@@ -128,14 +131,27 @@ class Executive:
             frames = self._safe_frames(now)
         frames.extend(self._heartbeat(now))
         self.writer.send_all(frames, now)
-        if snapshot is None:
-            snapshot = self._snapshot(now)
+        tension_n, pulley_angle_rad = self._report_readings(snapshot)
         report = CycleReport(now, self.machine.state, self.machine.fault_reason, output,
-                             snapshot.tension_n, snapshot.pulley_angle_rad)
+                             tension_n, pulley_angle_rad)
         self._record(report, lateness_s, compute_s)
         self.last_report = report
         self.cycle_count += 1
         return report
+
+    def _report_readings(self, snapshot: DeviceSnapshot | None) -> tuple[
+            tuple[float | None, float | None], tuple[float | None, float | None]]:
+        """(tensions, pulley angles) for the report; (None, None) each where a cycle that failed
+        before its snapshot cannot read them either."""
+        if snapshot is not None:
+            return snapshot.tension_n, snapshot.pulley_angle_rad
+        try:
+            readings = [(cell.tension_n(), _position(drive))
+                        for cell, drive in zip(self.load_cells, self.drives, strict=True)]
+        except Exception:
+            log.exception("no readings for the report of a failed cycle")
+            return (None, None), (None, None)
+        return (readings[0][0], readings[1][0]), (readings[0][1], readings[1][1])
 
     def _snapshot(self, now: float) -> DeviceSnapshot:
         # Once per cycle, so spelled out for the two drives and cells (no lists, no Health
@@ -199,14 +215,24 @@ class Executive:
             self._check_pretension(snapshot, now)
 
     def _apply_request(self, event: Event, now: float) -> None:
-        if event is Event.RESET and self.machine.state in (State.FAULT, State.ESTOP):
+        state = self.machine.state
+        if event is Event.RESET and state in (State.FAULT, State.ESTOP):
+            if self.operator.estop_asserted:
+                # Releasing the e-stop is its own deliberate act (ISO 13850): a RESET cannot
+                # stand in for it, and pretension would move the arm.
+                self.operator.refuse_reset(now)
+                return
             self.operator.clear_estop()
             self.operator.take_target()  # a target sent while faulted must not run afterwards
             self.watchdog.reset()
             self.controller.reset()
             self._safe_mode = None
+            self._holding = None
             for drive in self.drives:
                 drive.request_fault_reset()
+        elif event is Event.STOP and state is State.RUN:
+            # Stand still where the target is: a goal or a jog rate must not resume on RUN.
+            self.targets.reset(self.targets.target_rad)
         self.machine.fire(event, now)
 
     def _wait_devices(self, snapshot: DeviceSnapshot, now: float) -> None:
@@ -273,46 +299,59 @@ class Executive:
     def _command_frames(self, output: ControlOutput | None, now: float) -> list[can.Message]:
         if output is None:
             return self._safe_frames(now)
-        enable = self._drives_enabled()
-        self._note_enable(enable, now)
+        enables = self._drive_enables(now)
         frames: list[can.Message] = []
         for index, drive in enumerate(self.drives):
             frames.extend(drive.poll(now))
             frames.extend(drive.command_frames(output.pulley_command_rad[index],
                                                output.pulley_velocity_rad_s[index],
-                                               enable, now))
+                                               enables[index], now))
         return frames
 
     def _safe_frames(self, now: float, enable: bool | None = None) -> list[can.Message]:
         """Hold each drive where it is (or was last commanded); enabled only where the state
         says so. Never raises: a drive whose frame cannot be built gets none this cycle (its
         own watchdog then stops it), counted in `safe_frame_errors`."""
-        if enable is None:
-            enable = self._drives_enabled()
-        self._note_enable(enable, now)
+        try:
+            enables = (self._drive_enables(now) if enable is None
+                       else self._uniform_enable(enable, now))
+        except Exception:  # no drive state to decide by: disabled, the brakes hold
+            log.exception("no enable decision; disabling the drives")
+            enables = self._uniform_enable(False, now)
         frames: list[can.Message] = []
         held = self.controller.last_command_rad
         for index, drive in enumerate(self.drives):
-            status = drive.status()
-            if held is not None:
-                position = held[index]
-            else:
-                position = status.position_rad if status is not None else 0.0
             try:
+                position = held[index] if held is not None else _position(drive) or 0.0
                 frames.extend(drive.poll(now))
-                frames.extend(drive.command_frames(position, 0.0, enable, now))
+                frames.extend(drive.command_frames(position, 0.0, enables[index], now))
             except Exception:  # the fallback of the cycle boundary must not raise itself
                 self.safe_frame_errors += 1
                 log.exception("no safe frame for %s", drive.name)
         return frames
 
-    def _drives_enabled(self) -> bool:
-        """Drives are enabled from pretension on; in FAULT only to hold a taken zero (before
-        it, and in ESTOP, they are disabled: their brakes hold)."""
+    def _drive_enables(self, now: float) -> tuple[bool, bool]:
+        """Drives are enabled from pretension on; in FAULT only to hold a taken zero, and only
+        a drive that was ENABLED when the fault began and has stayed so: one that dropped out
+        (safe torque off, a local stop, its own fault) is never switched back on before RESET.
+        Before the zero, and in ESTOP, they are disabled: their brakes hold."""
         state = self.machine.state
         if state in (State.PRETENSION, State.READY, State.RUN):
-            return True
-        return state is State.FAULT and self.controller.zeroed
+            return self._uniform_enable(True, now)
+        if state is not State.FAULT or not self.controller.zeroed:
+            return self._uniform_enable(False, now)
+        enabled_now = [_drive_state(drive) is DriveState.ENABLED for drive in self.drives]
+        if self._holding is None:
+            self._holding = enabled_now
+        else:
+            self._holding = [was and now for was, now in zip(self._holding, enabled_now,
+                                                              strict=True)]
+        self._note_enable(any(self._holding), now)
+        return self._holding[0], self._holding[1]
+
+    def _uniform_enable(self, enable: bool, now: float) -> tuple[bool, bool]:
+        self._note_enable(enable, now)
+        return enable, enable
 
     def _supervise_safe_action(self, snapshot: DeviceSnapshot) -> None:
         """Pick the safe action once per fault and keep it safe while it runs.
@@ -357,6 +396,16 @@ class Executive:
             truth = self.truth_tip_angle() if self.truth_tip_angle is not None else math.nan
             self.telemetry.record(telemetry_record(report, lateness_s, compute_s, truth,
                                                    self.missed_deadlines))
+
+
+def _position(drive: MotorDrive) -> float | None:
+    status = drive.status()
+    return None if status is None else status.position_rad
+
+
+def _drive_state(drive: MotorDrive) -> DriveState | None:
+    status = drive.status()
+    return None if status is None else status.state
 
 
 def _check_freshness_windows(bus_config: BusConfig, control: ControlConfig) -> None:

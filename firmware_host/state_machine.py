@@ -93,13 +93,16 @@ class StateMachine:
         """Take the transition for `event` if the table has one; True if the state changed.
 
         The first fault's reason is kept until RESET: a second fault in FAULT is no
-        transition, so the reason an operator sees is the one that stopped the arm.
+        transition, and an e-stop pressed in FAULT changes the state but not the reason, so
+        the reason an operator sees is the one that stopped the arm.
         """
         target = TRANSITIONS.get((self.state, event))
         if target is None:
             return False
-        if event is Event.FAULT or event is Event.ESTOP:
-            self.fault_reason = reason if event is Event.FAULT else FaultReason.ESTOP
+        if event is Event.FAULT:
+            self.fault_reason = reason
+        elif event is Event.ESTOP and self.state is not State.FAULT:
+            self.fault_reason = FaultReason.ESTOP
         elif event is Event.RESET:
             self.fault_reason = FaultReason.NONE
         self.history.append(Transition(now, self.state, event, target, self.fault_reason))

@@ -45,11 +45,12 @@ class Trace:
 
 def make_loop(*, control: ControlConfig = CONTROL, sim: SimConfig = SIM,
               faults: Sequence[str] = (), script: str = "",
-              drives: Sequence[MotorDrive] | None = None) -> LockstepLoop:
-    frames = list(scheduled_frames(parse_jog_script(script, BUS.limits),
-                                   OperatorFrames(IDS))) if script else []
+              drives: Sequence[MotorDrive] | None = None,
+              bus: BusConfig = BUS) -> LockstepLoop:
+    frames = list(scheduled_frames(parse_jog_script(script, bus.limits),
+                                   OperatorFrames(FrameIds(bus)))) if script else []
     specs: list[FaultSpec] = [parse_fault(text) for text in faults]
-    return LockstepLoop(ARM, control, BUS, sim, faults=specs or None, operator_frames=frames,
+    return LockstepLoop(ARM, control, bus, sim, faults=specs or None, operator_frames=frames,
                         drives=drives)
 
 

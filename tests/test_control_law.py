@@ -142,3 +142,18 @@ def test_a_measured_zero_pose_moves_the_reference_to_it(arm: ArmConfig) -> None:
 def test_an_unreachable_zero_pose_is_one_config_error(arm: ArmConfig) -> None:
     with pytest.raises(ConfigError, match=r"zero_pose_tip_angle_rad = 3\.0: must be a tip angle"):
         TensionController(arm, dataclasses.replace(CONTROL, zero_pose_tip_angle_rad=3.0))
+
+
+def test_a_non_finite_command_raises_and_leaves_the_last_command_to_hold(
+        arm: ArmConfig) -> None:
+    law = TensionController(arm, CONTROL)
+    with pytest.raises(ValueError, match="finite"):  # nothing finite to hold yet
+        law.update(ControlInput(Mode.HOLD, 0.0, (2.0, 2.0), True, (math.nan, 0.0)), PERIOD_S)
+    assert not law.has_command
+    zeroed = _zeroed(arm)
+    held = zeroed.last_command_rad
+    target = zeroed.reference_tip_angle_rad
+    with pytest.raises(ValueError, match="not finite"):  # a NaN tension poisons the PI
+        zeroed.update(ControlInput(Mode.TRACK, target, (math.nan, 2.0), True, (1.0, -1.0)),
+                      PERIOD_S)
+    assert zeroed.last_command_rad == held and held is not None and all(map(math.isfinite, held))

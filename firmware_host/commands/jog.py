@@ -1,7 +1,8 @@
 """`wirearm jog`: keyboard teleoperation in the terminal, or a scripted jog sequence.
 
 Interactive (a terminal): Up/Down or k/j jog the tip angle while held, +/- change the rate,
-t enter an absolute target in degrees, r RESET, g RUN, s STOP, space E-STOP, q quit. Jog frames
+t enter an absolute target in degrees, r RESET, g RUN, s STOP, space E-STOP, x release the
+e-stop (the controller refuses a RESET while it is pressed), q quit. Jog frames
 go out at 50 Hz all the time, with the deadman held only while a key came in the last
 `--hold-ms`; the status line shows the rate, the limits and the controller's last heartbeat.
 
@@ -96,8 +97,11 @@ class KeyTeleop:
             self.rate_rad_s = max(self.rate_rad_s - RATE_STEP_RAD_S, 0.0)
         elif key == " ":
             self.direction = 0
-            self.message = "E-STOP sent (r to reset)"
+            self.message = "E-STOP sent (x releases it, then r resets)"
             return [self.frames.estop(True)]
+        elif key == "x":
+            self.message = "e-stop released (r to reset)"
+            return [self.frames.estop(False)]
         elif key in _COMMAND_KEYS:
             command = _COMMAND_KEYS[key]
             self.message = f"{command.name} sent"
@@ -269,7 +273,7 @@ def run_teleop(screen: Any, bus: can.BusABC, teleop: KeyTeleop, watch: Heartbeat
     screen.keypad(True)
     writer = BusWriter(bus, send_timeout_s=send_timeout_s)
     help_line = ("Up/Down or k/j jog  +/- rate  t target  r reset  g run  s stop  "
-                 "SPACE e-stop  q quit")
+                 "SPACE e-stop  x release  q quit")
     next_tick = clock()
     try:
         while not teleop.quit:

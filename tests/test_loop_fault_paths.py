@@ -1,0 +1,142 @@
+"""The fault paths of the closed loop that a review found open, in lock-step.
+
+Each test is the reviewer's scenario: a drive that drops out while FAULT is latched, a RESET
+while the e-stop is still pressed, a driver that raises inside the cycle, STOP then RUN, an
+e-stop on top of a fault.
+"""
+
+from __future__ import annotations
+
+import can
+import pytest
+
+from drivers import DriveReading, WirearmDrive, make_drives
+from drivers.bus import open_bus
+from drivers.cia402_states import State402
+from drivers.codec import (
+    ControllerCommand,
+    ControllerCommandKind,
+    DriveControl,
+    DriveState,
+    EStop,
+    Target,
+    decode_drive_command,
+    encode_controller_command,
+    encode_estop,
+    encode_target,
+)
+from drivers.config import BusConfig, DriveConfig, InterfaceConfig
+from drivers.health import RejectReason
+from drivers.odrive_codec import AxisState
+from firmware_host.lockstep import LockstepLoop
+from firmware_host.state_machine import FaultReason, State
+from sim.cia402_slave import Cia402Slave
+from sim.odrive_node import OdriveNode
+from tests.loop_support import BUS, IDS, make_loop, run
+
+NODES = {"cia402": (1, 2), "odrive": (10, 11)}
+
+
+def _command(kind: ControllerCommandKind, counter: int) -> can.Message:
+    return encode_controller_command(IDS.command, ControllerCommand(kind, counter))
+
+
+def _drop_out(loop: LockstepLoop, protocol: str) -> None:
+    """Drive 1 switches itself off with no fault bits (safe torque off, a local stop)."""
+    device = loop.plant.protocol_devices[0]
+    if isinstance(device, Cia402Slave):
+        device.state = State402.SWITCH_ON_DISABLED
+    else:
+        assert isinstance(device, OdriveNode), protocol
+        device.axis_state = AxisState.IDLE
+    device.link.command(DriveControl.DISABLE, loop.cycle_index * loop.period_s)
+
+
+@pytest.mark.parametrize("protocol", ["cia402", "odrive"])
+def test_a_drive_that_drops_out_in_fault_is_not_switched_back_on(protocol: str) -> None:
+    bus = BusConfig(drives=tuple(  # type: ignore[arg-type]
+        DriveConfig(node_id=node, protocol=protocol) for node in NODES[protocol]))
+    with make_loop(bus=bus) as loop:
+        run(loop, 2.5)
+        assert loop.executive.machine.state is State.RUN
+        _drop_out(loop, protocol)
+        after = run(loop, 1.0)
+        motors = [drive.state for drive in loop.plant.drives]
+    assert loop.executive.machine.fault_reason is FaultReason.DRIVE_FAULT
+    assert all(r.state is State.FAULT for r in after.reports[len(after.reports) // 2:])
+    # The back-end would walk it back up within a few ms if it were still asked to enable.
+    assert motors == [DriveState.DISABLED, DriveState.ENABLED]  # the healthy one holds
+
+
+def test_reset_is_refused_while_the_estop_is_pressed_and_taken_after_release() -> None:
+    with make_loop() as loop:
+        run(loop, 2.5)
+        loop.send_operator(encode_estop(IDS.estop, EStop(True, 9, 0)))
+        run(loop, 0.2)
+        loop.send_operator(_command(ControllerCommandKind.RESET, 0))
+        refused = run(loop, 0.5)
+        rejected = loop.executive.operator.health(loop.cycle_index * loop.period_s).rejected
+        loop.send_operator(encode_estop(IDS.estop, EStop(False, 9, 1)))
+        run(loop, 0.1)
+        loop.send_operator(_command(ControllerCommandKind.RESET, 1))
+        after = run(loop, 4.0)
+    assert all(r.state is State.ESTOP for r in refused.reports)
+    assert rejected.get(RejectReason.RESET_WHILE_ESTOP) == 1
+    assert after.reports[-1].state is State.RUN
+
+
+class _StatusFails(WirearmDrive):
+    """A driver whose status() raises once `failing` is set (a driver bug)."""
+
+    failing = False
+
+    def status(self) -> DriveReading | None:
+        if self.failing:
+            raise RuntimeError("driver bug in status()")
+        return super().status()
+
+
+def test_a_driver_raising_in_the_cycle_faults_and_shutdown_still_disables_both() -> None:
+    broken = _StatusFails.from_config(BUS, 0)
+    assert isinstance(broken, _StatusFails)
+    with make_loop(drives=[broken, make_drives(BUS)[1]]) as loop:
+        run(loop, 2.6)
+        broken.failing = True
+        report, _ = loop.step()  # must not raise
+        listener = open_bus(InterfaceConfig(interface="virtual", channel=loop.channel))
+        try:
+            loop.executive.shutdown(loop.cycle_index * loop.period_s)
+            sent = [decode_drive_command(msg) for msg in iter(lambda: listener.recv(0.0), None)
+                    if msg.arbitration_id in IDS.drive_command]
+        finally:
+            listener.shutdown()
+    assert report.state is State.FAULT and report.fault is FaultReason.CONTROL_ERROR
+    assert [command.control for command in sent] == [DriveControl.DISABLE] * 2
+
+
+def test_stop_then_run_does_not_resume_the_old_goal() -> None:
+    with make_loop() as loop:
+        run(loop, 2.5)
+        start_rad = loop.executive.targets.target_rad
+        loop.send_operator(encode_target(IDS.target, Target(start_rad + 0.8, 0)))
+        run(loop, 0.5)  # on its way, at up to 0.5 rad/s
+        loop.send_operator(_command(ControllerCommandKind.STOP, 0))
+        run(loop, 0.2)
+        stopped_rad = loop.executive.targets.target_rad
+        loop.send_operator(_command(ControllerCommandKind.RUN, 1))
+        resumed = run(loop, 1.0)
+    assert stopped_rad < start_rad + 0.5
+    assert resumed.reports[-1].state is State.RUN
+    assert loop.executive.targets.target_rad == pytest.approx(stopped_rad, abs=1e-9)
+
+
+def test_an_estop_pressed_in_fault_keeps_the_fault_reason() -> None:
+    with make_loop(faults=["loadcell-silent@2.6"]) as loop:
+        run(loop, 3.0)
+        assert loop.executive.machine.fault_reason is FaultReason.LOADCELL_STALE
+        loop.send_operator(encode_estop(IDS.estop, EStop(True, 9, 0)))
+        trace = run(loop, 0.3)
+    assert trace.reports[-1].state is State.ESTOP
+    assert trace.reports[-1].fault is FaultReason.LOADCELL_STALE
+    # The heartbeat carries the first reason, as the docs say.
+    assert (State.ESTOP.value, FaultReason.LOADCELL_STALE.value) in trace.heartbeats
