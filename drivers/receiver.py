@@ -1,9 +1,17 @@
 """What every receiving driver shares: decode, counter check, plausibility, freshness, counts.
 
-A frame is used only if it decodes (DLC, CRC), its rolling counter advanced by 1..max_step, and
-its values are plausible. Everything else is counted by reason and logged rate-limited; the
-caller never sees it. After a stale period the counter re-synchronises on the next frame (a
-rebooted sensor starts from any counter value).
+A frame is used only if it decodes (DLC, CRC), its values are plausible and its rolling counter
+advanced by 1..max_step. Everything else is counted by reason and logged rate-limited; the
+caller never sees it.
+
+Re-synchronisation (AUTOSAR E2E profile 1: a repeated counter is never new data) follows what the
+sender did, not whether our data is fresh: while frames keep reaching the counter check, the
+counter is kept, so a sender that only repeats one frame (a hung sensor, a gateway replaying its
+last buffer) stays rejected and goes stale, and only an advance brings it back. The counter is
+forgotten only after `stale_after_s` without any such frame (a rebooted sender starts from any
+value): the next frame is then accepted at once, which one-shot events (targets, commands) need,
+or with `resync_needs_advance` (for periodic streams) only remembered, and the stream is back
+with the first frame that advances from it, one frame period later.
 """
 
 from __future__ import annotations
@@ -53,13 +61,19 @@ class CounterCheck:
 
 
 class FrameSupervisor(Generic[V]):
-    """Accepts or rejects frames of one ID; remembers the latest valid value and its time."""
+    """Accepts or rejects frames of one ID; remembers the latest valid value and its time.
+
+    `resync_needs_advance`: after `stale_after_s` of silence (and at start-up) the first frame
+    is only a candidate and the first that advances from it is used (periodic streams; costs
+    one frame period). Leave it False for one-shot events, whose first frame must count.
+    """
 
     def __init__(self, source: str, frame_id: int, decode: Callable[[can.Message], V],
                  counter_of: Callable[[V], int] | None,
                  plausible: Callable[[V], str | None], *, stale_after_s: float,
                  max_counter_step: int, log_interval_s: float,
-                 rejections: RejectionCounter | None = None) -> None:
+                 rejections: RejectionCounter | None = None,
+                 resync_needs_advance: bool = False) -> None:
         self.frame_id = frame_id
         self._decode = decode
         self._counter_of = counter_of
@@ -68,8 +82,10 @@ class FrameSupervisor(Generic[V]):
         self.counter = CounterCheck(max_counter_step)
         self.rejections = rejections or RejectionCounter(
             source, log_interval_s=log_interval_s, logger=log)
+        self.resync_needs_advance = resync_needs_advance
         self.latest: V | None = None
         self.last_valid_s: float | None = None
+        self._heard_s: float | None = None  # the last frame that reached the counter check
         self.accepted = 0
 
     def handle(self, msg: can.Message, now: float) -> V | None:
@@ -86,10 +102,7 @@ class FrameSupervisor(Generic[V]):
             self.rejections.reject(RejectReason.OUT_OF_RANGE, now, msg, problem)
             return None
         if self._counter_of is not None:
-            last_valid_s = self.last_valid_s  # the freshness test, inline: once per frame
-            if last_valid_s is None or now - last_valid_s > self.stale_after_s:
-                self.counter.reset()
-            reason = self.counter.check(self._counter_of(value))
+            reason = self._check_counter(self._counter_of(value), now)
             if reason is not None:
                 self.rejections.reject(reason, now, msg)
                 return None
@@ -97,6 +110,17 @@ class FrameSupervisor(Generic[V]):
         self.last_valid_s = now
         self.accepted += 1
         return value
+
+    def _check_counter(self, counter: int, now: float) -> RejectReason | None:
+        # Silence, not staleness, resets the counter: rejected repeats count as heard, so a
+        # frozen sender can never come back as a "first" frame (the stale test, inline).
+        heard_s, self._heard_s = self._heard_s, now
+        if heard_s is None or now - heard_s > self.stale_after_s:
+            self.counter.reset()
+            if self.resync_needs_advance:
+                self.counter.check(counter)  # a candidate: used once the next frame advances
+                return RejectReason.COUNTER_JUMP  # like a jump: unverified, costs one frame
+        return self.counter.check(counter)
 
     def freshness(self, now: float) -> HealthState:
         return freshness(self.last_valid_s, now, self.stale_after_s)

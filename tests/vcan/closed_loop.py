@@ -70,6 +70,11 @@ CONTROL_OVERRIDES: dict[str, object] = {
     "tension_bandwidth_hz": 1.0,
     "tip_feedback_enabled": False,
     "tip_feedback_bandwidth_hz": 0.1,
+    # 10 cycles are 0.5 s at 20 Hz, shorter than the 1 s freshness windows: a guest whose
+    # plant process is starved that long (CI on a loaded 2-core host) froze the pulleys
+    # under a still-integrating PI and faulted FOLLOWING_ERROR in RUN. These tests check
+    # what the processes do with frames; a stuck pulley has its own lock-step tests.
+    "following_error_limit_rad": 0.5,
 }
 
 

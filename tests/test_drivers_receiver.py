@@ -1,0 +1,179 @@
+"""Counter supervision across staleness: a sender that only repeats one frame never comes back.
+
+A repeated counter is never new data (AUTOSAR E2E profile 1), however long it repeats: a hung
+load cell or a gateway replaying its last buffer must go stale and stay stale.
+"""
+
+from __future__ import annotations
+
+import can
+
+from drivers import codec
+from drivers.bus import open_bus
+from drivers.codec import (
+    COUNTER_MODULO,
+    ControllerCommand,
+    ControllerCommandKind,
+    EStop,
+    Jog,
+    Tension,
+    TensionFlag,
+)
+from drivers.config import BusConfig, FrameIds, InterfaceConfig
+from drivers.health import HealthState, RejectReason
+from drivers.jog import OperatorInput
+from drivers.loadcell import LoadCell
+from drivers.receiver import FrameSupervisor
+from firmware_host.state_machine import FaultReason, State
+from tests.loop_support import make_loop
+
+CONFIG = BusConfig()
+IDS = FrameIds(CONFIG)
+STALE_S = CONFIG.timing.tension_stale_after_s
+LOOP_S = 0.002  # 500 Hz
+
+
+def tension(counter: int, newtons: float = 10.0) -> can.Message:
+    return codec.encode_tension(IDS.tension[0], Tension(newtons, TensionFlag.NONE, counter))
+
+
+def jog(counter: int, rate: float = 1.0, deadman: bool = True) -> can.Message:
+    return codec.encode_jog(IDS.jog, Jog(rate, deadman, counter))
+
+
+def feed_stream(cell: LoadCell, counters: range, t: float) -> float:
+    for k in counters:
+        assert cell.handle(tension(k % COUNTER_MODULO), t)
+        t += LOOP_S
+    return t
+
+
+def supervisor(*, resync_needs_advance: bool) -> FrameSupervisor[Tension]:
+    return FrameSupervisor("lc", IDS.tension[0], codec.decode_tension, lambda v: v.counter,
+                           lambda v: None, stale_after_s=STALE_S, max_counter_step=2,
+                           log_interval_s=1.0, resync_needs_advance=resync_needs_advance)
+
+
+def test_load_cell_repeating_one_frame_goes_stale_and_stays_stale():
+    cell = LoadCell.from_config(CONFIG, 0)
+    t = feed_stream(cell, range(50), 0.0)
+    frozen = tension(50 % COUNTER_MODULO, newtons=33.0)  # one last new frame, then only it
+    states = []
+    for _ in range(5000):  # 10 s of the same frame at 500 Hz
+        cell.handle(frozen, t)
+        states.append(cell.health_state(t))
+        t += LOOP_S
+    fresh = states.count(HealthState.FRESH)
+    assert fresh <= round(STALE_S / LOOP_S) + 1  # the frame's own freshness window only
+    assert all(s is HealthState.STALE for s in states[fresh:])
+    health = cell.health(t)
+    assert health.accepted == 51
+    assert health.rejected == {RejectReason.COUNTER_REPEAT: 4999}
+
+
+def test_after_a_freeze_only_a_counter_advance_resynchronises_across_the_wrap():
+    cell = LoadCell.from_config(CONFIG, 0)
+    t = feed_stream(cell, range(16), 0.0)  # last counter 15
+    for _ in range(100):  # frozen at 15 for 0.2 s: never accepted
+        assert not cell.handle(tension(15, newtons=99.0), t)
+        t += LOOP_S
+    assert cell.health_state(t) is HealthState.STALE
+    assert cell.handle(tension(0, newtons=12.0), t)  # 15 -> 0 is an advance of 1
+    assert cell.health_state(t) is HealthState.FRESH
+    assert cell.tension_n() == 12.0
+
+
+def test_after_a_freeze_a_jump_costs_one_frame_then_the_stream_is_back():
+    cell = LoadCell.from_config(CONFIG, 0)
+    t = feed_stream(cell, range(14, 20), 0.0)  # counters 14, 15, 0, 1, 2, 3
+    for _ in range(50):
+        assert not cell.handle(tension(3), t)
+        t += LOOP_S
+    assert not cell.handle(tension(9), t)  # a jump: remembered, not used
+    assert not cell.handle(tension(9), t + LOOP_S)  # and repeating it is still not new
+    assert cell.handle(tension(10, newtons=11.0), t + 2 * LOOP_S)
+    assert cell.tension_n() == 11.0
+
+
+def test_replayed_tension_faults_loadcell_stale_in_lock_step():
+    """The plant's load cell 1 stops at 3 s and its last frame is replayed every cycle."""
+    with make_loop(faults=["loadcell-silent@3"]) as loop:
+        listener = open_bus(InterfaceConfig(interface="virtual", channel=loop.channel))
+        try:
+            last: can.Message | None = None
+            reports = []
+            for _ in range(round(4.0 / loop.period_s)):
+                if last is not None and loop.cycle_index * loop.period_s >= 3.0 - 1e-9:
+                    loop.send_operator(last)
+                report, _ = loop.step()
+                reports.append(report)
+                while (msg := listener.recv(timeout=0.0)) is not None:
+                    if msg.arbitration_id == IDS.tension[0] and report.time_s < 3.0:
+                        last = msg
+        finally:
+            listener.shutdown()
+    fault_at = next(r.time_s for r in reports if r.state is State.FAULT)
+    assert loop.executive.machine.fault_reason is FaultReason.LOADCELL_STALE
+    assert 0.0 <= fault_at - 3.0 <= STALE_S + 2 * loop.period_s + 1e-9, fault_at - 3.0
+    assert reports[-1].state is State.FAULT
+
+
+def test_frozen_jog_with_deadman_stops_jogging_but_every_estop_copy_still_stops():
+    op = OperatorInput.from_config(CONFIG)
+    stale_s = CONFIG.timing.jog_stale_after_s
+    t = 0.0
+    for k in range(5):
+        assert op.handle(jog(k), t)
+        t += 0.02
+    frozen = jog(5)
+    stop = codec.encode_estop(IDS.estop, EStop(True, 9, 7))
+    jogging = 0
+    for i in range(5000):  # 10 s at 500 Hz; the stuck gateway repeats every 20 ms
+        if i % 10 == 0:
+            op.handle(frozen, t)
+            op.handle(stop, t)  # a repeated e-stop press is still an e-stop request
+            op.clear_estop()
+        reading = op.jog(t)
+        jogging += reading.deadman and reading.tip_angle_rate_rad_s != 0.0
+        t += LOOP_S
+    assert jogging <= round(stale_s / LOOP_S) + 1  # the last new frame's window only
+    assert not op.jog(t).deadman
+    assert op.estop_presses == 500
+
+
+def test_replayed_command_is_taken_once_but_the_same_frame_after_silence_counts():
+    op = OperatorInput.from_config(CONFIG)
+    reset = codec.encode_controller_command(
+        IDS.command, ControllerCommand(ControllerCommandKind.RESET, 0))
+    taken = []
+    for i in range(250):  # 5 s of one frame every 20 ms (a gateway replaying it)
+        op.handle(reset, i * 0.02)
+        taken.append(op.take_command())
+    assert taken.count(ControllerCommandKind.RESET) == 1
+    # An event is sent once: after silence, a new jog-tool run (counters from 0 again) counts.
+    assert op.handle(reset, 10.0)
+    assert op.take_command() is ControllerCommandKind.RESET
+
+
+def test_resync_needs_advance_holds_the_first_frame_after_silence_as_a_candidate():
+    rx = supervisor(resync_needs_advance=True)
+    assert rx.handle(tension(7), 0.0) is None  # start-up: a candidate only
+    assert rx.freshness(0.0) is HealthState.STALE
+    assert rx.handle(tension(8), LOOP_S) is not None
+    t = 1.0  # silence, then a sender that only repeats
+    for _ in range(20):
+        assert rx.handle(tension(8), t) is None
+        t += LOOP_S
+    assert rx.freshness(t) is HealthState.STALE
+    assert rx.handle(tension(9), t) is not None
+    assert rx.rejections.counts() == {RejectReason.COUNTER_JUMP: 2,
+                                      RejectReason.COUNTER_REPEAT: 19}
+
+
+def test_resync_needs_advance_wraps_the_counter():
+    rx = supervisor(resync_needs_advance=True)
+    assert rx.handle(tension(15), 0.0) is None
+    assert rx.handle(tension(15), LOOP_S) is None  # a repeat of the candidate is not new
+    assert rx.handle(tension(1), 2 * LOOP_S) is not None  # 15 -> 1: one lost, max step 2
+    assert rx.counter.lost_frames == 1
+    assert rx.freshness(2 * LOOP_S) is HealthState.FRESH
