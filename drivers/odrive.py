@@ -10,7 +10,10 @@ To the ODrive, only when something is to be done:
   `STATE_REQUEST_RETRY_S` until the heartbeat shows closed loop; never while an axis error is
   latched (the error needs `request_fault_reset` = Clear_Errors first);
 - in closed loop: one Set_Input_Pos per cycle with the setpoint and its velocity feed-forward
-  (torque feed-forward 0);
+  (torque feed-forward 0). Vel_FF is int16 x 0.001 rev/s, so the feed-forward saturates at
+  +-32.767 motor rev/s (`VEL_FF_LIMIT_TURNS_S`; counted in `vel_ff_saturated`): above
+  32.767 x 2 pi / gear_ratio pulley rad/s (5.9 rad/s at 35:1) the position setpoint, which
+  is what matters, still goes out and the ODrive's position loop makes up the rest;
 - on disable: Set_Axis_State(IDLE); `request_estop`: Estop.
 
 Watchdog: the ODrive's own `axis.config.enable_watchdog = True` and
@@ -34,6 +37,7 @@ from drivers.drive import DriveReading, MotorDrive
 from drivers.errors import FrameError
 from drivers.health import Health, HealthState, RejectionCounter
 from drivers.odrive_codec import (
+    VEL_FF_LIMIT_TURNS_S,
     AxisError,
     AxisState,
     Cmd,
@@ -52,6 +56,7 @@ from drivers.odrive_codec import (
     encode_set_input_pos,
     frame_id,
     rad_from_turns,
+    saturated,
     turns_from_rad,
 )
 from drivers.receiver import FrameSupervisor, outside
@@ -115,6 +120,7 @@ class OdriveDrive(MotorDrive):
         self._reset_requested = False
         self._estop_requested = False
         self.setpoints_sent = 0
+        self.vel_ff_saturated = 0  # setpoints whose velocity feed-forward was clipped
 
     # -- receive --------------------------------------------------------------------------------
     def receive_ids(self) -> Sequence[int]:
@@ -159,7 +165,8 @@ class OdriveDrive(MotorDrive):
     def command_frames(self, position_rad: float, velocity_rad_s: float, enable: bool,
                        now: float) -> list[can.Message]:
         """The frames of this cycle (often just Set_Input_Pos); FrameEncodeError (a ValueError)
-        if the velocity feed-forward does not fit Vel_FF."""
+        if the position or the velocity is not finite. The velocity feed-forward saturates at
+        Vel_FF's range: it is only a feed-forward, the position setpoint still goes out."""
         node, gear = self.node_id, self.settings.gear_ratio
         frames: list[can.Message] = []
         if self._estop_requested:
@@ -174,8 +181,11 @@ class OdriveDrive(MotorDrive):
             self._idle_requested_s = None
             if closed_loop or self._closed_loop_requested_s is not None:
                 # Real setpoints only: this is what feeds the ODrive's watchdog.
-                setpoint = InputPos(turns_from_rad(position_rad, gear),
-                                    turns_from_rad(velocity_rad_s, gear), 0.0)
+                velocity_ff = turns_from_rad(velocity_rad_s, gear)
+                clipped = saturated(velocity_ff, VEL_FF_LIMIT_TURNS_S)
+                if clipped != velocity_ff:
+                    self.vel_ff_saturated += 1
+                setpoint = InputPos(turns_from_rad(position_rad, gear), clipped, 0.0)
                 if not closed_loop:
                     setpoint = self._hold_setpoint() or setpoint
                 frames.append(encode_set_input_pos(node, setpoint))

@@ -34,6 +34,8 @@ CMD_MASK = 0x1F  # the low 5 bits of a frame id: the command
 VEL_FF_SCALE = 0.001  # rev/s per count
 TORQUE_FF_SCALE = 0.001  # Nm per count
 INT16_MIN, INT16_MAX = -(1 << 15), (1 << 15) - 1
+VEL_FF_LIMIT_TURNS_S = INT16_MAX * VEL_FF_SCALE  # 32.767 motor rev/s: Vel_FF's range
+TORQUE_FF_LIMIT_NM = INT16_MAX * TORQUE_FF_SCALE  # 32.767 Nm: Torque_FF's range
 
 
 class Cmd(enum.IntEnum):
@@ -183,6 +185,14 @@ def _scaled_i16(value: float, scale: float, what: str) -> int:
     if not INT16_MIN <= counts <= INT16_MAX:
         raise FrameEncodeError(f"{what} {value!r} does not fit int16 x {scale:g}")
     return counts
+
+
+def saturated(value: float, limit: float) -> float:
+    """`value` clamped to -limit..limit; a non-finite value is returned as it is (so the
+    encoder refuses it: NaN is a bug, not a large feed-forward)."""
+    if not math.isfinite(value):
+        return value
+    return max(-limit, min(limit, value))
 
 
 def encode_estop(node_id: int) -> can.Message:

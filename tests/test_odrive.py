@@ -107,6 +107,23 @@ def test_an_axis_error_during_homing_is_a_fault_and_homing_is_not_enabled() -> N
     assert health.detail == "axis error DC_BUS_OVER_CURRENT"
 
 
+def test_velocity_feed_forward_saturates_at_vel_ff_range_instead_of_raising() -> None:
+    # 40:1 and 6 rad/s at the pulley (control.yaml's limit) is 38.2 motor rev/s: beyond
+    # Vel_FF's int16 x 0.001 rev/s; the setpoint goes out with Vel_FF at +-32767 counts.
+    drive = OdriveDrive("drive1", odrive_settings(bus_config("odrive", (10, 11),
+                                                             gear_ratio=40.0), 0))
+    drive.handle(encode_heartbeat(10, OdriveHeartbeat(
+        AxisError.NONE, AxisState.CLOSED_LOOP_CONTROL, 0, False)), 0.0)
+    position = struct.pack("<f", 0.5 * 40.0 / (2 * math.pi))
+    for velocity_rad_s, vel_ff in ((6.0, "ff7f"), (-6.0, "0180"), (5.0, "577c")):
+        (frame,) = drive.command_frames(0.5, velocity_rad_s, True, 0.002)
+        assert frame.arbitration_id == 0x14C
+        assert bytes(frame.data) == position + bytes.fromhex(vel_ff + "0000")
+    assert drive.vel_ff_saturated == 2  # 5 rad/s (31.831 rev/s, 0x7c57) fits
+    with pytest.raises(FrameEncodeError):
+        drive.command_frames(0.5, math.nan, True, 0.004)  # a NaN is a bug, not clipped
+
+
 def test_enable_goes_closed_loop_and_sends_one_setpoint_per_cycle() -> None:
     with DriveLoop(CONFIG) as loop:
         loop.run(3)
