@@ -48,6 +48,7 @@ from drivers.cia402_startup import (
     configure_drive,
 )
 from drivers.cia402_states import (
+    CW_FAULT_RESET,
     CW_PP_CHANGE_IMMEDIATELY,
     CW_PP_NEW_SETPOINT,
     Goal,
@@ -63,6 +64,9 @@ from drivers.health import Health, HealthState, RejectionCounter, RejectReason
 from drivers.receiver import FrameSupervisor, outside
 
 log = logging.getLogger("drivers.cia402")
+
+FAULT_RESET_TIMEOUT_S = 0.5  # a fault reset not carried out by then is dropped (and logged)
+_FAULTED = (State402.FAULT, State402.FAULT_REACTION_ACTIVE)
 
 _DRIVE_STATE = {
     State402.OPERATION_ENABLED: DriveState.ENABLED,
@@ -122,6 +126,8 @@ class Cia402Drive(MotorDrive):
         self.mode: int | None = None  # set by a successful start-up
         self.startup_error: str | None = None
         self._reset_requested = False
+        self._reset_since_s: float | None = None  # the first cycle of the pending request
+        self._reset_saw_fault = False  # the drive was seen faulted since the request
         self._quick_stop = False
         self._pp_toggle = False
         self.last_controlword: int | None = None
@@ -214,11 +220,12 @@ class Cia402Drive(MotorDrive):
         """RPDO1 (and SYNC after it if this drive produces SYNC); FrameEncodeError (a
         ValueError) if the target does not fit INT32 increments. Velocity feed-forward is not
         sent: a CSP drive derives it from consecutive targets (its 0x1006 period)."""
-        del velocity_rad_s, now
+        del velocity_rad_s
         state = self.state402()
         goal = Goal.QUICK_STOP if self._quick_stop else (
             Goal.ENABLED if enable else Goal.DISABLED)
-        controlword = controlword_toward(state, goal, fault_reset=self._reset_requested)
+        controlword = controlword_toward(state, goal,
+                                         fault_reset=self._fault_reset_now(state, now))
         latest = self._tpdo1.latest
         if state is not State402.OPERATION_ENABLED and latest is not None:
             # The target follows the actual position until the drive is enabled, so enabling
@@ -232,18 +239,56 @@ class Cia402Drive(MotorDrive):
                                                        else 0)
         target = increments_from_rad(position_rad, *self._scale)
         frames = [encode_rpdo1(self.node_id, Rpdo1(controlword, target))]
-        if self._reset_requested:
-            # One reset word per request (bit 7 must rise); the EMCY it answers is history.
-            self._reset_requested = False
-            self.emcy = None
         self.last_controlword = controlword
         if self.produces_sync:
             frames.append(encode_sync())
             self.syncs_sent += 1
         return frames
 
+    def _fault_reset_now(self, state: State402, now: float) -> bool:
+        """Whether this cycle's controlword is the fault reset (CiA 402 transition 15: a
+        rising edge of bit 7 while the drive is in FAULT).
+
+        A request stays pending until it is carried out: the drive seen in FAULT and bit 7
+        sent high after a word with it low (0x0000, then 0x0080), or the drive out of FAULT
+        by itself. While the last TPDO shows FAULT REACTION ACTIVE, or lags (not fresh, or
+        not yet faulted with an EMCY active), the word keeps bit 7 low and the request
+        waits, for at most FAULT_RESET_TIMEOUT_S. A fresh drive that is not faulted and has
+        no active EMCY has nothing to reset: the request ends at once.
+        """
+        if not self._reset_requested:
+            return False
+        if self._reset_since_s is None:
+            self._reset_since_s = now
+        faulted = state in _FAULTED
+        self._reset_saw_fault |= faulted
+        if not faulted and (self._reset_saw_fault or (
+                self.emcy is None and self._tpdo1.freshness(now) is HealthState.FRESH)):
+            self._end_fault_reset(clear_emcy=True)  # out of FAULT, or never in it
+            return False
+        if now - self._reset_since_s > FAULT_RESET_TIMEOUT_S:
+            log.warning("%s: fault reset dropped after %.3f s: the drive stayed %s", self.name,
+                        now - self._reset_since_s, state.value)
+            self._end_fault_reset(clear_emcy=not faulted)
+            return False
+        previous = self.last_controlword
+        if state is not State402.FAULT or previous is None or previous & CW_FAULT_RESET:
+            return False  # not yet: this word keeps bit 7 low, so that it can rise
+        self._end_fault_reset(clear_emcy=True)  # the EMCY the reset answers is history
+        return True
+
+    def _end_fault_reset(self, *, clear_emcy: bool) -> None:
+        self._reset_requested = False
+        self._reset_since_s = None
+        self._reset_saw_fault = False
+        if clear_emcy:
+            self.emcy = None
+
     def request_fault_reset(self) -> None:
+        """Reset a FAULT with the next frames that can (see `_fault_reset_now`)."""
         self._reset_requested = True
+        self._reset_since_s = None
+        self._reset_saw_fault = False
         self._quick_stop = False
 
     def request_quick_stop(self, active: bool = True) -> None:

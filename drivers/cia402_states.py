@@ -139,9 +139,10 @@ def state_from_statusword(statusword: int) -> State402:
 def controlword_toward(state: State402, goal: Goal, *, fault_reset: bool = False) -> int:
     """The controlword that moves a drive in `state` one edge toward `goal`.
 
-    A drive in FAULT only leaves it with `fault_reset` (the caller sends that word once, so
-    bit 7 rises). States the drive leaves by itself (not ready, fault reaction) and a goal
-    already reached get the word that holds.
+    A drive in FAULT only leaves it with `fault_reset`, which the caller sets for one word
+    after a word with bit 7 low (every other word here has it low), so bit 7 rises. States
+    the drive leaves by itself (not ready, fault reaction) and a goal already reached get the
+    word that holds.
     """
     if state is GOAL_STATE[goal]:
         return _HOLD_WORD[goal]

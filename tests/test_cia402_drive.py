@@ -9,10 +9,17 @@ from pathlib import Path
 import can
 import pytest
 
-from drivers.cia402 import Cia402Drive, cia402_settings
-from drivers.cia402_codec import NmtState, Tpdo1, encode_heartbeat, encode_tpdo1
+from drivers.cia402 import FAULT_RESET_TIMEOUT_S, Cia402Drive, cia402_settings
+from drivers.cia402_codec import (
+    Emcy,
+    NmtState,
+    Tpdo1,
+    encode_emcy,
+    encode_heartbeat,
+    encode_tpdo1,
+)
 from drivers.cia402_startup import MODE_CSP, MODE_PROFILE_POSITION
-from drivers.cia402_states import State402
+from drivers.cia402_states import STATE_STATUSWORD, State402
 from drivers.codec import DriveFault, DriveState
 from drivers.health import HealthState
 from sim.cia402_slave import Cia402Slave
@@ -215,3 +222,75 @@ def test_sdo_timeout_comes_from_the_bus_config() -> None:
     config = dataclasses.replace(BusConfig(), drives=drives)
     assert cia402_settings(config, 0).sdo_timeout_s == 2.5
     assert cia402_settings(config, 1).sdo_timeout_s == 0.3
+
+
+class _ResetBench:
+    """One drive fed TPDO1s by hand: `cycle(state)` is one period whose TPDO shows `state`
+    (None: no TPDO this cycle); it returns the RPDO1 bytes the drive sends."""
+
+    def __init__(self) -> None:
+        self.drive = Cia402Drive("drive1", cia402_settings(CONFIG, 0), produces_sync=False)
+        self.now = 0.0
+        self.drive.handle(encode_heartbeat(1, NmtState.OPERATIONAL), 0.0)
+
+    def cycle(self, state: State402 | None) -> bytes:
+        self.now = round(self.now + 0.002, 9)
+        if state is not None:
+            self.drive.handle(encode_tpdo1(1, Tpdo1(STATE_STATUSWORD[state], 0)), self.now)
+        (rpdo,) = self.drive.command_frames(0.0, 0.0, True, self.now)
+        assert rpdo.arbitration_id == 0x201
+        return bytes(rpdo.data)
+
+
+RPDO_0000 = bytes.fromhex("0000 00000000")  # disable voltage (bit 7 low), target 0
+RPDO_0080 = bytes.fromhex("8000 00000000")  # fault reset: bit 7 high
+
+
+def test_a_reset_during_fault_reaction_waits_for_fault_and_sends_the_edge() -> None:
+    bench = _ResetBench()
+    bench.cycle(State402.FAULT_REACTION_ACTIVE)
+    bench.drive.request_fault_reset()  # the operator's RESET while the drive still reacts
+    sent = [bench.cycle(state) for state in (
+        State402.FAULT_REACTION_ACTIVE, State402.FAULT_REACTION_ACTIVE, State402.FAULT,
+        State402.FAULT, State402.FAULT)]
+    assert sent == [RPDO_0000, RPDO_0000, RPDO_0080, RPDO_0000, RPDO_0000]  # one edge
+
+
+def test_a_reset_waits_for_a_lagging_tpdo_only_while_an_emcy_is_active() -> None:
+    bench = _ResetBench()
+    bench.cycle(State402.OPERATION_ENABLED)
+    bench.drive.request_fault_reset()  # RESET goes to every drive: this one is healthy
+    assert bench.cycle(State402.OPERATION_ENABLED)[:2] == bytes.fromhex("0f00")
+    bench.cycle(State402.FAULT)  # nothing was pending any more: no reset of a later fault
+    assert bench.cycle(State402.FAULT) == RPDO_0000
+    bench.cycle(State402.SWITCH_ON_DISABLED)
+    bench.cycle(State402.OPERATION_ENABLED)
+    bench.drive.handle(encode_emcy(1, Emcy(0x2310, 0x03, b"")), bench.now)
+    bench.drive.request_fault_reset()  # after the EMCY, before a TPDO shows the fault
+    sent = [bench.cycle(state) for state in (State402.OPERATION_ENABLED, None, State402.FAULT,
+                                             State402.SWITCH_ON_DISABLED)]
+    assert [word[:2] for word in sent[:2]] == [bytes.fromhex("0f00")] * 2
+    assert sent[2:] == [RPDO_0080, bytes.fromhex("0600 00000000")]  # the edge, then shutdown
+    assert bench.drive.emcy is None  # the EMCY the reset answered
+
+
+def test_the_first_word_to_a_faulted_drive_is_zero_then_the_edge() -> None:
+    bench = _ResetBench()
+    bench.drive.request_fault_reset()
+    assert [bench.cycle(State402.FAULT) for _ in range(3)] == [RPDO_0000, RPDO_0080, RPDO_0000]
+
+
+def test_a_reset_request_waits_through_fault_reaction_up_to_its_timeout() -> None:
+    bench = _ResetBench()
+    bench.cycle(State402.FAULT_REACTION_ACTIVE)
+    within = round(FAULT_RESET_TIMEOUT_S / 0.002) - 5
+    bench.drive.request_fault_reset()
+    assert {bench.cycle(State402.FAULT_REACTION_ACTIVE) for _ in range(within)} == {RPDO_0000}
+    assert bench.cycle(State402.FAULT) == RPDO_0080  # still pending: reset
+    bench.cycle(State402.FAULT)
+    bench.cycle(State402.FAULT_REACTION_ACTIVE)  # the next fault
+    bench.drive.request_fault_reset()
+    assert {bench.cycle(State402.FAULT_REACTION_ACTIVE) for _ in range(within + 10)} == {
+        RPDO_0000}
+    # FAULT only after the timeout: the dropped request must not reset it
+    assert {bench.cycle(State402.FAULT) for _ in range(5)} == {RPDO_0000}
