@@ -3,11 +3,15 @@
 Start-up (blocking, before the loop) is `drivers.cia402_startup`. In the loop, each cycle:
 
 - `handle` decodes TPDO1 (statusword, position), TPDO2 (velocity), the heartbeat and EMCY;
-- `command_frames` returns RPDO1 (controlword from the power-state table + target position)
-  and, for the one drive that produces it, the SYNC *after* the RPDOs. A synchronous RPDO is
-  applied at the next SYNC; sending SYNC last makes this cycle's setpoint take effect at this
-  cycle's SYNC (1 period from the sampled TPDO to the applied target, not 2). The SYNC comes
-  from the loop, so it stops when the loop stops and the drive's RPDO deadline trips.
+- `command_frames` returns RPDO1 (controlword from the power-state table + target position),
+  and for the one drive that produces it (the first CiA 402 drive) the SYNC *before* it, so
+  the SYNC is the first CiA 402 frame of the cycle. A synchronous RPDO is applied at the next
+  SYNC: every drive applies the previous cycle's RPDO at this SYNC, a constant one-period
+  latency whatever order the CAN controller transmits in. (SYNC last would depend on FIFO
+  transmission: a controller that picks pending TX buffers by ID sends SYNC 0x080 before a
+  still-pending RPDO 0x202, so one drive would apply its setpoint a cycle later than the
+  other, depending on timing.) The SYNC comes from the loop, so it stops when the loop stops
+  and the drive's RPDO deadline trips.
 - `health`: STALE without a fresh TPDO1; FAULTED on a lost heartbeat (consumer side), an NMT
   state other than operational, a FAULT statusword, an active EMCY, or a failed start-up.
 """
@@ -217,7 +221,7 @@ class Cia402Drive(MotorDrive):
 
     def command_frames(self, position_rad: float, velocity_rad_s: float, enable: bool,
                        now: float) -> list[can.Message]:
-        """RPDO1 (and SYNC after it if this drive produces SYNC); FrameEncodeError (a
+        """RPDO1 (after the cycle's SYNC if this drive produces it); FrameEncodeError (a
         ValueError) if the target does not fit INT32 increments. Velocity feed-forward is not
         sent: a CSP drive derives it from consecutive targets (its 0x1006 period)."""
         del velocity_rad_s
@@ -238,12 +242,12 @@ class Cia402Drive(MotorDrive):
             controlword |= CW_PP_CHANGE_IMMEDIATELY | (CW_PP_NEW_SETPOINT if self._pp_toggle
                                                        else 0)
         target = increments_from_rad(position_rad, *self._scale)
-        frames = [encode_rpdo1(self.node_id, Rpdo1(controlword, target))]
+        rpdo = encode_rpdo1(self.node_id, Rpdo1(controlword, target))
         self.last_controlword = controlword
-        if self.produces_sync:
-            frames.append(encode_sync())
-            self.syncs_sent += 1
-        return frames
+        if not self.produces_sync:
+            return [rpdo]
+        self.syncs_sent += 1
+        return [encode_sync(), rpdo]
 
     def _fault_reset_now(self, state: State402, now: float) -> bool:
         """Whether this cycle's controlword is the fault reset (CiA 402 transition 15: a

@@ -85,7 +85,8 @@ class MotorDrive(abc.ABC):
         del bus
 
     def poll(self, now: float) -> list[can.Message]:
-        """Extra frames this cycle besides the setpoints (CiA 402: SYNC); sent with them."""
+        """Extra frames this cycle besides the setpoints, sent with them (none so far: the
+        CiA 402 SYNC goes out with the first CiA 402 drive's `command_frames`)."""
         del now
         return []
 
@@ -180,8 +181,9 @@ class WirearmDrive(MotorDrive):
 def make_drives(config: BusConfig) -> list[MotorDrive]:
     """The configured drives, each with the back-end its `protocol` names.
 
-    Of the CiA 402 drives, the last one produces the bus's SYNC (one per cycle, after every
-    RPDO of the cycle: the executive asks the drives for their frames in order).
+    Of the CiA 402 drives, the first one produces the bus's SYNC (one per cycle, before every
+    RPDO of the cycle: the executive asks the drives for their frames in order), so every
+    drive applies the previous cycle's RPDO at it, whatever order the controller transmits.
     """
     # Imported here: the back-end modules build on this one (MotorDrive, DriveReading).
     from drivers.cia402 import Cia402Drive, cia402_settings
@@ -195,7 +197,7 @@ def make_drives(config: BusConfig) -> list[MotorDrive]:
             drives.append(WirearmDrive.from_config(config, index))
         elif drive.protocol == "cia402":
             drives.append(Cia402Drive(name, cia402_settings(config, index),
-                                      produces_sync=index == cia402[-1]))
+                                      produces_sync=index == cia402[0]))
         elif drive.protocol == "odrive":
             drives.append(OdriveDrive(name, odrive_settings(config, index)))
         else:  # the schema only admits known protocols; this guards a half-added one

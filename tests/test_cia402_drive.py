@@ -115,18 +115,19 @@ def test_enable_walks_the_state_machine_and_rpdo_bytes_are_exact() -> None:
         assert isinstance(drive, Cia402Drive)
         words = [struct.unpack_from("<H", bytes(f.data))[0] for frames in loop.sent
                  for f in frames if f.arbitration_id == 0x201]
-        # no TPDO yet -> 0x00; then shutdown, switch on, enable operation, hold
-        assert words[:5] == [0x0000, 0x0006, 0x0007, 0x000F, 0x000F]
+        # no TPDO yet -> 0x00; then shutdown, switch on, enable operation, hold. Each word
+        # twice: sent after SYNC k, applied at SYNC k+1, seen in the TPDO that answers it.
+        assert words[:7] == [0x0000, 0x0006, 0x0006, 0x0007, 0x0007, 0x000F, 0x000F]
         assert drive.state402() is State402.OPERATION_ENABLED
         status = drive.status()
         assert status is not None and status.state is DriveState.ENABLED
         frames = loop.cycle((0.25, -0.5))
         ids = [f.arbitration_id for f in frames]
-        assert ids == [0x201, 0x202, 0x080]  # RPDOs first, then the one SYNC
+        assert ids == [0x080, 0x201, 0x202]  # the one SYNC first, then the RPDOs
+        assert frames[0].dlc == 0
         # 0.25 rad * 16384 / 2 pi = 651.9 -> 652 increments
-        assert bytes(frames[0].data) == bytes.fromhex("0f00") + struct.pack("<i", 652)
-        assert bytes(frames[1].data) == bytes.fromhex("0f00") + struct.pack("<i", -1304)
-        assert frames[2].dlc == 0
+        assert bytes(frames[1].data) == bytes.fromhex("0f00") + struct.pack("<i", 652)
+        assert bytes(frames[2].data) == bytes.fromhex("0f00") + struct.pack("<i", -1304)
         loop.run(100, lambda k: (0.25, -0.5))
         status = drive.status()
         assert status is not None and status.position_rad == pytest.approx(0.25, abs=1e-3)
@@ -145,6 +146,54 @@ def test_sync_once_per_cycle_and_none_without_a_cycle() -> None:
         for _ in range(5):
             loop.cycle(send=False)  # a loop that does not run sends no SYNC
         assert [s.syncs for s in slaves if isinstance(s, Cia402Slave)] == [50, 50]
+
+
+def _bus_orders(queued: list[int]) -> set[tuple[int, ...]]:
+    """Every order in which a CAN controller that always transmits its lowest pending ID can
+    put `queued` (frame IDs, in the order they were queued) on the bus, whatever the timing:
+    at each moment either the next frame is queued or the bus takes the lowest pending."""
+    orders: set[tuple[int, ...]] = set()
+
+    def walk(queue_next: int, pending: frozenset[int], sent: tuple[int, ...]) -> None:
+        if queue_next == len(queued) and not pending:
+            orders.add(sent)
+        if queue_next < len(queued):
+            walk(queue_next + 1, pending | {queued[queue_next]}, sent)
+        if pending:
+            walk(queue_next, pending - {min(pending)}, (*sent, min(pending)))
+
+    walk(0, frozenset(), ())
+    return orders
+
+
+def test_sync_precedes_every_rpdo_of_its_cycle_in_any_transmit_order() -> None:
+    with DriveLoop(CONFIG) as loop:
+        loop.run(15)
+        ids = [f.arbitration_id for f in loop.cycle((0.25, -0.5))]
+        assert ids == [0x080, 0x201, 0x202]
+        # FIFO, or lowest pending ID first (SYNC 0x080 wins arbitration over 0x201/0x202)
+        orders = _bus_orders(ids)
+        assert (0x080, 0x201, 0x202) in orders
+        assert all(order[0] == 0x080 for order in orders)
+
+
+def test_both_drives_apply_a_setpoint_at_the_next_cycles_sync() -> None:
+    with DriveLoop(CONFIG) as loop:
+        loop.run(15)
+        slaves = [s for s in loop.plant.protocol_devices if isinstance(s, Cia402Slave)]
+
+        def targets() -> list[int]:
+            return [int.from_bytes(s.node.get_data(0x607A, 0), "little", signed=True)
+                    for s in slaves]
+
+        loop.sim.deliver()
+        assert targets() == [0, 0]
+        loop.cycle((0.25, -0.5))
+        loop.sim.deliver()  # this cycle's SYNC came before its RPDOs: not applied yet
+        assert targets() == [0, 0]
+        loop.cycle((0.25, -0.5))
+        loop.sim.deliver()  # the next SYNC applies them, on both drives at once
+        assert targets() == [652, -1304]
 
 
 def test_missing_rpdos_trip_the_drive_deadline_and_reset_recovers() -> None:
