@@ -128,6 +128,21 @@ def rad_from_increments(increments: float, counts_per_rev: int, gear_ratio: floa
     return increments / increments_per_rad(counts_per_rev, gear_ratio)
 
 
+def interpolation_time_period(period_us: int) -> tuple[int, int]:
+    """0x60C2 for a cycle period: (sub 1 value, UNSIGNED8 1..255; sub 2 index, INTEGER8), the
+    period being value x 10^index s, e.g. 2000 us -> (2, -3), 500 us -> (5, -4), 1250 us ->
+    (125, -5). ValueError if the period has no exact such form (1234 us, 256 us)."""
+    if period_us <= 0:
+        raise ValueError(f"interpolation period {period_us} us must be positive")
+    value, index = period_us, -6
+    while value % 10 == 0:
+        value, index = value // 10, index + 1
+    if value > 0xFF:
+        raise ValueError(f"{period_us} us is not value x 10^index s with value 1..255 "
+                         "(0x60C2 holds at most 3 significant digits, up to 255)")
+    return value, index
+
+
 # -- cyclic frames ----------------------------------------------------------------------------
 def encode_sync() -> can.Message:
     """SYNC without a counter (0x1019 = 0): zero data bytes."""

@@ -12,7 +12,10 @@ Sequence: NMT pre-operational; check the device profile (0x1000 = 402); PDO mapp
 (RPDO1 controlword + target position, with the RPDO deadline 0x1400:05 as the drive-side
 watchdog; TPDO1 statusword + position actual, TPDO2 velocity actual, both on every SYNC; the
 other PDOs disabled); SYNC consumer 0x1005 and cycle period 0x1006; heartbeat producer 0x1017;
-mode CSP (8), profile position (1) if the drive refuses CSP; NMT operational.
+mode CSP (8), profile position (1) if the drive refuses CSP; in CSP the interpolation time
+period 0x60C2 = the cycle period (the time the drive interpolates each target over: a drive
+left at its default, often 1 ms, would move a 2 ms loop's steps at twice the speed); NMT
+operational.
 """
 
 from __future__ import annotations
@@ -26,7 +29,13 @@ import canopen
 from canopen.pdo.base import PdoMap
 from canopen.sdo.exceptions import SdoError
 
-from drivers.cia402_codec import RPDO1_BASE, SYNC_ID, TPDO1_BASE, TPDO2_BASE
+from drivers.cia402_codec import (
+    RPDO1_BASE,
+    SYNC_ID,
+    TPDO1_BASE,
+    TPDO2_BASE,
+    interpolation_time_period,
+)
 from drivers.errors import DriverError
 
 log = logging.getLogger("drivers.cia402")
@@ -84,6 +93,9 @@ def configure_drive(bus: can.BusABC, settings: StartupSettings) -> StartupResult
         node.sdo[0x1017].raw = settings.heartbeat_producer_ms
         step = "mode of operation 0x6060"
         mode = _select_mode(node, settings)
+        if mode == MODE_CSP:
+            step = "interpolation time period 0x60C2"
+            _write_interpolation_period(node, settings)
         step = "NMT operational"
         node.nmt.state = "OPERATIONAL"
     except (SdoError, can.CanError, KeyError) as err:
@@ -141,6 +153,22 @@ def _select_mode(node: canopen.RemoteNode, settings: StartupSettings) -> int:
     raise DriveStartupError(
         f"node {settings.node_id}: none of the modes {settings.modes} is supported "
         f"(0x6502 = {'unknown' if supported is None else hex(supported)})")
+
+
+def _write_interpolation_period(node: canopen.RemoteNode, settings: StartupSettings) -> None:
+    """0x60C2:01 value, 0x60C2:02 index (value x 10^index s) = the cycle period. A drive whose
+    EDS has no 0x60C2 interpolates over its own period: warned, not refused."""
+    try:
+        value, index = interpolation_time_period(settings.cycle_period_us)
+    except ValueError as err:
+        raise DriveStartupError(f"node {settings.node_id}: {err}") from err
+    if 0x60C2 not in node.object_dictionary:
+        log.warning("node %d: the EDS has no 0x60C2: the drive interpolates CSP targets over "
+                    "its own period, not the %d us cycle", settings.node_id,
+                    settings.cycle_period_us)
+        return
+    node.sdo[0x60C2][1].raw = value
+    node.sdo[0x60C2][2].raw = index
 
 
 def _supported_modes(node: canopen.RemoteNode) -> int | None:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from controller.config.paths import shipped_root
 from controller.config.schema import load_yaml, spec
-from drivers.cia402_codec import cia402_frame_ids
+from drivers.cia402_codec import cia402_frame_ids, interpolation_time_period
 from drivers.odrive_codec import CMD_MASK, odrive_frame_ids, odrive_id_block
 
 DRIVE_PROTOCOLS = ("wirearm", "cia402", "odrive")
@@ -62,7 +62,8 @@ class DriveConfig:
                     doc="the drive's EDS file, relative to the directory holding configs/ "
                         "(the repository, or an install's share/wirearm) (cia402)")
     cycle_period_s: float = spec(default=0.002, unit="s", min=0.0001, max=0.1,
-                                 doc="the control loop period: SYNC period, 0x1006 (cia402)")
+                                 doc="the control loop period: SYNC period 0x1006 and, in CSP, "
+                                     "interpolation time period 0x60C2 (cia402)")
     heartbeat_period_s: float = spec(
         default=0.02, unit="s", min=0.001, max=10.0,
         doc="the drive's heartbeat period (cia402: written to 0x1017; odrive: "
@@ -205,6 +206,12 @@ class BusConfig:
                                  f"must exceed heartbeat_period_s ({drive.heartbeat_period_s})"))
             if drive.protocol == "cia402" and not drive.eds_path().is_file():
                 problems.append((f"{key}.eds", drive.eds, f"no such file: {drive.eds_path()}"))
+            if drive.protocol == "cia402":
+                try:  # CSP's interpolation time period 0x60C2 = the cycle period, exactly
+                    interpolation_time_period(round(drive.cycle_period_s * 1e6))
+                except ValueError as err:
+                    problems.append((f"{key}.cycle_period_s", drive.cycle_period_s,
+                                     f"{err}, e.g. 0.002 or 0.0025"))
         return problems
 
 

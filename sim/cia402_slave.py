@@ -5,9 +5,10 @@ producer) and the EMCY producer. `SimNetwork` makes them deterministic: frames t
 an outbox the plant returns from `outgoing`, and periodic sends (the heartbeat) are emitted on
 plant time instead of python-can's threads. This module adds what canopen leaves to the
 application: PDOs from the mapping the master wrote (read from the object dictionary at each
-use), SYNC-driven CSP (RPDO data applied and TPDOs sampled at SYNC), profile position on the
-new-set-point edge, the RPDO deadline (0x1400:05), the 402 power state machine
-(`drivers.cia402_states`), and EMCY + FAULT when the motor faults.
+use), SYNC-driven CSP (RPDO data applied and TPDOs sampled at SYNC, the velocity between targets
+over the interpolation time period 0x60C2), profile position on the new-set-point edge, the
+RPDO deadline (0x1400:05), the 402 power state machine (`drivers.cia402_states`), and EMCY +
+FAULT when the motor faults.
 """
 
 from __future__ import annotations
@@ -263,7 +264,7 @@ class Cia402Slave:
                 self.link.command(DriveControl.ENABLE, now_s, target / self._inc_per_rad)
             return
         feedforward = 0.0
-        period_s = self._u(0x1006) * 1e-6
+        period_s = self._interpolation_period_s()
         if period_s <= 0.0 and self._last_sync_s is not None:
             period_s = now_s - self._last_sync_s
         if self._previous_target is not None and new_setpoint and period_s > 0.0:
@@ -272,6 +273,15 @@ class Cia402Slave:
         self.link.command(DriveControl.ENABLE, now_s, target / self._inc_per_rad, feedforward)
         if not self.link.enabled:  # the motor refused (e-stop inhibit): like STO
             self.state = State402.SWITCH_ON_DISABLED
+
+    def _interpolation_period_s(self) -> float:
+        """The time each CSP target is interpolated over: 0x60C2 (value x 10^index s; the
+        EDS default, 1 ms, until the master writes it), else 0x1006, else 0 (measured)."""
+        value = self._u(0x60C2, 1)
+        if value:
+            index = int.from_bytes(self.node.get_data(0x60C2, 2), "little", signed=True)
+            return float(value * 10.0 ** index)
+        return self._u(0x1006) * 1e-6
 
     def _publish_status(self) -> None:
         statusword = STATE_STATUSWORD[self.state] | SW_REMOTE

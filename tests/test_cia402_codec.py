@@ -25,6 +25,7 @@ from drivers.cia402_codec import (
     encode_tpdo1,
     encode_tpdo2,
     increments_from_rad,
+    interpolation_time_period,
     rad_from_increments,
 )
 from drivers.cia402_states import (
@@ -148,3 +149,20 @@ def test_quick_stop_and_fault_reset() -> None:
     assert drive_transition(State402.FAULT, Command402.FAULT_RESET) is (
         State402.SWITCH_ON_DISABLED)
     assert drive_transition(State402.FAULT, Command402.ENABLE_OPERATION) is State402.FAULT
+
+
+@pytest.mark.parametrize(("period_us", "value_index"), [
+    (2000, (2, -3)), (500, (5, -4)), (250, (25, -5)), (1250, (125, -5)), (100, (1, -4)),
+    (100000, (1, -1)), (255, (255, -6)),
+])
+def test_interpolation_time_period_is_value_times_ten_to_the_index(
+        period_us: int, value_index: tuple[int, int]) -> None:
+    value, index = interpolation_time_period(period_us)
+    assert (value, index) == value_index
+    assert round(value * 10.0 ** (index + 6)) == period_us
+
+
+@pytest.mark.parametrize("period_us", [1234, 256, 0])
+def test_a_period_0x60c2_cannot_hold_exactly_is_refused(period_us: int) -> None:
+    with pytest.raises(ValueError):
+        interpolation_time_period(period_us)

@@ -75,9 +75,16 @@ def test_startup_sequence_maps_pdos_sets_heartbeat_mode_and_goes_operational() -
     assert (0x1401, 1, 0x80000301) in writes  # the unused PDOs are switched off
     assert (0x1017, 0, 20) in writes and (0x1006, 0, 2000) in writes
     assert (0x1005, 0, 0x80) in writes and (0x6060, 0, MODE_CSP) in writes
+    # CSP: interpolation time period 0x60C2 = 2 x 10^-3 s, after the mode, before operational
+    requests = [bytes(f.data) for f in frames if f.arbitration_id == 0x601]
+    period = [bytes.fromhex("2f c2 60 01 02 00 00 00"), bytes.fromhex("2f c2 60 02 fd 00 00 00")]
+    assert [r for r in requests if r[1:3] == b"\xc2\x60"] == period
+    order = [(index, sub) for index, sub, _ in writes]
+    assert order.index((0x6060, 0)) < order.index((0x60C2, 1)) < order.index((0x60C2, 2))
     assert plant.protocol_devices[0] is not None
     slave = plant.protocol_devices[0]
     assert isinstance(slave, Cia402Slave) and slave.operational
+    assert [slave.node.get_data(0x60C2, sub) for sub in (1, 2)] == [b"\x02", b"\xfd"]
     drive.startup(bus)  # idempotent: a configured drive is not configured again
 
 
@@ -93,7 +100,9 @@ def test_profile_position_is_the_fallback_without_csp() -> None:
     with StartupBus(plant) as bus:
         drive.startup(bus)
     assert drive.mode == MODE_PROFILE_POSITION
-    assert (0x6060, 0, MODE_CSP) not in sdo_writes(bus.sent, 1)  # 0x6502 said no CSP
+    writes = sdo_writes(bus.sent, 1)
+    assert (0x6060, 0, MODE_CSP) not in writes  # 0x6502 said no CSP
+    assert not [w for w in writes if w[0] == 0x60C2]  # no interpolation outside CSP
 
 
 def test_a_failed_startup_is_a_fault_not_an_exception() -> None:

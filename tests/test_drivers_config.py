@@ -93,3 +93,12 @@ def test_an_odrive_node_claims_its_whole_id_block(tmp_path, text, key, value, wh
         load_bus_config(write(tmp_path, text))
     assert (info.value.key, info.value.value, info.value.allowed) == (key, value, why)
 
+
+
+def test_a_cia402_cycle_period_the_interpolation_period_cannot_hold_is_refused(tmp_path):
+    text = ("drives: [{node_id: 1, protocol: cia402, cycle_period_s: 0.001234},"
+            " {node_id: 2, protocol: cia402}]\n")
+    with pytest.raises(ConfigError) as info:
+        load_bus_config(write(tmp_path, text))
+    assert (info.value.key, info.value.value) == ("drives[0].cycle_period_s", 0.001234)
+    assert "1234 us is not value x 10^index s" in info.value.allowed
