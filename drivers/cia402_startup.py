@@ -12,15 +12,17 @@ Sequence: NMT pre-operational; check the device profile (0x1000 = 402); PDO mapp
 (RPDO1 controlword + target position, with the RPDO deadline 0x1400:05 as the drive-side
 watchdog; TPDO1 statusword + position actual, TPDO2 velocity actual, both on every SYNC; the
 other PDOs disabled); SYNC consumer 0x1005 and cycle period 0x1006; heartbeat producer 0x1017;
-mode CSP (8), profile position (1) if the drive refuses CSP; in CSP the interpolation time
-period 0x60C2 = the cycle period (the time the drive interpolates each target over: a drive
-left at its default, often 1 ms, would move a 2 ms loop's steps at twice the speed); NMT
-operational.
+mode CSP (8), profile position (1) if the drive refuses CSP (each confirmed by reading the
+mode display 0x6061 back, a few times over ~40 ms: a drive switches in its own time); in CSP
+the interpolation time period 0x60C2 = the cycle period (the time the drive interpolates each
+target over: a drive left at its default, often 1 ms, would move a 2 ms loop's steps at twice
+the speed); NMT operational.
 """
 
 from __future__ import annotations
 
 import logging
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -45,6 +47,8 @@ MODE_CSP = 8
 PROFILE_CIA402 = 402
 TRANSMISSION_ON_EVERY_SYNC = 1
 NOTIFIER_TIMEOUT_S = 0.02  # how long stopping the start-up notifier may wait for its thread
+MODE_DISPLAY_READS = 5  # 0x6061 may show the new mode only a little after 0x6060 is written:
+MODE_DISPLAY_WAIT_S = 0.01  # read it up to this often, this far apart (40 ms per mode)
 
 
 class DriveStartupError(DriverError):
@@ -146,13 +150,28 @@ def _select_mode(node: canopen.RemoteNode, settings: StartupSettings) -> int:
         except canopen.SdoAbortedError as err:
             log.warning("node %d: mode %d refused (%s)", settings.node_id, mode, err)
             continue
-        if int(node.sdo[0x6061].raw) == mode:
+        shown = _mode_display(node, mode)
+        if shown == mode:
             if mode == MODE_PROFILE_POSITION:
                 node.sdo[0x6081].raw = settings.profile_velocity_inc_s
             return mode
+        log.warning("node %d: mode %d written, 0x6061 still shows %d after %d reads",
+                    settings.node_id, mode, shown, MODE_DISPLAY_READS)
     raise DriveStartupError(
-        f"node {settings.node_id}: none of the modes {settings.modes} is supported "
+        f"node {settings.node_id}: none of the modes {settings.modes} is supported and shown "
+        f"in 0x6061 "
         f"(0x6502 = {'unknown' if supported is None else hex(supported)})")
+
+
+def _mode_display(node: canopen.RemoteNode, mode: int) -> int:
+    """0x6061 once it shows `mode`, or as it is after MODE_DISPLAY_READS reads."""
+    shown = int(node.sdo[0x6061].raw)
+    for _ in range(MODE_DISPLAY_READS - 1):
+        if shown == mode:
+            break
+        time.sleep(MODE_DISPLAY_WAIT_S)
+        shown = int(node.sdo[0x6061].raw)
+    return shown
 
 
 def _write_interpolation_period(node: canopen.RemoteNode, settings: StartupSettings) -> None:

@@ -114,7 +114,10 @@ class Cia402Slave:
     """One emulated CiA 402 drive in front of a plant motor."""
 
     def __init__(self, motor: SimDrive, node_id: int, eds_path: Path, *, counts_per_rev: int,
-                 gear_ratio: float, supported_modes: int = 0x81, start_s: float = 0.0) -> None:
+                 gear_ratio: float, supported_modes: int = 0x81, start_s: float = 0.0,
+                 mode_display_lag_reads: int = 0) -> None:
+        """`mode_display_lag_reads`: after a write of 0x6060, this many reads of 0x6061 still
+        show the previous mode (a drive that switches modes in its own time)."""
         self.link = MotorLink(motor)
         self.node_id = node_id
         self.network = SimNetwork()
@@ -123,6 +126,10 @@ class Cia402Slave:
         self.network.add_node(self.node)
         self.node.set_data(0x6502, 0, struct.pack("<I", supported_modes))
         self.node.add_write_callback(self._on_write)  # type: ignore[no-untyped-call]
+        self.node.add_read_callback(self._on_read)  # type: ignore[no-untyped-call]
+        self._mode_display_lag_reads = mode_display_lag_reads
+        self._lagging_reads = 0
+        self._previous_mode = 0
         self._inc_per_rad = increments_per_rad(counts_per_rev, gear_ratio)
         self.state = State402.NOT_READY_TO_SWITCH_ON
         self._controlword = 0
@@ -155,7 +162,17 @@ class Cia402Slave:
             (mode,) = struct.unpack("<b", data)
             if mode not in (MODE_PP, MODE_CSP) or not self._u(0x6502) & (1 << (mode - 1)):
                 raise SdoAbortedError(ABORT_VALUE_RANGE)
-            self.node.data_store.setdefault(0x6061, {})[0] = bytes(data)
+            display = self.node.data_store.setdefault(0x6061, {})
+            self._previous_mode = struct.unpack("<b", display.get(0, b"\x00"))[0]
+            self._lagging_reads = self._mode_display_lag_reads
+            display[0] = bytes(data)
+
+    def _on_read(self, index: int, subindex: int, od: object) -> int | None:
+        del subindex, od
+        if index == 0x6061 and self._lagging_reads > 0:
+            self._lagging_reads -= 1
+            return self._previous_mode  # the drive has not switched yet
+        return None
 
     def _mapping(self, map_index: int) -> list[tuple[int, int, int]]:
         """(index, subindex, bits) of each entry of a PDO mapping object."""

@@ -105,6 +105,23 @@ def test_profile_position_is_the_fallback_without_csp() -> None:
     assert not [w for w in writes if w[0] == 0x60C2]  # no interpolation outside CSP
 
 
+def test_the_mode_display_is_read_back_until_the_drive_has_switched() -> None:
+    from sim.plant import Plant
+
+    plant = Plant(quiet_sim(), CONFIG)
+    slave = Cia402Slave(plant.drives[0], 1, EDS, counts_per_rev=16384, gear_ratio=1.0,
+                        mode_display_lag_reads=2)  # 0x6061 shows the old mode twice
+    plant.protocol_devices[0] = slave
+    drive = Cia402Drive("drive1", cia402_settings(CONFIG, 0), produces_sync=False)
+    with StartupBus(plant) as bus:
+        drive.startup(bus)
+    assert drive.startup_error is None and drive.mode == MODE_CSP
+    upload_6061 = bytes.fromhex("40 61 60 00 00 00 00 00")  # SDO upload request 0x6061:00
+    reads = [f for f in bus.sent if f.arbitration_id == 0x601 and bytes(f.data) == upload_6061]
+    assert len(reads) == 3
+    assert (0x6060, 0, MODE_PROFILE_POSITION) not in sdo_writes(bus.sent, 1)
+
+
 def test_a_failed_startup_is_a_fault_not_an_exception() -> None:
     settings = cia402_settings(CONFIG, 0)
     from dataclasses import replace
