@@ -42,8 +42,8 @@ from drivers.cia402_codec import (
     encode_rpdo1,
     encode_sync,
     increments_from_rad,
-    increments_per_rad,
     rad_from_increments,
+    velocity_units_per_rad_s,
 )
 from drivers.cia402_startup import (
     MODE_PROFILE_POSITION,
@@ -106,6 +106,7 @@ class Cia402Settings:
     stale_after_s: float
     log_interval_s: float = 1.0
     sdo_timeout_s: float = 0.3
+    velocity_unit: str = "inc/s"  # of 0x606C and 0x6081 (drivers.cia402_codec.VELOCITY_UNITS)
 
 
 class Cia402Drive(MotorDrive):
@@ -117,6 +118,8 @@ class Cia402Drive(MotorDrive):
         self.node_id = settings.node_id
         self.produces_sync = produces_sync
         self._scale = (settings.counts_per_rev, settings.gear_ratio)
+        self._velocity_per_rad_s = velocity_units_per_rad_s(settings.velocity_unit,
+                                                            *self._scale)
         self.rejections = RejectionCounter(name, log_interval_s=settings.log_interval_s)
         self._tpdo1 = FrameSupervisor(
             name, TPDO1_BASE + self.node_id, self._decode_tpdo1, None, self._implausible,
@@ -149,8 +152,7 @@ class Cia402Drive(MotorDrive):
             node_id=s.node_id, eds_path=s.eds_path,
             heartbeat_producer_ms=s.heartbeat_producer_ms, rpdo_timeout_ms=s.rpdo_timeout_ms,
             cycle_period_us=round(s.cycle_period_s * 1e6),
-            profile_velocity_inc_s=round(s.velocity_limit_rad_s
-                                         * increments_per_rad(*self._scale)),
+            profile_velocity=round(s.velocity_limit_rad_s * self._velocity_per_rad_s),
             sdo_timeout_s=s.sdo_timeout_s)
         try:
             result = configure_drive(bus, settings)
@@ -195,7 +197,7 @@ class Cia402Drive(MotorDrive):
         return False
 
     def _handle_velocity(self, msg: can.Message, now: float) -> bool:
-        velocity = rad_from_increments(decode_tpdo2(msg), *self._scale)
+        velocity = decode_tpdo2(msg) / self._velocity_per_rad_s
         if outside(velocity, self.settings.velocity_limit_rad_s):
             self.rejections.reject(RejectReason.OUT_OF_RANGE, now, msg,
                                    f"velocity {velocity:g} rad/s")
@@ -354,7 +356,7 @@ def cia402_settings(config: BusConfig, index: int) -> Cia402Settings:
         heartbeat_producer_ms=max(1, round(drive.heartbeat_period_s * 1000)),
         heartbeat_timeout_s=drive.heartbeat_timeout_s,
         rpdo_timeout_ms=round(drive.watchdog_timeout_s * 1000),
-        sdo_timeout_s=drive.sdo_timeout_s,
+        sdo_timeout_s=drive.sdo_timeout_s, velocity_unit=drive.velocity_unit,
         position_limit_rad=config.limits.pulley_position_limit_rad,
         velocity_limit_rad_s=config.limits.pulley_velocity_limit_rad_s,
         stale_after_s=config.timing.drive_stale_after_s,

@@ -8,8 +8,10 @@ are the ones `drivers.cia402_startup` maps by SDO:
     TPDO2 (0x280 + id, 4 bytes): velocity actual I32                            (0x606C)
 
 statusword, position and velocity do not fit one 8-byte PDO (80 bits), hence two TPDOs. All
-little-endian. Positions are drive increments, velocities increments/s; `increments_from_rad`
-and `rad_from_increments` convert pulley radians with the configured counts/rev and gear ratio.
+little-endian. Positions are drive increments; `increments_from_rad` and `rad_from_increments`
+convert pulley radians with the configured counts/rev and gear ratio. Velocities (0x606C,
+0x6081) are in the drive's velocity unit, `velocity_unit` in bus.yaml: increments/s (CiA 402's
+own unit, the default) or motor rpm x 10^-n, see `velocity_units_per_rad_s`.
 Decoders raise `FrameError` (counted by the drive), encoders `FrameEncodeError` (a ValueError).
 """
 
@@ -113,6 +115,23 @@ def increments_per_rad(counts_per_rev: int, gear_ratio: float) -> float:
     """Drive increments per pulley radian (motor-side encoder, `gear_ratio` motor revs per
     pulley rev)."""
     return counts_per_rev * gear_ratio / (2.0 * math.pi)
+
+
+# The velocity units a drive may use for 0x606C and 0x6081: increments/s (CiA 402's unit,
+# None) or motor rpm times this step (many drives ship in rpm, e.g. an EPOS4's 0x60A9).
+VELOCITY_UNITS: dict[str, float | None] = {
+    "inc/s": None, "rpm": 1.0, "0.1rpm": 0.1, "0.01rpm": 0.01, "0.001rpm": 0.001}
+
+
+def velocity_units_per_rad_s(unit: str, counts_per_rev: int, gear_ratio: float) -> float:
+    """Drive velocity units (0x606C, 0x6081) per pulley rad/s, for a `unit` of
+    `VELOCITY_UNITS` (ValueError for another)."""
+    if unit not in VELOCITY_UNITS:
+        raise ValueError(f"velocity unit {unit!r} is not one of {', '.join(VELOCITY_UNITS)}")
+    rpm_step = VELOCITY_UNITS[unit]
+    if rpm_step is None:
+        return increments_per_rad(counts_per_rev, gear_ratio)
+    return gear_ratio * 60.0 / (2.0 * math.pi) / rpm_step
 
 
 def increments_from_rad(position_rad: float, counts_per_rev: int, gear_ratio: float) -> int:

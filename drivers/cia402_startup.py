@@ -62,7 +62,7 @@ class StartupSettings:
     heartbeat_producer_ms: int  # 0x1017: the drive's heartbeat period
     rpdo_timeout_ms: int  # 0x1400:05: the drive faults without an RPDO this long (0: off)
     cycle_period_us: int  # 0x1006: our SYNC period, for the drive's interpolation
-    profile_velocity_inc_s: int  # 0x6081, used only in the profile-position fallback
+    profile_velocity: int  # 0x6081 in the drive's velocity unit: profile position only
     sdo_timeout_s: float = 0.3
     modes: tuple[int, ...] = (MODE_CSP, MODE_PROFILE_POSITION)  # in order of preference
 
@@ -153,7 +153,7 @@ def _select_mode(node: canopen.RemoteNode, settings: StartupSettings) -> int:
         shown = _mode_display(node, mode)
         if shown == mode:
             if mode == MODE_PROFILE_POSITION:
-                node.sdo[0x6081].raw = settings.profile_velocity_inc_s
+                node.sdo[0x6081].raw = settings.profile_velocity
             return mode
         log.warning("node %d: mode %d written, 0x6061 still shows %d after %d reads",
                     settings.node_id, mode, shown, MODE_DISPLAY_READS)

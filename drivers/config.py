@@ -11,7 +11,7 @@ from pathlib import Path
 
 from controller.config.paths import shipped_root
 from controller.config.schema import load_yaml, spec
-from drivers.cia402_codec import cia402_frame_ids, interpolation_time_period
+from drivers.cia402_codec import VELOCITY_UNITS, cia402_frame_ids, interpolation_time_period
 from drivers.odrive_codec import CMD_MASK, odrive_frame_ids, odrive_id_block
 
 DRIVE_PROTOCOLS = ("wirearm", "cia402", "odrive")
@@ -58,6 +58,11 @@ class DriveConfig:
                              doc="motor revolutions per pulley revolution (cia402, odrive)")
     counts_per_rev: int = spec(default=16384, min=4, max=1 << 24,
                                doc="drive increments per motor revolution (cia402)")
+    velocity_unit: str = spec(
+        default="inc/s", choices=tuple(VELOCITY_UNITS),
+        doc="unit of the drive's velocities, 0x606C (TPDO2) and 0x6081 (profile velocity): "
+            "inc/s (CiA 402's increments per second), or motor rpm, 0.1rpm, 0.01rpm, 0.001rpm "
+            "(as the drive's own setting, e.g. an EPOS4's 0x60A9, says) (cia402)")
     eds: str = spec(default="configs/cia402_servo.eds",
                     doc="the drive's EDS file, relative to the directory holding configs/ "
                         "(the repository, or an install's share/wirearm) (cia402)")

@@ -28,6 +28,7 @@ from drivers.cia402_codec import (
     SDO_REQUEST_BASE,
     SYNC_ID,
     increments_per_rad,
+    velocity_units_per_rad_s,
 )
 from drivers.cia402_states import (
     CW_PP_NEW_SETPOINT,
@@ -115,9 +116,10 @@ class Cia402Slave:
 
     def __init__(self, motor: SimDrive, node_id: int, eds_path: Path, *, counts_per_rev: int,
                  gear_ratio: float, supported_modes: int = 0x81, start_s: float = 0.0,
-                 mode_display_lag_reads: int = 0) -> None:
+                 mode_display_lag_reads: int = 0, velocity_unit: str = "inc/s") -> None:
         """`mode_display_lag_reads`: after a write of 0x6060, this many reads of 0x6061 still
-        show the previous mode (a drive that switches modes in its own time)."""
+        show the previous mode (a drive that switches modes in its own time).
+        `velocity_unit`: of 0x606C, as `drivers.cia402_codec.VELOCITY_UNITS`."""
         self.link = MotorLink(motor)
         self.node_id = node_id
         self.network = SimNetwork()
@@ -131,6 +133,8 @@ class Cia402Slave:
         self._lagging_reads = 0
         self._previous_mode = 0
         self._inc_per_rad = increments_per_rad(counts_per_rev, gear_ratio)
+        self._velocity_per_rad_s = velocity_units_per_rad_s(velocity_unit, counts_per_rev,
+                                                            gear_ratio)
         self.state = State402.NOT_READY_TO_SWITCH_ON
         self._controlword = 0
         self._pending_rpdo: dict[int, bytes] = {}
@@ -308,7 +312,8 @@ class Cia402Slave:
             statusword |= SW_PP_SETPOINT_ACK
         self._put(0x6041, "<H", statusword)
         self._put(0x6064, "<i", _clamp_i32(self.link.position_rad() * self._inc_per_rad))
-        self._put(0x606C, "<i", _clamp_i32(self.link.velocity_rad_s() * self._inc_per_rad))
+        self._put(0x606C, "<i", _clamp_i32(self.link.velocity_rad_s()
+                                           * self._velocity_per_rad_s))
 
     # -- every plant tick -----------------------------------------------------------------------
     def advance(self, now_s: float) -> None:

@@ -46,7 +46,8 @@ def make_protocol_devices(bus_config: BusConfig, motors: Sequence[SimDrive],
         if drive.protocol == "cia402":
             devices.append(Cia402Slave(motor, drive.node_id, drive.eds_path(),
                                        counts_per_rev=drive.counts_per_rev,
-                                       gear_ratio=drive.gear_ratio, start_s=start_s))
+                                       gear_ratio=drive.gear_ratio, start_s=start_s,
+                                       velocity_unit=drive.velocity_unit))
         elif drive.protocol == "odrive":
             devices.append(OdriveNode(motor, drive.node_id, gear_ratio=drive.gear_ratio,
                                       heartbeat_period_s=drive.heartbeat_period_s,

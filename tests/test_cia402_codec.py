@@ -27,6 +27,7 @@ from drivers.cia402_codec import (
     increments_from_rad,
     interpolation_time_period,
     rad_from_increments,
+    velocity_units_per_rad_s,
 )
 from drivers.cia402_states import (
     CW_DISABLE_VOLTAGE,
@@ -166,3 +167,14 @@ def test_interpolation_time_period_is_value_times_ten_to_the_index(
 def test_a_period_0x60c2_cannot_hold_exactly_is_refused(period_us: int) -> None:
     with pytest.raises(ValueError):
         interpolation_time_period(period_us)
+
+
+def test_velocity_units_are_increments_per_second_or_motor_rpm() -> None:
+    # 16384 counts/rev, 10:1: 1 pulley rad/s = 26076.1 inc/s = 95.49 motor rpm
+    assert velocity_units_per_rad_s("inc/s", 16384, 10.0) == pytest.approx(
+        16384 * 10 / (2 * math.pi))
+    assert velocity_units_per_rad_s("rpm", 16384, 10.0) == pytest.approx(600 / (2 * math.pi))
+    assert velocity_units_per_rad_s("0.001rpm", 4096, 1.0) == pytest.approx(
+        60000 / (2 * math.pi))
+    with pytest.raises(ValueError):
+        velocity_units_per_rad_s("rad/s", 16384, 1.0)

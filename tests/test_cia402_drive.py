@@ -3,6 +3,7 @@ heartbeat loss, EMCY and fault reset."""
 
 from __future__ import annotations
 
+import math
 import struct
 from pathlib import Path
 
@@ -17,6 +18,7 @@ from drivers.cia402_codec import (
     encode_emcy,
     encode_heartbeat,
     encode_tpdo1,
+    encode_tpdo2,
 )
 from drivers.cia402_startup import MODE_CSP, MODE_PROFILE_POSITION
 from drivers.cia402_states import STATE_STATUSWORD, State402
@@ -120,6 +122,26 @@ def test_the_mode_display_is_read_back_until_the_drive_has_switched() -> None:
     reads = [f for f in bus.sent if f.arbitration_id == 0x601 and bytes(f.data) == upload_6061]
     assert len(reads) == 3
     assert (0x6060, 0, MODE_PROFILE_POSITION) not in sdo_writes(bus.sent, 1)
+
+
+def test_velocity_unit_rpm_scales_tpdo2_and_the_profile_velocity() -> None:
+    from sim.plant import Plant
+
+    config = bus_config("cia402", (1, 2), gear_ratio=10.0, velocity_unit="rpm")
+    drive = Cia402Drive("drive1", cia402_settings(config, 0), produces_sync=False)
+    assert drive.handle(encode_tpdo1(1, Tpdo1(0x0637, 0)), 0.0)
+    assert drive.handle(encode_tpdo2(1, 600), 0.0)  # 600 motor rpm = 1 pulley rev/s at 10:1
+    status = drive.status()
+    assert status is not None and status.velocity_rad_s == pytest.approx(2 * math.pi)
+    plant = Plant(quiet_sim(), config)
+    plant.protocol_devices[0] = Cia402Slave(plant.drives[0], 1, EDS, counts_per_rev=16384,
+                                            gear_ratio=10.0, supported_modes=0x01,
+                                            velocity_unit="rpm")
+    with StartupBus(plant) as bus:
+        drive.startup(bus)
+    assert drive.mode == MODE_PROFILE_POSITION
+    # the 30 rad/s plausibility limit at 10:1 is 2864.8 motor rpm, not 782283 inc/s
+    assert (0x6081, 0, 2865) in sdo_writes(bus.sent, 1)
 
 
 def test_a_failed_startup_is_a_fault_not_an_exception() -> None:
