@@ -35,7 +35,6 @@ VEL_FF_SCALE = 0.001  # rev/s per count
 TORQUE_FF_SCALE = 0.001  # Nm per count
 INT16_MIN, INT16_MAX = -(1 << 15), (1 << 15) - 1
 VEL_FF_LIMIT_TURNS_S = INT16_MAX * VEL_FF_SCALE  # 32.767 motor rev/s: Vel_FF's range
-TORQUE_FF_LIMIT_NM = INT16_MAX * TORQUE_FF_SCALE  # 32.767 Nm: Torque_FF's range
 
 
 class Cmd(enum.IntEnum):
