@@ -9,9 +9,7 @@ sender did, not whether our data is fresh: while frames keep reaching the counte
 counter is kept, so a sender that only repeats one frame (a hung sensor, a gateway replaying its
 last buffer) stays rejected and goes stale, and only an advance brings it back. The counter is
 forgotten only after `stale_after_s` without any such frame (a rebooted sender starts from any
-value): the next frame is then accepted at once, which one-shot events (targets, commands) need,
-or with `resync_needs_advance` (for periodic streams) only remembered, and the stream is back
-with the first frame that advances from it, one frame period later.
+value): the next frame is then accepted at once, which one-shot events (targets, commands) need.
 """
 
 from __future__ import annotations
@@ -61,19 +59,13 @@ class CounterCheck:
 
 
 class FrameSupervisor(Generic[V]):
-    """Accepts or rejects frames of one ID; remembers the latest valid value and its time.
-
-    `resync_needs_advance`: after `stale_after_s` of silence (and at start-up) the first frame
-    is only a candidate and the first that advances from it is used (periodic streams; costs
-    one frame period). Leave it False for one-shot events, whose first frame must count.
-    """
+    """Accepts or rejects frames of one ID; remembers the latest valid value and its time."""
 
     def __init__(self, source: str, frame_id: int, decode: Callable[[can.Message], V],
                  counter_of: Callable[[V], int] | None,
                  plausible: Callable[[V], str | None], *, stale_after_s: float,
                  max_counter_step: int, log_interval_s: float,
-                 rejections: RejectionCounter | None = None,
-                 resync_needs_advance: bool = False) -> None:
+                 rejections: RejectionCounter | None = None) -> None:
         self.frame_id = frame_id
         self._decode = decode
         self._counter_of = counter_of
@@ -82,7 +74,6 @@ class FrameSupervisor(Generic[V]):
         self.counter = CounterCheck(max_counter_step)
         self.rejections = rejections or RejectionCounter(
             source, log_interval_s=log_interval_s, logger=log)
-        self.resync_needs_advance = resync_needs_advance
         self.latest: V | None = None
         self.last_valid_s: float | None = None
         self._heard_s: float | None = None  # the last frame that reached the counter check
@@ -117,9 +108,6 @@ class FrameSupervisor(Generic[V]):
         heard_s, self._heard_s = self._heard_s, now
         if heard_s is None or now - heard_s > self.stale_after_s:
             self.counter.reset()
-            if self.resync_needs_advance:
-                self.counter.check(counter)  # a candidate: used once the next frame advances
-                return RejectReason.COUNTER_JUMP  # like a jump: unverified, costs one frame
         return self.counter.check(counter)
 
     def freshness(self, now: float) -> HealthState:

@@ -23,7 +23,6 @@ from drivers.config import BusConfig, FrameIds, InterfaceConfig
 from drivers.health import HealthState, RejectReason
 from drivers.jog import OperatorInput
 from drivers.loadcell import LoadCell
-from drivers.receiver import FrameSupervisor
 from firmware_host.state_machine import FaultReason, State
 from tests.loop_support import make_loop
 
@@ -46,12 +45,6 @@ def feed_stream(cell: LoadCell, counters: range, t: float) -> float:
         assert cell.handle(tension(k % COUNTER_MODULO), t)
         t += LOOP_S
     return t
-
-
-def supervisor(*, resync_needs_advance: bool) -> FrameSupervisor[Tension]:
-    return FrameSupervisor("lc", IDS.tension[0], codec.decode_tension, lambda v: v.counter,
-                           lambda v: None, stale_after_s=STALE_S, max_counter_step=2,
-                           log_interval_s=1.0, resync_needs_advance=resync_needs_advance)
 
 
 def test_load_cell_repeating_one_frame_goes_stale_and_stays_stale():
@@ -153,27 +146,3 @@ def test_replayed_command_is_taken_once_but_the_same_frame_after_silence_counts(
     # An event is sent once: after silence, a new jog-tool run (counters from 0 again) counts.
     assert op.handle(reset, 10.0)
     assert op.take_command() is ControllerCommandKind.RESET
-
-
-def test_resync_needs_advance_holds_the_first_frame_after_silence_as_a_candidate():
-    rx = supervisor(resync_needs_advance=True)
-    assert rx.handle(tension(7), 0.0) is None  # start-up: a candidate only
-    assert rx.freshness(0.0) is HealthState.STALE
-    assert rx.handle(tension(8), LOOP_S) is not None
-    t = 1.0  # silence, then a sender that only repeats
-    for _ in range(20):
-        assert rx.handle(tension(8), t) is None
-        t += LOOP_S
-    assert rx.freshness(t) is HealthState.STALE
-    assert rx.handle(tension(9), t) is not None
-    assert rx.rejections.counts() == {RejectReason.COUNTER_JUMP: 2,
-                                      RejectReason.COUNTER_REPEAT: 19}
-
-
-def test_resync_needs_advance_wraps_the_counter():
-    rx = supervisor(resync_needs_advance=True)
-    assert rx.handle(tension(15), 0.0) is None
-    assert rx.handle(tension(15), LOOP_S) is None  # a repeat of the candidate is not new
-    assert rx.handle(tension(1), 2 * LOOP_S) is not None  # 15 -> 1: one lost, max step 2
-    assert rx.counter.lost_frames == 1
-    assert rx.freshness(2 * LOOP_S) is HealthState.FRESH
