@@ -251,6 +251,15 @@ class Cia402Drive(MotorDrive):
         self.syncs_sent += 1
         return [encode_sync(), rpdo]
 
+    def final_frames(self) -> list[can.Message]:
+        """The SYNC that applies the last RPDOs (from the drive that produces SYNC): with the
+        SYNC first in each cycle, a last disable would otherwise wait for one that never
+        comes, until the drive's RPDO deadline faults it."""
+        if not self.produces_sync:
+            return []
+        self.syncs_sent += 1
+        return [encode_sync()]
+
     def _fault_reset_now(self, state: State402, now: float) -> bool:
         """Whether this cycle's controlword is the fault reset (CiA 402 transition 15: a
         rising edge of bit 7 while the drive is in FAULT).

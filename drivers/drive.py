@@ -90,6 +90,11 @@ class MotorDrive(abc.ABC):
         del now
         return []
 
+    def final_frames(self) -> list[can.Message]:
+        """Frames that make the last commands take effect when no cycle follows (leaving the
+        loop): a synchronous CiA 402 RPDO waits for a SYNC. None for our protocol."""
+        return []
+
 
 class WirearmDrive(MotorDrive):
     """A drive speaking the wirearm DBC protocol (`DriveCommand` / `DriveStatus` frames)."""

@@ -36,7 +36,6 @@ class RejectReason(enum.Enum):
     COUNTER_REPEAT = "counter_repeat"
     COUNTER_JUMP = "counter_jump"
     OUT_OF_RANGE = "out_of_range"
-    RESET_WHILE_ESTOP = "reset_while_estop"  # a RESET request refused, not a frame
     RX_ERROR = "rx_error"
     TX_QUEUE_FULL = "tx_queue_full"
     TX_ERROR = "tx_error"

@@ -17,7 +17,7 @@ from drivers.codec import (
     decode_target,
 )
 from drivers.config import BusConfig, FrameIds
-from drivers.health import Health, HealthState, RejectionCounter, RejectReason
+from drivers.health import Health, HealthState, RejectionCounter
 from drivers.receiver import FrameSupervisor, V, log, outside
 
 
@@ -152,11 +152,10 @@ class OperatorInput:
         """True while some node's e-stop is pressed: stop=1 seen, no stop=0 from it since."""
         return bool(self._estop_pressed_by)
 
-    def refuse_reset(self, now: float) -> None:
-        """Count (and log, rate-limited) a RESET refused because an e-stop is still pressed."""
-        nodes = ", ".join(str(node) for node in sorted(self._estop_pressed_by))
-        self._rejections.reject(RejectReason.RESET_WHILE_ESTOP, now,
-                                detail=f"e-stop still pressed by node {nodes}: release it first")
+    @property
+    def estop_pressed_by(self) -> list[int]:
+        """Source nodes whose e-stop is pressed and not yet released, ascending."""
+        return sorted(self._estop_pressed_by)
 
     def clear_estop(self) -> None:
         self.estop_requested = False

@@ -94,6 +94,7 @@ class Executive:
         # began, each until it leaves ENABLED; None outside FAULT.
         self._holding: list[bool] | None = None
         self.safe_frame_errors = 0
+        self.resets_refused = 0  # RESETs while an e-stop was still pressed
         _check_freshness_windows(bus_config, control)
 
     # -- operator requests (from the command line, a test, or a CAN command) -------------------
@@ -110,8 +111,15 @@ class Executive:
         self.machine.fire(Event.START, now)
 
     def shutdown(self, now: float) -> None:
-        """Leaving the loop: hold both pulleys, disabled (the drives brake), once."""
-        self.writer.send_all(self._safe_frames(now, enable=False), now)
+        """Leaving the loop: hold both pulleys, disabled (the drives brake), once, and what
+        makes that take effect with no cycle after it (the CiA 402 SYNC)."""
+        frames = self._safe_frames(now, enable=False)
+        for drive in self.drives:
+            try:
+                frames.extend(drive.final_frames())
+            except Exception:
+                log.exception("no final frames for %s", drive.name)
+        self.writer.send_all(frames, now)
 
     # -- the cycle ---------------------------------------------------------------------------
     def cycle(self, now: float, dt: float, lateness_s: float = 0.0,
@@ -220,7 +228,9 @@ class Executive:
             if self.operator.estop_asserted:
                 # Releasing the e-stop is its own deliberate act (ISO 13850): a RESET cannot
                 # stand in for it, and pretension would move the arm.
-                self.operator.refuse_reset(now)
+                self.resets_refused += 1
+                log.warning("RESET refused: the e-stop of node %s is still pressed; release "
+                            "it there first", self.operator.estop_pressed_by)
                 return
             self.operator.clear_estop()
             self.operator.take_target()  # a target sent while faulted must not run afterwards
@@ -340,7 +350,8 @@ class Executive:
             return self._uniform_enable(True, now)
         if state is not State.FAULT or not self.controller.zeroed:
             return self._uniform_enable(False, now)
-        enabled_now = [_drive_state(drive) is DriveState.ENABLED for drive in self.drives]
+        enabled_now = [self._readable_state(drive) is DriveState.ENABLED
+                       for drive in self.drives]
         if self._holding is None:
             self._holding = enabled_now
         else:
@@ -348,6 +359,17 @@ class Executive:
                                                               strict=True)]
         self._note_enable(any(self._holding), now)
         return self._holding[0], self._holding[1]
+
+    @staticmethod
+    def _readable_state(drive: MotorDrive) -> DriveState | None:
+        """The drive's last reported state; None where there is none or it cannot be read (a
+        driver that raises here is disabled, and the other drive still holds)."""
+        try:
+            status = drive.status()
+        except Exception:
+            log.exception("cannot read %s's state; disabling it", drive.name)
+            return None
+        return None if status is None else status.state
 
     def _uniform_enable(self, enable: bool, now: float) -> tuple[bool, bool]:
         self._note_enable(enable, now)
@@ -363,8 +385,12 @@ class Executive:
         becomes a hold for the rest of the fault.
         """
         state, reason = self.machine.state, self.machine.fault_reason
-        healthy = snapshot.all_fresh and all(t is not None and t <= self.control.max_tension_n
-                                             for t in snapshot.tension_n)
+        # Both pulleys must be able to follow: a drive that dropped out (or is not held) turns
+        # the move into a hold, or the other pulley alone would pull the arm off the zero.
+        healthy = (snapshot.all_fresh
+                   and all(t is not None and t <= self.control.max_tension_n
+                           for t in snapshot.tension_n)
+                   and all(s is DriveState.ENABLED for s in snapshot.drive_states))
         if self._safe_mode is None:
             returnable = (self.control.safe_action == "pretension" and state is State.FAULT
                           and reason in _RETURNABLE_FAULTS and self.controller.zeroed)
@@ -401,11 +427,6 @@ class Executive:
 def _position(drive: MotorDrive) -> float | None:
     status = drive.status()
     return None if status is None else status.position_rad
-
-
-def _drive_state(drive: MotorDrive) -> DriveState | None:
-    status = drive.status()
-    return None if status is None else status.state
 
 
 def _check_freshness_windows(bus_config: BusConfig, control: ControlConfig) -> None:

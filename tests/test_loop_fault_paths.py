@@ -26,13 +26,13 @@ from drivers.codec import (
     encode_target,
 )
 from drivers.config import BusConfig, DriveConfig, InterfaceConfig
-from drivers.health import RejectReason
 from drivers.odrive_codec import AxisState
+from drivers.teleop_script import OperatorFrames
 from firmware_host.lockstep import LockstepLoop
 from firmware_host.state_machine import FaultReason, State
 from sim.cia402_slave import Cia402Slave
 from sim.odrive_node import OdriveNode
-from tests.loop_support import BUS, IDS, make_loop, run
+from tests.loop_support import BUS, CONTROL, IDS, PERIOD_S, make_loop, no_weight, run
 
 NODES = {"cia402": (1, 2), "odrive": (10, 11)}
 
@@ -52,11 +52,15 @@ def _drop_out(loop: LockstepLoop, protocol: str) -> None:
     device.link.command(DriveControl.DISABLE, loop.cycle_index * loop.period_s)
 
 
-@pytest.mark.parametrize("protocol", ["cia402", "odrive"])
-def test_a_drive_that_drops_out_in_fault_is_not_switched_back_on(protocol: str) -> None:
-    bus = BusConfig(drives=tuple(  # type: ignore[arg-type]
+def _standard_drives(protocol: str) -> BusConfig:
+    return BusConfig(drives=tuple(  # type: ignore[arg-type]
         DriveConfig(node_id=node, protocol=protocol) for node in NODES[protocol]))
-    with make_loop(bus=bus) as loop:
+
+
+@pytest.mark.parametrize("protocol", ["cia402", "odrive"])
+def test_a_drive_that_drops_out_in_run_faults_and_is_not_switched_back_on(
+        protocol: str) -> None:
+    with make_loop(bus=_standard_drives(protocol)) as loop:
         run(loop, 2.5)
         assert loop.executive.machine.state is State.RUN
         _drop_out(loop, protocol)
@@ -68,6 +72,60 @@ def test_a_drive_that_drops_out_in_fault_is_not_switched_back_on(protocol: str) 
     assert motors == [DriveState.DISABLED, DriveState.ENABLED]  # the healthy one holds
 
 
+@pytest.mark.parametrize("protocol", ["cia402", "odrive"])
+def test_a_drive_that_drops_out_while_fault_holds_stays_off(protocol: str) -> None:
+    """Both drives hold after a load-cell fault; then one drops out: it must not be walked
+    back into operation (its hold ended), while the other keeps holding."""
+    with make_loop(bus=_standard_drives(protocol), faults=["loadcell-silent@2.6"]) as loop:
+        run(loop, 3.0)
+        assert loop.executive.machine.fault_reason is FaultReason.LOADCELL_STALE
+        assert [d.state for d in loop.plant.drives] == [DriveState.ENABLED] * 2
+        _drop_out(loop, protocol)
+        run(loop, 1.0)
+        motors = [drive.state for drive in loop.plant.drives]
+    assert loop.executive.machine.fault_reason is FaultReason.LOADCELL_STALE
+    assert motors == [DriveState.DISABLED, DriveState.ENABLED]
+
+
+def test_the_move_back_to_zero_becomes_a_hold_when_a_drive_drops_out() -> None:
+    frames = OperatorFrames(IDS)
+    with make_loop(sim=no_weight()) as loop:
+        run(loop, 2.5)
+        for cycle in range(500):  # jog a long way, then the pendant dies: JOG_LOST
+            if cycle % 10 == 0:
+                loop.send_operator(frames.jog(0.5, True))
+            run(loop, PERIOD_S)
+        while loop.executive.machine.fault_reason is not FaultReason.JOG_LOST:
+            run(loop, PERIOD_S)
+        run(loop, 5 * PERIOD_S)  # a few cycles on the way back to the zero
+        at_drop = loop.executive.controller.last_command_rad
+        loop.plant.drives[0].state = DriveState.DISABLED  # drops out (safe torque off)
+        trace = run(loop, 1.5)
+        zero = loop.executive.controller.pulley_zero_rad
+    assert at_drop is not None and zero is not None
+    final = trace.reports[-1].output
+    assert final is not None
+    slew_step = CONTROL.safe_slew_rad_s * PERIOD_S
+    # The other pulley stops where it was (within the cycle it took to see the drop-out)
+    # instead of pulling the arm on alone toward a zero it was still far from.
+    assert abs(final.pulley_command_rad[1] - at_drop[1]) <= 2 * slew_step
+    assert abs(at_drop[1] - zero[1]) > 20 * slew_step
+    tensions = [t for r in trace.reports for t in r.tension_n if t is not None]
+    assert max(tensions) < CONTROL.max_tension_n
+
+
+@pytest.mark.parametrize("protocol", ["cia402", "wirearm"])
+def test_shutdown_disables_the_drives_with_no_cycle_after_it(protocol: str) -> None:
+    bus = BUS if protocol == "wirearm" else _standard_drives(protocol)
+    with make_loop(bus=bus) as loop:
+        run(loop, 2.5)
+        now = loop.cycle_index * loop.period_s
+        loop.executive.shutdown(now)
+        loop.advance_world(now + 0.01)  # the plant hears the last frames; no cycle follows
+        motors = [drive.state for drive in loop.plant.drives]
+    assert motors == [DriveState.DISABLED] * 2
+
+
 def test_reset_is_refused_while_the_estop_is_pressed_and_taken_after_release() -> None:
     with make_loop() as loop:
         run(loop, 2.5)
@@ -75,13 +133,13 @@ def test_reset_is_refused_while_the_estop_is_pressed_and_taken_after_release() -
         run(loop, 0.2)
         loop.send_operator(_command(ControllerCommandKind.RESET, 0))
         refused = run(loop, 0.5)
-        rejected = loop.executive.operator.health(loop.cycle_index * loop.period_s).rejected
+        resets_refused = loop.executive.resets_refused
         loop.send_operator(encode_estop(IDS.estop, EStop(False, 9, 1)))
         run(loop, 0.1)
         loop.send_operator(_command(ControllerCommandKind.RESET, 1))
         after = run(loop, 4.0)
     assert all(r.state is State.ESTOP for r in refused.reports)
-    assert rejected.get(RejectReason.RESET_WHILE_ESTOP) == 1
+    assert resets_refused == 1 and loop.executive.resets_refused == 1
     assert after.reports[-1].state is State.RUN
 
 
@@ -112,6 +170,20 @@ def test_a_driver_raising_in_the_cycle_faults_and_shutdown_still_disables_both()
             listener.shutdown()
     assert report.state is State.FAULT and report.fault is FaultReason.CONTROL_ERROR
     assert [command.control for command in sent] == [DriveControl.DISABLE] * 2
+
+
+def test_a_drive_whose_state_cannot_be_read_is_disabled_and_the_other_still_holds() -> None:
+    broken = _StatusFails.from_config(BUS, 0)
+    assert isinstance(broken, _StatusFails)
+    with make_loop(drives=[broken, make_drives(BUS)[1]],
+                   faults=["loadcell-silent@2.6"]) as loop:
+        run(loop, 3.0)
+        assert loop.executive.machine.fault_reason is FaultReason.LOADCELL_STALE
+        broken.failing = True
+        trace = run(loop, 0.3)
+        motors = [drive.state for drive in loop.plant.drives]
+    assert all(r.state is State.FAULT for r in trace.reports)
+    assert motors == [DriveState.DISABLED, DriveState.ENABLED]
 
 
 def test_stop_then_run_does_not_resume_the_old_goal() -> None:
