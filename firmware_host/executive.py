@@ -32,6 +32,7 @@ from drivers.codec import ControllerCommandKind, DriveState, Heartbeat, encode_h
 from drivers.config import FrameIds
 from drivers.health import HealthState
 from firmware_host.cycle_report import CycleReport, telemetry_record
+from firmware_host.drive_enable import DriveEnables
 from firmware_host.state_machine import Event, FaultReason, State, StateMachine
 from firmware_host.telemetry import TelemetryWriter
 from firmware_host.watchdog import DeviceSnapshot, Watchdog
@@ -87,12 +88,9 @@ class Executive:
         self._pretension_ok_since: float | None = None
         self._next_heartbeat_s = -math.inf
         self._pending: list[Event] = []
-        self._first_enable_s: float | None = None  # when this enable period's first command went
         self._estop_presses_seen = 0
         self._safe_mode: Mode | None = None  # chosen when a fault or e-stop begins
-        # In FAULT, the drives allowed to stay enabled (to hold): those ENABLED when the fault
-        # began, each until it leaves ENABLED; None outside FAULT.
-        self._holding: list[bool] | None = None
+        self.enables = DriveEnables(self.drives)
         self.safe_frame_errors = 0
         self.resets_refused = 0  # RESETs while an e-stop was still pressed
         _check_freshness_windows(bus_config, control)
@@ -209,8 +207,8 @@ class Executive:
         if machine.state in (State.FAULT, State.ESTOP):
             self._supervise_safe_action(snapshot)
         elif machine.state in _SUPERVISED_STATES:
-            enabled_by_now = (self._first_enable_s is not None and
-                              now - self._first_enable_s > self.control.drive_enable_grace_s)
+            enabled_by_now = self.enables.enabled_longer_than(self.control.drive_enable_grace_s,
+                                                              now)
             reason = self.watchdog.check(snapshot, tracking=machine.state in _TRACKING_STATES,
                                          drives_enabled=enabled_by_now)
             if reason is not FaultReason.NONE:
@@ -237,7 +235,7 @@ class Executive:
             self.watchdog.reset()
             self.controller.reset()
             self._safe_mode = None
-            self._holding = None
+            self.enables.end_fault()
             for drive in self.drives:
                 drive.request_fault_reset()
         elif event is Event.STOP and state is State.RUN:
@@ -248,7 +246,7 @@ class Executive:
     def _wait_devices(self, snapshot: DeviceSnapshot, now: float) -> None:
         if self.watchdog.devices_present(snapshot):
             self._pretension_ok_since = None
-            self._first_enable_s = None  # a new enable period starts with pretension
+            self.enables.first_enable_s = None  # a new enable period starts with pretension
             self.machine.fire(Event.DEVICES_READY, now)
         elif self.machine.time_in_state(now) > self.control.device_wait_timeout_s:
             self.machine.fire(Event.FAULT, now, FaultReason.DEVICE_TIMEOUT)
@@ -309,7 +307,7 @@ class Executive:
     def _command_frames(self, output: ControlOutput | None, now: float) -> list[can.Message]:
         if output is None:
             return self._safe_frames(now)
-        enables = self._drive_enables(now)
+        enables = self.enables.decide(self.machine.state, self.controller.zeroed, now)
         frames: list[can.Message] = []
         for index, drive in enumerate(self.drives):
             frames.extend(drive.poll(now))
@@ -323,11 +321,11 @@ class Executive:
         says so. Never raises: a drive whose frame cannot be built gets none this cycle (its
         own watchdog then stops it), counted in `safe_frame_errors`."""
         try:
-            enables = (self._drive_enables(now) if enable is None
-                       else self._uniform_enable(enable, now))
+            enables = (self.enables.decide(self.machine.state, self.controller.zeroed, now)
+                       if enable is None else self.enables.uniform(enable, now))
         except Exception:  # no drive state to decide by: disabled, the brakes hold
             log.exception("no enable decision; disabling the drives")
-            enables = self._uniform_enable(False, now)
+            enables = self.enables.uniform(False, now)
         frames: list[can.Message] = []
         held = self.controller.last_command_rad
         for index, drive in enumerate(self.drives):
@@ -339,41 +337,6 @@ class Executive:
                 self.safe_frame_errors += 1
                 log.exception("no safe frame for %s", drive.name)
         return frames
-
-    def _drive_enables(self, now: float) -> tuple[bool, bool]:
-        """Drives are enabled from pretension on; in FAULT only to hold a taken zero, and only
-        a drive that was ENABLED when the fault began and has stayed so: one that dropped out
-        (safe torque off, a local stop, its own fault) is never switched back on before RESET.
-        Before the zero, and in ESTOP, they are disabled: their brakes hold."""
-        state = self.machine.state
-        if state in (State.PRETENSION, State.READY, State.RUN):
-            return self._uniform_enable(True, now)
-        if state is not State.FAULT or not self.controller.zeroed:
-            return self._uniform_enable(False, now)
-        enabled_now = [self._readable_state(drive) is DriveState.ENABLED
-                       for drive in self.drives]
-        if self._holding is None:
-            self._holding = enabled_now
-        else:
-            self._holding = [was and now for was, now in zip(self._holding, enabled_now,
-                                                              strict=True)]
-        self._note_enable(any(self._holding), now)
-        return self._holding[0], self._holding[1]
-
-    @staticmethod
-    def _readable_state(drive: MotorDrive) -> DriveState | None:
-        """The drive's last reported state; None where there is none or it cannot be read (a
-        driver that raises here is disabled, and the other drive still holds)."""
-        try:
-            status = drive.status()
-        except Exception:
-            log.exception("cannot read %s's state; disabling it", drive.name)
-            return None
-        return None if status is None else status.state
-
-    def _uniform_enable(self, enable: bool, now: float) -> tuple[bool, bool]:
-        self._note_enable(enable, now)
-        return enable, enable
 
     def _supervise_safe_action(self, snapshot: DeviceSnapshot) -> None:
         """Pick the safe action once per fault and keep it safe while it runs.
@@ -398,14 +361,6 @@ class Executive:
         elif self._safe_mode is Mode.RETURN_TO_ZERO and not healthy:
             self._safe_mode = Mode.HOLD
             log.error("safe action interrupted: holding (devices or tensions out of bounds)")
-
-    def _note_enable(self, enable: bool, now: float) -> None:
-        """Remember when this enable period's first enable command went out: the drives'
-        enable grace counts from there (a disable ends the period)."""
-        if not enable:
-            self._first_enable_s = None
-        elif self._first_enable_s is None:
-            self._first_enable_s = now
 
     def _heartbeat(self, now: float) -> list[can.Message]:
         if now < self._next_heartbeat_s:
