@@ -33,7 +33,7 @@ from controller.kinematics import (
     FloatArray,
     TipPose,
     pulley_reel_in_one_m,
-    wire_length_change_from_sums,
+    wire_length_change_from_half_sum,
 )
 from controller.statics import NO_LOAD, Evaluation, Geometry, StaticsModel, TipLoad
 from controller.tracking_step import ScalarPose, TrackingKernel, TrackingStep
@@ -364,11 +364,9 @@ class InverseStatics:
             sides = (self._no_stops if step.clear_of_stops
                      else sides_at_bounds(geometry.theta, self.model.lower_rad,
                                              self.model.upper_rad))
-        half_sum = complex(sum(geometry.half_angle.tolist()))
-        length_change = wire_length_change_from_sums(half_sum.real, half_sum.imag,
-                                                      self.model.link_count, self.arm)
-        return self._solution(geometry.theta, moment_nm, sides, tip, error, length_change,
-                              converged, iterations, step.equilibrium_residual_nm, geometry)
+        return self._solution(geometry.theta, moment_nm, sides, tip, error,
+                              complex(sum(geometry.half_angle.tolist())), converged, iterations,
+                              step.equilibrium_residual_nm, geometry)
 
     def _package_pose(self, target: Target, pose: ScalarPose, moment_nm: float,
                       step: TrackingStep, converged: bool, iterations: int,
@@ -376,18 +374,18 @@ class InverseStatics:
         """`_package` for the scalar path: the solution at (pose.theta, M)."""
         assert pose.theta is not None
         tip = TipPose(pose.tip.real, pose.tip.imag, pose.tip_angle_rad)
-        length_change = wire_length_change_from_sums(pose.half_sum.real, pose.half_sum.imag,
-                                                      self.model.link_count, self.arm)
-        return self._solution(pose.theta, moment_nm, sides, tip,
-                              np.array([tip.angle_rad - target.value[0]]), length_change,
-                              converged, iterations, step.equilibrium_residual_nm, pose)
+        return self._solution(pose.theta, moment_nm, sides, tip, target_error(target, tip),
+                              pose.half_sum, converged, iterations,
+                              step.equilibrium_residual_nm, pose)
 
     def _solution(self, theta: FloatArray, moment_nm: float, sides: np.ndarray, tip: TipPose,
-                  error: FloatArray, length_change: tuple[float, float], converged: bool,
+                  error: FloatArray, half_sum: complex, converged: bool,
                   iterations: int, residual_nm: float,
                   cache: Geometry | ScalarPose) -> InverseSolution:
+        """The solution at (theta, M); `half_sum` is sum exp(i theta/2), for the wire lengths."""
         # On floats, one array per output: on a pair, numpy arithmetic costs more than it does.
         tension1, tension2 = self.tensions_for_moment(moment_nm)
+        length_change = wire_length_change_from_half_sum(half_sum, theta.size, self.arm)
         change1, change2 = length_change
         reel_in1 = pulley_reel_in_one_m(change1, tension1, self.arm)
         reel_in2 = pulley_reel_in_one_m(change2, tension2, self.arm)

@@ -80,23 +80,16 @@ def wire_length_change_m(theta_rad: FloatArray, arm: ArmConfig) -> FloatArray:
     Always the exact chord geometry: this is where the wire physically runs, whichever torque
     model (`ideal` or `chord`) the statics use. Negative means the wire path got shorter.
     """
-    return wire_length_change_from_half_angles(np.exp(0.5j * theta_rad), arm)
+    half_sum = complex(np.exp(0.5j * theta_rad).sum())
+    return np.array(wire_length_change_from_half_sum(half_sum, theta_rad.size, arm))
 
 
-def wire_length_change_from_half_angles(half_angle: NDArray[np.complex128],
-                                        arm: ArmConfig) -> FloatArray:
-    """`wire_length_change_m` from the phasors exp(i theta/2), shape (N,), when already known."""
-    half_sum = complex(sum(half_angle.tolist()))  # cheaper than a numpy reduction on N = 9
-    return np.array(wire_length_change_from_sums(half_sum.real, half_sum.imag, half_angle.size,
-                                                 arm))
-
-
-def wire_length_change_from_sums(cos_half_sum: float, sin_half_sum: float, joint_count: int,
-                                 arm: ArmConfig) -> tuple[float, float]:
-    """`wire_length_change_m` (wire 1, wire 2) in m from sum cos(theta_i/2) and
-    sum sin(theta_i/2) over N joints, as Python floats (the per-cycle update's form)."""
-    symmetric = arm.joint_gap_m * (cos_half_sum - joint_count)
-    antisymmetric = -arm.wire_spacing_m * sin_half_sum
+def wire_length_change_from_half_sum(half_sum: complex, joint_count: int,
+                                     arm: ArmConfig) -> tuple[float, float]:
+    """`wire_length_change_m` (wire 1, wire 2) in m from sum_i exp(i theta_i / 2) over N joints
+    (cos sum + i sin sum), as Python floats: the per-cycle update already holds the sum."""
+    symmetric = arm.joint_gap_m * (half_sum.real - joint_count)
+    antisymmetric = -arm.wire_spacing_m * half_sum.imag
     return symmetric + antisymmetric, symmetric - antisymmetric
 
 
