@@ -209,9 +209,10 @@ class BusConfig:
             if drive.heartbeat_timeout_s <= drive.heartbeat_period_s:
                 problems.append((f"{key}.heartbeat_timeout_s", drive.heartbeat_timeout_s,
                                  f"must exceed heartbeat_period_s ({drive.heartbeat_period_s})"))
-            if drive.protocol == "cia402" and not drive.eds_path().is_file():
-                problems.append((f"{key}.eds", drive.eds, f"no such file: {drive.eds_path()}"))
             if drive.protocol == "cia402":
+                if not drive.eds_path().is_file():
+                    problems.append((f"{key}.eds", drive.eds,
+                                     f"no such file: {drive.eds_path()}"))
                 try:  # CSP's interpolation time period 0x60C2 = the cycle period, exactly
                     interpolation_time_period(round(drive.cycle_period_s * 1e6))
                 except ValueError as err:

@@ -27,7 +27,7 @@ class DriveEnables:
         self.drives = list(drives)
         # In FAULT, the drives allowed to stay enabled (to hold); None outside FAULT.
         self._holding: list[bool] | None = None
-        self.first_enable_s: float | None = None  # when this enable period's first command went
+        self._first_enable_s: float | None = None  # when this period's first enable went out
 
     def decide(self, state: State, zeroed: bool, now: float) -> tuple[bool, bool]:
         """This cycle's enable flag per drive (see the module docstring)."""
@@ -48,20 +48,24 @@ class DriveEnables:
         self._note(enable, now)
         return enable, enable
 
+    def new_period(self) -> None:
+        """Pretension starts: the enable grace counts from its first enable command."""
+        self._first_enable_s = None
+
     def end_fault(self) -> None:
         """RESET: the next fault starts a new hold latch."""
         self._holding = None
 
     def enabled_longer_than(self, grace_s: float, now: float) -> bool:
         """Whether the enable commands have gone out for more than `grace_s`."""
-        return self.first_enable_s is not None and now - self.first_enable_s > grace_s
+        return self._first_enable_s is not None and now - self._first_enable_s > grace_s
 
     def _note(self, enable: bool, now: float) -> None:
         # The drives' enable grace counts from the first enable command; a disable ends it.
         if not enable:
-            self.first_enable_s = None
-        elif self.first_enable_s is None:
-            self.first_enable_s = now
+            self._first_enable_s = None
+        elif self._first_enable_s is None:
+            self._first_enable_s = now
 
 
 def _readable_state(drive: MotorDrive) -> DriveState | None:

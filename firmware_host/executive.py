@@ -246,7 +246,7 @@ class Executive:
     def _wait_devices(self, snapshot: DeviceSnapshot, now: float) -> None:
         if self.watchdog.devices_present(snapshot):
             self._pretension_ok_since = None
-            self.enables.first_enable_s = None  # a new enable period starts with pretension
+            self.enables.new_period()  # a new enable period starts with pretension
             self.machine.fire(Event.DEVICES_READY, now)
         elif self.machine.time_in_state(now) > self.control.device_wait_timeout_s:
             self.machine.fire(Event.FAULT, now, FaultReason.DEVICE_TIMEOUT)
@@ -320,12 +320,9 @@ class Executive:
         """Hold each drive where it is (or was last commanded); enabled only where the state
         says so. Never raises: a drive whose frame cannot be built gets none this cycle (its
         own watchdog then stops it), counted in `safe_frame_errors`."""
-        try:
-            enables = (self.enables.decide(self.machine.state, self.controller.zeroed, now)
-                       if enable is None else self.enables.uniform(enable, now))
-        except Exception:  # no drive state to decide by: disabled, the brakes hold
-            log.exception("no enable decision; disabling the drives")
-            enables = self.enables.uniform(False, now)
+        # Never raises: a drive whose state cannot be read is decided disabled.
+        enables = (self.enables.decide(self.machine.state, self.controller.zeroed, now)
+                   if enable is None else self.enables.uniform(enable, now))
         frames: list[can.Message] = []
         held = self.controller.last_command_rad
         for index, drive in enumerate(self.drives):
