@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import math
 from pathlib import Path
@@ -19,19 +21,28 @@ LOCKSTEP_KEYS = {
 }
 
 
-def _demo(capsys: pytest.CaptureFixture[str], tmp_path: Path, *extra: str) -> dict[str, object]:
+def _demo(out_dir: Path, *extra: str) -> dict[str, object]:
     argv = ["demo", "--lockstep", "--json", "--no-plot", "--duration", "5",
-            "--out", str(tmp_path), *extra]
-    assert main(argv) == 0
-    out = capsys.readouterr().out
+            "--out", str(out_dir), *extra]
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout):
+        assert main(argv) == 0
+    out = stdout.getvalue()
     assert out.count("\n") == 1  # exactly one JSON object on stdout
     summary: dict[str, object] = json.loads(out)
     return summary
 
 
+@pytest.fixture(scope="module")
+def default_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
+    """One default lock-step run (5 s of plant time, ~3 s here), shared by the tests that
+    read it."""
+    return _demo(tmp_path_factory.mktemp("demo"))
+
+
 def test_lockstep_demo_json_has_the_documented_keys_and_runs(
-        capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
-    summary = _demo(capsys, tmp_path)
+        default_run: dict[str, object]) -> None:
+    summary = default_run
     assert set(summary) >= LOCKSTEP_KEYS, LOCKSTEP_KEYS - set(summary)
     assert summary["mode"] == "lockstep" and summary["final_state"] == "RUN"
     assert summary["fault_reason"] is None and summary["missed_deadlines"] == 0
@@ -42,9 +53,8 @@ def test_lockstep_demo_json_has_the_documented_keys_and_runs(
     assert Path(str(summary["telemetry_path"])).is_file()
 
 
-def test_the_tip_estimate_is_logged_and_summarised(capsys: pytest.CaptureFixture[str],
-                                                   tmp_path: Path) -> None:
-    summary = _demo(capsys, tmp_path)
+def test_the_tip_estimate_is_logged_and_summarised(default_run: dict[str, object]) -> None:
+    summary = default_run
     rms, mean = summary["tip_estimate_rms_error_rad"], summary["tip_estimate_mean_error_rad"]
     # The estimate is the outer loop's feedback: close to the plant's truth, but biased by
     # the pulley zero taken where the real arm sags (docs/controller.md).
@@ -55,8 +65,7 @@ def test_the_tip_estimate_is_logged_and_summarised(capsys: pytest.CaptureFixture
     assert len(estimate) >= int(summary["run_cycles"])  # type: ignore[call-overload]
 
 
-def test_without_tip_feedback_there_is_no_estimate(capsys: pytest.CaptureFixture[str],
-                                                   tmp_path: Path) -> None:
-    summary = _demo(capsys, tmp_path, "--no-feedback")
+def test_without_tip_feedback_there_is_no_estimate(tmp_path: Path) -> None:
+    summary = _demo(tmp_path, "--no-feedback")
     assert summary["tip_estimate_rms_error_rad"] is None
     assert summary["final_state"] == "RUN"
