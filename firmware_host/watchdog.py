@@ -65,12 +65,10 @@ class Watchdog:
 
     def __init__(self, control: ControlConfig) -> None:
         self.control = control
-        self._slack_cycles = 0
-        self._following_cycles = 0
-        self._tension_error_cycles = 0
-        self._was_jogging = False
+        self.reset()
 
     def reset(self) -> None:
+        """Forget the counted cycles (a RESET starts the supervision afresh)."""
         self._slack_cycles = 0
         self._following_cycles = 0
         self._tension_error_cycles = 0
