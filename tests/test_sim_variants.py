@@ -3,7 +3,6 @@
 from controller.config import load_arm_config
 from sim.config import load_sim_config
 from sim.variants import FAMILY, SHIPPED, PlantVariant, apply_variant, sampled_family
-
 from tests.conftest import REPO
 
 CONFIGS = REPO / "configs"
