@@ -1,10 +1,10 @@
 """The closed-loop demo: controller and simulated plant together on the embedded virtual bus.
 
-Two clocks, one scenario, all frames over python-can virtual buses. Lock-step: plant and
-controller advance on one simulated clock (deterministic, as fast as the machine allows). Real
-time: the controller runs on absolute wall-clock deadlines and the plant is co-simulated in the
-same thread up to the wall clock before each cycle. (Plant and controller as separate processes
-need a real bus: `wirearm sim` and `wirearm run` on vcan0, the vcan test tier.)
+Two clocks, one scenario. Lock-step: plant and controller advance on one simulated clock
+(deterministic, as fast as the machine allows), their frames over python-can virtual buses.
+Real time: the controller runs on absolute wall-clock deadlines in this process and the plant
+in its own, on one shared clock, their frames over a socket pair (`demo_realtime`); on a real
+bus the same split is `wirearm sim` and `wirearm run` on vcan0 (the vcan test tier).
 
 The scenario: pretension, a scripted jog sequence (up, down, an absolute target, down), and a
 tip weight hung part-way that the controller's feedforward does not know about.
@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
+import can
 import numpy as np
 
 from controller.config import ArmConfig
@@ -25,12 +25,12 @@ from controller.control_config import ControlConfig
 from drivers import BusConfig
 from drivers.config import FrameIds
 from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_frames
+from firmware_host.demo_realtime import PlantJob, PlantReport, TwoProcessDemo
 from firmware_host.executive import CycleReport
 from firmware_host.lockstep import LockstepLoop
-from firmware_host.realtime import apply_realtime_settings, release_realtime_settings, run_loop
 from firmware_host.state_machine import State
 from firmware_host.telemetry import TelemetryWriter
-from firmware_host.timing import CycleTiming, StallFreezingClock
+from firmware_host.timing import CycleTiming
 from sim.config import SimConfig, TipLoadStep
 from sim.faults import FaultSpec
 
@@ -80,6 +80,7 @@ class DemoResult:
     realtime_report: list[str] = field(default_factory=list)
     telemetry_dropped: int = 0
     stalls: tuple[int, float, float] | None = None  # count, total s, longest s (real time)
+    plant: PlantReport | None = None  # the plant process's own figures (real time)
 
 
 def plant_config(sim_config: SimConfig, settings: DemoSettings) -> SimConfig:
@@ -148,38 +149,25 @@ def _run_lockstep(settings: DemoSettings, arm: ArmConfig, control: ControlConfig
 
 def _run_realtime(settings: DemoSettings, arm: ArmConfig, control: ControlConfig,
                   bus_config: BusConfig, config: SimConfig,
-                  frames: Sequence[tuple[float, object]], telemetry: TelemetryWriter | None,
-                  result: DemoResult,
+                  frames: Sequence[tuple[float, can.Message]],
+                  telemetry: TelemetryWriter | None, result: DemoResult,
                   on_cycle: Callable[[CycleReport, float], None] | None) -> None:
-    """The controller on absolute wall-clock deadlines; before each cycle the plant and the
-    pendant catch up to the wall clock in the same thread (no GIL contention, and a stall of
-    the machine stalls both alike, as a stalled bus would).
-
-    The plant ticks once per control period here, not at its configured (finer) grid: one
-    plant tick costs about as much as a controller cycle, and two of them per cycle leave no
-    headroom on a 2-core machine. Its drives still integrate in their own sub-steps.
-    """
-    if config.step_period_s < control.period_s:
-        config = dataclasses.replace(config, step_period_s=control.period_s)
-    with LockstepLoop(arm, control, bus_config, config, faults=settings.faults or None,
-                      operator_frames=frames,  # type: ignore[arg-type]
-                      telemetry=telemetry) as loop:
-        collect = _collector(result, lambda: loop.plant.truth().tip.angle_rad, on_cycle)
-        # Our loop reads the clock at least once a period; a gap of ten periods is a stall.
-        clock = StallFreezingClock(time.monotonic(), max_gap_s=10.0 * control.period_s)
-        realtime = (apply_realtime_settings(cpu=settings.realtime_cpu)
-                    if settings.realtime_settings else None)
-        if realtime is not None:
-            result.realtime_report = realtime.lines()
+    """The controller on absolute wall-clock deadlines in this process, the plant in its own
+    (`firmware_host.demo_realtime`): the loop's thread does only the controller's work."""
+    job = PlantJob(config, bus_config, settings.faults or None, frames,
+                   settings.realtime_cpu, settings.realtime_settings)
+    with TwoProcessDemo(job, control.period_s) as demo:
+        collect = _collector(result, demo.truth_tip_angle_rad, on_cycle)
         try:
-            loop.advance_world(clock.now())  # drive start-up sequences against the plant
-            result.timing = run_loop(loop.executive, clock, control.period_s,
-                                     duration_s=settings.duration_s, on_cycle=collect,
-                                     before_cycle=loop.advance_world)
+            result.timing = demo.run(arm, control, settings.duration_s, telemetry, collect,
+                                     settings.realtime_settings, settings.realtime_cpu)
         finally:
-            if realtime is not None:
-                release_realtime_settings(realtime)
-            result.stalls = (clock.stalls, clock.frozen_s, clock.longest_stall_s)
+            result.realtime_report = getattr(demo, "realtime_lines", [])
+            result.stalls = demo.clock.stalls
+    result.plant = demo.plant
+    result.realtime_report += [f"plant: {line}" for line in demo.plant.realtime]
+    if demo.plant.error:
+        raise RuntimeError(f"the plant process failed: {demo.plant.error}")
 
 
 def summarize(result: DemoResult, settings: DemoSettings) -> dict[str, object]:
@@ -213,6 +201,11 @@ def summarize(result: DemoResult, settings: DemoSettings) -> dict[str, object]:
         count, total_s, longest_s = result.stalls
         summary.update({"process_stalls": count, "process_stall_total_ms": 1e3 * total_s,
                         "process_stall_max_ms": 1e3 * longest_s})
+    if result.plant is not None:
+        summary.update({"plant_ticks": result.plant.ticks,
+                        "plant_missed_ticks": result.plant.missed_ticks,
+                        "plant_tick_median_us": _finite(result.plant.tick_median_us),
+                        "plant_tick_p99_us": _finite(result.plant.tick_p99_us)})
     if result.realtime_report:
         summary["realtime_settings"] = result.realtime_report
     first = result.fault_times[0] if result.fault_times else None
@@ -223,7 +216,56 @@ def summarize(result: DemoResult, settings: DemoSettings) -> dict[str, object]:
         after = [(t, name) for t, name in result.fault_times if t >= start_s - 1e-9]
         summary["fault_injected"] = [str(fault) for fault in settings.faults]
         summary["fault_detected_after_ms"] = (1e3 * (after[0][0] - start_s)) if after else None
+    if not settings.lockstep:
+        summary["realtime_verdict"] = realtime_verdict(result, summary)
     return summary
+
+
+LATE_SHARE = 0.01          # more missed deadlines than this share: the loop did not keep up
+PLANT_BEHIND_SHARE = 0.5   # the plant held fewer than half its ticks: its frames came too slowly
+STALLED_SHARE = 0.05       # the machine stood still for more than this share of the run
+# Faults a machine that cannot keep real time causes by itself (late cycles, late frames).
+TIMING_FAULTS = frozenset({"OVERRUN_STREAK", "DRIVE_STALE", "LOADCELL_STALE", "JOG_LOST",
+                           "DRIVE_FAULT", "FOLLOWING_ERROR", "TENSION_TRACKING"})
+
+
+def realtime_verdict(result: DemoResult, summary: dict[str, object]) -> str:
+    """Plain words on whether this machine kept real time (what was late, by how much), and
+    what to run instead when it did not."""
+    problems: list[str] = []
+    notes: list[str] = []
+    timing, plant = result.timing, result.plant
+    if timing is not None and timing.missed_deadlines > LATE_SHARE * max(timing.cycles, 1):
+        late = timing.summary()
+        problems.append(
+            f"the controller missed {timing.missed_deadlines} of "
+            f"{timing.cycles + timing.missed_deadlines} deadlines of its "
+            f"{1e3 * timing.period_s:g} ms period (lateness p99 "
+            f"{1e-3 * late['lateness_p99_us']:.1f} ms, worst {1e-3 * late['lateness_max_us']:.1f}"
+            " ms)")
+    if plant is not None and plant.missed_ticks:
+        held = (f"the plant held {plant.ticks} of {plant.ticks + plant.missed_ticks} ticks "
+                f"(median {plant.tick_median_us:.0f} µs of work each), the rest covered by "
+                "longer steps")
+        behind = plant.missed_ticks > PLANT_BEHIND_SHARE * (plant.ticks + plant.missed_ticks)
+        (problems if behind else notes).append(held)
+    if result.stalls is not None and result.stalls[0]:
+        count, frozen_s, longest_s = result.stalls
+        stood = (f"the machine stopped both processes {count} time(s), {1e3 * frozen_s:.0f} ms "
+                 f"in all (longest {1e3 * longest_s:.0f} ms), frozen out of the simulated time")
+        duration = summary.get("duration_s")
+        long_stall = isinstance(duration, float) and frozen_s > STALLED_SHARE * duration
+        (problems if long_stall else notes).append(stood)
+    state, reason = summary["final_state"], summary["fault_reason"]
+    tail = "".join(f" Note: {note}." for note in notes)
+    if not problems:
+        ending = f"ended in {state}" + (f" ({reason})" if state != "RUN" and reason else "")
+        return f"kept real time: {summary['cycles']} cycles, {ending}.{tail}"
+    text = "this machine did not keep real time: " + "; ".join(problems) + "." + tail
+    if state != "RUN" and reason in TIMING_FAULTS:
+        return (text + f" The {state} ({reason}) follows from that, not from the arm: "
+                "`wirearm demo --lockstep` runs the same scenario on a simulated clock.")
+    return text + " `wirearm demo --lockstep` runs the same scenario on a simulated clock."
 
 
 def _rms(values: np.ndarray) -> float | None:

@@ -118,14 +118,12 @@ def release_realtime_settings(report: RealtimeReport) -> None:
 
 def run_loop(executive: Executive, clock: Clock, period_s: float, *,
              duration_s: float | None = None, stop: threading.Event | None = None,
-             on_cycle: Callable[[CycleReport], None] | None = None,
-             before_cycle: Callable[[float], object] | None = None) -> CycleTiming:
+             on_cycle: Callable[[CycleReport], None] | None = None) -> CycleTiming:
     """Run the executive at a fixed rate on absolute deadlines until duration or stop.
 
     Each cycle gets the wall time at its start (for freshness), its lateness and the previous
     cycle's compute time (telemetry). Overruns are counted by the schedule; the executive
-    sees the streak (its watchdog faults on a long one). `before_cycle(now)` runs first in each
-    cycle (the demo advances its co-simulated plant there).
+    sees the streak (its watchdog faults on a long one).
     """
     schedule = DeadlineSchedule(clock, period_s)
     start_s = schedule.deadline_s
@@ -137,8 +135,6 @@ def run_loop(executive: Executive, clock: Clock, period_s: float, *,
         if duration_s is not None and deadline - start_s > duration_s + 1e-9:
             break
         lateness_s = clock.now() - deadline  # at wake-up, before any of the cycle's work
-        if before_cycle is not None:
-            before_cycle(clock.now())
         begin = clock.now()
         executive.overrun_streak = schedule.timing.overrun_streak
         executive.missed_deadlines = schedule.timing.missed_deadlines

@@ -60,38 +60,6 @@ class OffsetClock(RealClock):
         super().sleep_until(deadline_s + self.origin_s)
 
 
-class StallFreezingClock(OffsetClock):
-    """An `OffsetClock` for an in-process co-simulation that freezes the world during stalls.
-
-    When the whole process is descheduled (this machine's hypervisor does that for 50-150 ms
-    every few seconds) the co-simulated plant is frozen with it, so nothing in the simulated
-    world may see that time pass: a gap longer than `max_gap_s` between two readings moves the
-    origin forward by the gap. Every frozen stall is counted (`stalls`, `frozen_s`,
-    `longest_stall_s`) and reported next to the missed deadlines, never hidden. Only for the
-    demo: on hardware a stall is real and the watchdogs must see it.
-    """
-
-    def __init__(self, origin_s: float, max_gap_s: float,
-                 spin_margin_s: float = SPIN_MARGIN_S) -> None:
-        super().__init__(origin_s, spin_margin_s)
-        self.max_gap_s = max_gap_s
-        self.stalls = 0
-        self.frozen_s = 0.0
-        self.longest_stall_s = 0.0
-        self._last_s = time.monotonic()
-
-    def now(self) -> float:
-        wall = time.monotonic()
-        gap = wall - self._last_s
-        self._last_s = wall
-        if gap > self.max_gap_s:
-            self.origin_s += gap
-            self.stalls += 1
-            self.frozen_s += gap
-            self.longest_stall_s = max(self.longest_stall_s, gap)
-        return wall - self.origin_s
-
-
 @dataclass
 class CycleTiming:
     """Per-cycle lateness and compute time, and missed-deadline accounting."""

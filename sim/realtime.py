@@ -10,8 +10,9 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import can
 
@@ -26,6 +27,8 @@ class RunStats:
     frames_in: int = 0
     frames_out: int = 0
     send_errors: int = 0
+    # Each tick's own cost (step, frames out, send), s: the most recent ticks only.
+    busy_s: deque[float] = field(default_factory=lambda: deque(maxlen=1 << 18))
 
 
 def run_realtime(plant: Plant, bus: can.BusABC, *, duration_s: float | None = None,
@@ -40,6 +43,7 @@ def run_realtime(plant: Plant, bus: can.BusABC, *, duration_s: float | None = No
     end_s = math.inf if duration_s is None else plant.time_s + duration_s
     while next_s <= end_s + 1e-9 and not (stop is not None and stop.is_set()):
         stats.frames_in += _receive_until(plant, bus, origin_s + next_s, clock, origin_s)
+        started = time.perf_counter()
         plant.step(next_s)
         for frame in plant.outgoing(next_s):
             try:
@@ -47,6 +51,7 @@ def run_realtime(plant: Plant, bus: can.BusABC, *, duration_s: float | None = No
                 stats.frames_out += 1
             except can.CanError:
                 stats.send_errors += 1  # a full queue: the frame is lost, as on hardware
+        stats.busy_s.append(time.perf_counter() - started)
         stats.ticks += 1
         next_s += period_s
         late_s = clock() - origin_s - next_s

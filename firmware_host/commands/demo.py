@@ -183,8 +183,9 @@ def _print_table(summary: dict[str, Any]) -> None:
                 "compute_median_us", "compute_p99_us"):
         if key in summary:
             rows.append((key.replace("_", " "), summary[key]))
-    for key in ("process_stalls", "process_stall_max_ms", "fault_injected", "fault_reason",
-                "fault_detected_after_ms"):
+    for key in ("plant_ticks", "plant_missed_ticks", "plant_tick_median_us",
+                "process_stalls", "process_stall_max_ms", "fault_injected", "fault_reason",
+                "fault_detected_after_ms", "realtime_verdict"):
         if key in summary:
             rows.append((key.replace("_", " "), summary[key]))
     rows += [("telemetry", summary["telemetry_path"]), ("plot", summary.get("plot_path"))]
