@@ -28,6 +28,7 @@ from drivers.errors import FrameError
 from sim.config import DriveSimConfig, LoadCellSimConfig
 
 LATCHED_FAULTS = ~DriveFault.COMMAND_REJECTED  # COMMAND_REJECTED is a warning, not latched
+NOISE_BLOCK = 256  # load-cell noise samples drawn per numpy call
 
 
 class SimDrive:
@@ -180,6 +181,7 @@ class SimLoadCell:
         self.frame_id = frame_id
         self.offset_n = config.offset_n[index]
         self._rng = rng
+        self._noise: list[float] = []  # drawn ahead in blocks: one numpy call per block
         self._sample_period_s = 1.0 / config.sample_rate_hz
         self._next_sample_s = 0.0
         self.reading_n = self.offset_n
@@ -192,18 +194,31 @@ class SimLoadCell:
         if now_s + 1e-12 < self._next_sample_s:
             return
         self._next_sample_s = max(self._next_sample_s + self._sample_period_s, now_s)
-        noise = self._rng.normal(0.0, self.config.noise_std_n) if self.config.noise_std_n else 0.0
+        noise = self._next_noise() if self.config.noise_std_n else 0.0
         value = true_tension_n + self.offset_n + noise
         step = self.config.resolution_n
         if step > 0.0:
             value = round(value / step) * step
         full = self.config.full_scale_n
-        flags = TensionFlag.NONE
-        if abs(value) >= full or self.forced_flags & TensionFlag.SATURATED:
-            value = math.copysign(full, value) if abs(value) >= full else full
-            flags |= TensionFlag.SATURATED
+        forced = self.forced_flags
+        if abs(value) >= full:
+            value = math.copysign(full, value)
+            self.flags = TensionFlag.SATURATED | forced
+        elif forced and forced & TensionFlag.SATURATED:
+            value = full
+            self.flags = forced
+        else:
+            self.flags = forced  # IntFlag arithmetic costs a microsecond: none when clean
         self.reading_n = value
-        self.flags = flags | self.forced_flags
+
+    def _next_noise(self) -> float:
+        # A Generator's normals come out the same one by one or in a block, so the samples
+        # are exactly those of a draw per sample.
+        if not self._noise:
+            block = self._rng.normal(0.0, self.config.noise_std_n, NOISE_BLOCK).tolist()
+            block.reverse()
+            self._noise = block
+        return self._noise.pop()
 
     def frame(self) -> can.Message:
         self._counter = next_counter(self._counter)

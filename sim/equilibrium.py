@@ -16,22 +16,35 @@ evaluation per iterate gives U, its gradient and its Hessian.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg.lapack import dposv
 
 from controller.config import ArmConfig
 from controller.forward import (
+    ACTIVE_MARGIN_RAD,
     ARMIJO_SLOPE,
     GRADIENT_TOLERANCE_NM,
     ROUNDOFF,
-    _active_sides,
-    _descent_direction,
 )
-from controller.kinematics import FloatArray, wire_length_change_m, wire_length_jacobian
+from controller.kinematics import (
+    FloatArray,
+    TipPose,
+    tip_pose,
+    wire_length_change_m,
+    wire_length_jacobian,
+)
 from controller.statics import StaticsModel, TipLoad
-
-MAX_ITERATIONS = 50
+from sim.coupled_kernel import (
+    MAX_ITERATIONS,
+    CoupledKernel,
+    Pair,
+    Point,
+    Pose,
+    WireState,
+)
 
 
 @dataclass(frozen=True)
@@ -40,7 +53,7 @@ class Equilibrium:
 
     theta_rad (N,); spring_tension_n (2,) what the load cells feel; arm_tension_n (2,) what
     the arm feels; stretch_m (2,) e_j (negative: slack by that much); iterations; residual_nm
-    the largest projected gradient left; converged.
+    the largest projected gradient left; converged; tip the tip pose of theta_rad.
     """
 
     theta_rad: FloatArray
@@ -50,6 +63,7 @@ class Equilibrium:
     iterations: int
     residual_nm: float
     converged: bool
+    tip: TipPose
 
 
 class _Iterate:
@@ -83,6 +97,21 @@ class _Iterate:
                        + 0.5 * float(arm_tension @ np.maximum(stretch, 0.0)))
 
 
+class _History:
+    """What the last kernel solve left: its result and pose, its problem (`WireState.key`
+    and load) and the angles of the result before it on the same trajectory (or None)."""
+
+    __slots__ = ("earlier_angles", "equilibrium", "key", "load", "pose")
+
+    def __init__(self, equilibrium: Equilibrium, pose: Pose, key: tuple[float, ...],
+                 load: TipLoad, earlier_angles: list[float] | None) -> None:
+        self.equilibrium = equilibrium
+        self.pose = pose
+        self.key = key
+        self.load = load
+        self.earlier_angles = earlier_angles
+
+
 class CoupledArm:
     """The plant's arm and wires: solve the shape for pulley reel-in, friction and tip load.
 
@@ -93,20 +122,81 @@ class CoupledArm:
     def __init__(self, arm: ArmConfig, stiffness_n_per_m: FloatArray, slack_m: FloatArray) -> None:
         self.arm = arm
         self.model = StaticsModel(arm, wire_model="chord")
+        self.kernel = CoupledKernel(self.model)
         self.stiffness_n_per_m = np.array(stiffness_n_per_m, dtype=np.float64).reshape(2)
         self.slack_m = np.array(slack_m, dtype=np.float64).reshape(2)
+        self.reference_solves = 0  # solves handed to the dense reference (H0 not PD)
+        self.skipped_solves = 0  # solves whose problem was the previous one (its answer holds)
+        self._last: _History | None = None
 
-    def solve(self, reel_in_m: FloatArray, ratio: FloatArray, load: TipLoad,
+    def solve(self, reel_in_m: Pair, ratio: Pair, load: TipLoad,
               theta_start: FloatArray, tolerance_nm: float = GRADIENT_TOLERANCE_NM,
               ) -> Equilibrium:
-        """Projected Newton on U from `theta_start` (the previous state: quasi-static).
+        """Projected Newton on U from `theta_start` (the previous state: quasi-static), in
+        scalar O(N) arithmetic (`sim.coupled_kernel`); the dense `solve_reference` where the
+        kernel declines.
 
-        Never raises on non-convergence: a plant has to keep going, so the best iterate is
-        returned with `converged=False` and the caller counts it.
+        A start that is the last result's own `theta_rad` continues a trajectory: the same
+        problem again (pulleys, ratios, stiffness, load) returns that result, as re-solving
+        would (its residual is already within the tolerance); a new one starts from the
+        shape extrapolated from the last two results (the first Newton step then lands
+        within the tolerance where a start at the last shape needs two). Either start
+        converges to the same equilibrium to the tolerance. Never raises on
+        non-convergence: a plant has to keep going, so the best iterate is returned with
+        `converged=False` and the caller counts it.
         """
+        wires = WireState(reel_in_m, ratio, self.stiffness_n_per_m.tolist(),
+                          self.slack_m.tolist())
+        key = wires.key()
+        last = self._last
+        continuing = last is not None and theta_start is last.equilibrium.theta_rad
+        if last is not None and continuing:
+            if (key == last.key and (load is last.load or load == last.load)
+                    and last.equilibrium.residual_nm <= tolerance_nm):
+                return self._unchanged(last)
+            start = self._continued_start(last)
+        else:
+            lower, upper = self.kernel.lower_rad, self.kernel.upper_rad
+            start = self.kernel.pose([min(max(angle, lower), upper)
+                                      for angle in theta_start.tolist()])
+        result = self.kernel.solve(start, wires, load, tolerance_nm)
+        if result is None:
+            self.reference_solves += 1
+            self._last = None
+            return self.solve_reference(reel_in_m, ratio, load, theta_start, tolerance_nm)
+        point = result.point
+        equilibrium = _equilibrium(point, wires, result.iterations, result.residual_nm,
+                                   tolerance_nm, self.kernel)
+        earlier = last.pose.angles if last is not None and continuing else None
+        self._last = _History(equilibrium, point.pose, key, load, earlier)
+        return equilibrium
+
+    def _unchanged(self, last: _History) -> Equilibrium:
+        """The last result again, reporting the 0 iterations a re-solve would take."""
+        self.skipped_solves += 1
+        if last.equilibrium.iterations:
+            last.equilibrium = dataclasses.replace(last.equilibrium, iterations=0)
+        last.earlier_angles = None  # standing still: nothing to extrapolate
+        return last.equilibrium
+
+    def _continued_start(self, last: _History) -> Pose:
+        if last.earlier_angles is None:
+            return last.pose
+        lower, upper = self.kernel.lower_rad, self.kernel.upper_rad
+        return self.kernel.pose([min(max(angle + angle - earlier, lower), upper)
+                                 for angle, earlier in zip(last.pose.angles,
+                                                           last.earlier_angles, strict=True)])
+
+    def solve_reference(self, reel_in_m: Pair, ratio: Pair,
+                        load: TipLoad, theta_start: FloatArray,
+                        tolerance_nm: float = GRADIENT_TOLERANCE_NM) -> Equilibrium:
+        """The dense projected Newton (numpy, LAPACK Cholesky, eigenvalue shift where the
+        Hessian is not positive definite): the kernel's fallback and its independent check."""
+        reel_in = np.asarray(reel_in_m, dtype=np.float64)
+        ratio_array = np.asarray(ratio, dtype=np.float64)
         lower, upper = self.model.lower_rad, self.model.upper_rad
         theta = np.minimum(np.maximum(theta_start, lower), upper)
-        point = _Iterate(self, theta, reel_in_m, ratio, load)
+        point = _Iterate(self, theta, reel_in, ratio_array, load)
         residual = np.inf
         for iteration in range(MAX_ITERATIONS + 1):
             sides = _active_sides(point.theta, point.gradient, lower, upper)
@@ -120,13 +210,14 @@ class CoupledArm:
                 step = np.zeros_like(theta)
                 step[free] = _descent_direction(point.hessian[free][:, free],
                                                 point.gradient[free])
-            accepted = self._armijo(point, step, reel_in_m, ratio, load)
+            accepted = self._armijo(point, step, reel_in, ratio_array, load)
             if accepted is None:
                 break  # no decrease representable: at the minimum to round-off
             point = accepted
         converged = residual <= 1e3 * tolerance_nm
-        return Equilibrium(point.theta, point.spring_n, ratio * point.spring_n,
-                           point.stretch_m, iteration, residual, converged)
+        return Equilibrium(point.theta, point.spring_n, ratio_array * point.spring_n,
+                           point.stretch_m, iteration, residual, converged,
+                           tip_pose(point.theta, self.arm))
 
     def _armijo(self, point: _Iterate, step: FloatArray, reel_in_m: FloatArray,
                 ratio: FloatArray, load: TipLoad) -> _Iterate | None:
@@ -142,6 +233,47 @@ class CoupledArm:
                 return candidate
             scale *= 0.5
         return None
+
+
+def _equilibrium(point: Point, wires: WireState, iterations: int, residual_nm: float,
+                 tolerance_nm: float, kernel: CoupledKernel) -> Equilibrium:
+    """The kernel's last point as an `Equilibrium`, its arrays read-only views of one
+    block (results are shared, never changed)."""
+    spring1, spring2 = point.spring_n
+    ratio1, ratio2 = wires.ratio
+    angles = point.pose.angles
+    tip = sum(point.pose.link)
+    block = np.array((spring1, spring2, ratio1 * spring1, ratio2 * spring2, *point.stretch_m,
+                      *angles))
+    block.flags.writeable = False
+    return Equilibrium(block[6:], block[0:2], block[2:4], block[4:6], iterations, residual_nm,
+                       residual_nm <= 1e3 * tolerance_nm,
+                       TipPose(tip.real, tip.imag, kernel.model.base_angle_rad + sum(angles)))
+
+
+# The dense reference's two helpers, as controller.forward has them (kept here so the
+# reference does not lean on another package's private functions).
+def _active_sides(theta: FloatArray, gradient: FloatArray, lower: FloatArray,
+                  upper: FloatArray) -> np.ndarray:
+    """Joints held at a stop: at (or within a hair of) a bound and pushed outward by U."""
+    at_lower = (theta <= lower + ACTIVE_MARGIN_RAD) & (gradient > 0.0)
+    at_upper = (theta >= upper - ACTIVE_MARGIN_RAD) & (gradient < 0.0)
+    return at_upper.astype(np.int8) - at_lower.astype(np.int8)
+
+
+def _descent_direction(hessian: FloatArray, gradient: FloatArray) -> FloatArray:
+    """Newton direction -H^-1 g, with H shifted to positive definite where it is not."""
+    if gradient.shape[0] == 0:
+        return np.zeros_like(gradient)
+    _, solution, info = dposv(hessian, gradient)  # Cholesky factor and solve in one call
+    if info == 0:
+        newton: FloatArray = -solution
+        return newton
+    eigenvalues, eigenvectors = np.linalg.eigh(hessian)
+    floor = max(1e-6 * float(np.max(np.abs(eigenvalues))), 1e-12)
+    shifted = np.maximum(np.abs(eigenvalues), floor)
+    modified: FloatArray = -(eigenvectors @ ((eigenvectors.T @ gradient) / shifted))
+    return modified
 
 
 def wire_stiffness_n_per_m(arm: ArmConfig, series_compliance_m_per_n: float) -> float:

@@ -30,20 +30,42 @@ class RoutingFriction:
         self.reel_in_ratio = 1.0 / capstan  # wire moving towards the motor
         self.pay_out_ratio = capstan  # wire moving towards the arm
         self.presliding_m = config.presliding_m
-        self.ratio = np.ones(2)  # no motion history yet: no friction force
+        self.ratio = _read_only(np.ones(2))  # no motion history yet: no friction force
+        self._pair = (1.0, 1.0)  # the same, as Python floats
+        self._reel_in_pair = (float(self.reel_in_ratio[0]), float(self.reel_in_ratio[1]))
+        self._pay_out_pair = (float(self.pay_out_ratio[0]), float(self.pay_out_ratio[1]))
 
     def update(self, reel_in_step_m: FloatArray) -> FloatArray:
         """Advance by the pulleys' reel-in increments ds (2,) m; returns the new ratio (2,)."""
-        if not self.enabled:
-            return self.ratio
-        end = np.where(reel_in_step_m > 0.0, self.reel_in_ratio, self.pay_out_ratio)
-        decay = np.exp(-np.abs(reel_in_step_m) / self.presliding_m)
-        self.ratio = end + (self.ratio - end) * decay
+        step1, step2 = (float(step) for step in np.asarray(reel_in_step_m).reshape(2))
+        self.update_pair(step1, step2)
         return self.ratio
+
+    def update_pair(self, step1_m: float, step2_m: float) -> tuple[float, float]:
+        """`update` on Python floats (the plant's tick): the new ratio (r_1, r_2). A wire
+        that did not move keeps its ratio exactly (stiction), so a still plant's problem is
+        bit-for-bit the previous one."""
+        if not self.enabled or (step1_m == 0.0 and step2_m == 0.0):
+            return self._pair
+        ratio1, ratio2 = self._pair
+        self._pair = (self._towards(0, step1_m, ratio1), self._towards(1, step2_m, ratio2))
+        self.ratio = _read_only(np.array(self._pair))
+        return self._pair
+
+    def _towards(self, wire: int, step_m: float, ratio: float) -> float:
+        if step_m == 0.0:
+            return ratio
+        end = self._reel_in_pair[wire] if step_m > 0.0 else self._pay_out_pair[wire]
+        return end + (ratio - end) * math.exp(-abs(step_m) / self.presliding_m)
 
     @property
     def max_ratio(self) -> float:
         return float(np.max(self.pay_out_ratio)) if self.enabled else 1.0
+
+
+def _read_only(ratio: FloatArray) -> FloatArray:
+    ratio.flags.writeable = False  # handed out (truth snapshots share it): never changed
+    return ratio
 
 
 def capstan_ratio(coefficient: float, wrap_angle_rad: float) -> float:

@@ -16,7 +16,6 @@ from collections.abc import Sequence
 import can
 import numpy as np
 
-from controller.kinematics import tip_pose
 from controller.statics import NO_LOAD, TipLoad
 from drivers.codec import DriveFault, TensionFlag, decode_estop
 from drivers.config import BusConfig, FrameIds
@@ -85,7 +84,11 @@ class Plant:
         self._status = _Periodic(config.drives.status_rate_hz, start_s)
         self._tension = _Periodic(config.load_cells.frame_rate_hz, start_s)
         self._truth = _Periodic(config.truth_rate_hz, start_s)
-        self._reel_in_m = np.zeros(2)
+        self._reel_in = (0.0, 0.0)
+        self._pulley_radius_m = config.arm.pulley_radius_m
+        # The scripted loads as values made once (a TipLoad checks its fields when made).
+        self._tip_loads = [(step.at_s, TipLoad(step.fex_n, step.fey_n, step.me_nm))
+                           for step in config.scenario.tip_loads]
         self._equilibrium = self._solve(np.zeros(config.arm.link_count), start_s)
         self._sample_cells(start_s)
         self._snapshot = self._make_truth(start_s)
@@ -126,12 +129,17 @@ class Plant:
         dt_s = now_s - self.time_s
         if dt_s <= 0.0:
             return self._snapshot
-        self._apply_faults(now_s)
+        if self.faults:
+            self._apply_faults(now_s)
         substeps = max(1, math.ceil(dt_s / self.config.step_period_s - 1e-9))
-        for k in range(1, substeps + 1):
-            t = self.time_s + dt_s * k / substeps
+        if substeps == 1:
             for drive in self.drives:
-                drive.advance(dt_s / substeps, t)
+                drive.advance(dt_s, now_s)
+        else:
+            for k in range(1, substeps + 1):
+                t = self.time_s + dt_s * k / substeps
+                for drive in self.drives:
+                    drive.advance(dt_s / substeps, t)
         for device in self.protocol_devices:
             if device is not None:
                 device.advance(now_s)
@@ -143,25 +151,27 @@ class Plant:
         return self._snapshot
 
     def _solve(self, theta_start: np.ndarray, now_s: float) -> Equilibrium:
-        radius = self.config.arm.pulley_radius_m
-        reel_in = np.array([d.position_rad * radius for d in self.drives])
-        ratio = self.friction.update(reel_in - self._reel_in_m)
-        self._reel_in_m = reel_in
-        equilibrium = self.arm.solve(reel_in, ratio, self.tip_load(now_s), theta_start)
+        radius = self._pulley_radius_m
+        drive1, drive2 = self.drives
+        reel1, reel2 = drive1.position_rad * radius, drive2.position_rad * radius
+        ratio = self.friction.update_pair(reel1 - self._reel_in[0], reel2 - self._reel_in[1])
+        self._reel_in = (reel1, reel2)
+        equilibrium = self.arm.solve(self._reel_in, ratio, self.tip_load(now_s), theta_start)
         if not equilibrium.converged:
             self.unconverged_steps += 1
         return equilibrium
 
     def _sample_cells(self, now_s: float) -> None:
-        for cell, tension in zip(self.cells, self._equilibrium.spring_tension_n, strict=True):
-            cell.sample(float(tension), now_s)
+        for cell, tension in zip(self.cells, self._equilibrium.spring_tension_n.tolist(),
+                                 strict=True):
+            cell.sample(tension, now_s)
 
     def tip_load(self, now_s: float) -> TipLoad:
         """The scripted tip load in force at now_s (the last step that has begun)."""
         load = NO_LOAD
-        for step in self.config.scenario.tip_loads:
-            if step.at_s <= now_s:
-                load = TipLoad(step.fex_n, step.fey_n, step.me_nm)
+        for at_s, step_load in self._tip_loads:
+            if at_s <= now_s:
+                load = step_load
         return load
 
     def _apply_faults(self, now_s: float) -> None:
@@ -197,16 +207,21 @@ class Plant:
         device_frames: list[can.Message] = []
         if self._status.due(now_s):
             for drive, device in zip(self.drives, self.protocol_devices, strict=True):
-                device_frames.extend([drive.status_frame(now_s)] if device is None
-                                     else device.status_frames(now_s))
+                if device is None:
+                    device_frames.append(drive.status_frame(now_s))
+                else:
+                    device_frames.extend(device.status_frames(now_s))
         for device in self.protocol_devices:
             if device is not None:
                 device_frames.extend(device.outgoing(now_s))
         if self._tension.due(now_s):
             for index, cell in enumerate(self.cells):
-                if not self._fault_active(FaultKind.LOADCELL_SILENT, now_s, index):
+                if not self.faults:
+                    device_frames.append(cell.frame())
+                elif not self._fault_active(FaultKind.LOADCELL_SILENT, now_s, index):
                     device_frames.append(self._maybe_corrupt(cell.frame(), index, now_s))
-        frames = self._bus_faults(device_frames, now_s)
+        frames = (self._bus_faults(device_frames, now_s) if self.faults or self._delayed
+                  else device_frames)
         if self._truth.due(now_s):
             frames.extend(truth_frames(self.config_truth_base, self._snapshot))
         return frames
@@ -244,11 +259,14 @@ class Plant:
         return self._snapshot
 
     def _make_truth(self, now_s: float) -> Truth:
+        # The equilibrium's and the friction's arrays are read-only and never reused for
+        # another state, so the snapshot shares them instead of copying.
         eq = self._equilibrium
+        drive1, drive2 = self.drives
         return Truth(
-            time_s=now_s, step=self.steps, theta_rad=eq.theta_rad.copy(),
-            tip=tip_pose(eq.theta_rad, self.config.arm), arm_tension_n=eq.arm_tension_n.copy(),
-            cell_tension_n=eq.spring_tension_n.copy(), reel_in_m=self._reel_in_m.copy(),
-            pulley_rad=np.array([d.position_rad for d in self.drives]),
-            friction_ratio=self.friction.ratio.copy(), load=self.tip_load(now_s),
+            time_s=now_s, step=self.steps, theta_rad=eq.theta_rad, tip=eq.tip,
+            arm_tension_n=eq.arm_tension_n, cell_tension_n=eq.spring_tension_n,
+            reel_in_m=np.array(self._reel_in),
+            pulley_rad=np.array((drive1.position_rad, drive2.position_rad)),
+            friction_ratio=self.friction.ratio, load=self.tip_load(now_s),
             solver_iterations=eq.iterations, converged=eq.converged)
