@@ -4,14 +4,15 @@ fast), or paced by the wall clock for the real-time demo (`advance_world` + `run
 Each control period: the plant advances to the cycle's time (receiving the commands the
 controller sent last cycle, and sending its status and tension frames), operator frames due by
 then go out from a pendant node, then the executive runs one cycle at that time. The frames all
-travel over python-can virtual buses, so the controller's receive path is the hardware one.
+travel between `can.BusABC` ends of the harness's in-process hub (`sim.local_bus`), so the
+controller's receive path is the python-can one; `open_listener` adds an end that sees them.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import itertools
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from types import TracebackType
 
@@ -20,8 +21,6 @@ import can
 from controller.config import ArmConfig
 from controller.control_config import ControlConfig
 from drivers import BusConfig, MotorDrive
-from drivers.bus import open_bus
-from drivers.config import InterfaceConfig
 from firmware_host.executive import CycleReport, Executive
 from firmware_host.state_machine import State
 from firmware_host.telemetry import TelemetryWriter
@@ -59,11 +58,7 @@ class LockstepLoop:
         channel = f"wirearm-loop-{next(_channel_numbers)}"
         self.channel = channel
         self.sim = LockstepBus(self.plant, channel=channel)
-        try:
-            self._pendant = open_bus(InterfaceConfig(interface="virtual", channel=channel))
-        except Exception:
-            self.sim.close()
-            raise
+        self._pendant = self.sim.open_endpoint(receive_ids=())  # sends only
         try:
             self.executive = Executive(
                 self.sim.controller_bus, arm, control, bus_config, telemetry=telemetry,
@@ -75,6 +70,11 @@ class LockstepLoop:
         self._operator = sorted(operator_frames, key=lambda item: item[0])
         self._next_operator = 0
         self.cycle_index = 0
+
+    def open_listener(self, receive_ids: Iterable[int] | None = None) -> can.BusABC:
+        """A bus end that receives what the plant, the controller and the pendant send from
+        now on (tests: heartbeats, commands); closed with the loop if not before."""
+        return self.sim.open_endpoint(receive_ids)
 
     def send_operator(self, frame: can.Message) -> None:
         """Send one frame from the pendant now (tests: e-stop, commands)."""
@@ -117,7 +117,6 @@ class LockstepLoop:
         return result
 
     def close(self) -> None:
-        self._pendant.shutdown()
         self.sim.close()
 
     def __enter__(self) -> LockstepLoop:

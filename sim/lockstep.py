@@ -9,9 +9,12 @@
 
 `advance_to(t)` first hands the plant every frame the controller sent since the last call
 (stamped with the clock's time before the advance, when they were sent), then steps the plant
-on its own fixed grid (`step_period_s`) up to t, sending each tick's frames on the virtual bus.
-Frames go through a real python-can virtual bus pair, so the controller's receive path is the
-one it uses on hardware. Deterministic: no thread, no wall clock, seeded noise.
+on its own fixed grid (`step_period_s`) up to t, sending each tick's frames on the bus.
+Frames travel between `can.BusABC` ends of an in-process hub (`sim.local_bus`, stamped with
+the simulated clock), so the controller's receive path is the python-can one it uses on
+hardware, without the virtual bus's deep copy per frame. More ends (a pendant, a test's
+listener) come from `open_endpoint`; the harness shuts down those it made. Deterministic: no
+thread, no wall clock, seeded noise.
 """
 
 from __future__ import annotations
@@ -22,8 +25,7 @@ from types import TracebackType
 
 import can
 
-from drivers.bus import open_bus
-from drivers.config import InterfaceConfig
+from sim.local_bus import LocalBus, LocalHub
 from sim.plant import Plant
 from sim.truth import Truth
 
@@ -47,12 +49,12 @@ class SimClock:
 
 
 class LockstepBus:
-    """A plant behind a private python-can virtual channel, advanced by the caller.
+    """A plant behind a private in-process bus (`LocalHub`), advanced by the caller.
 
     plant: the plant (its start time should equal the clock's); clock: shared SimClock
     (default: a new one at plant.time_s); controller_receive_ids: filter for the controller's
-    end (default: everything, truth frames included); channel: virtual channel name (default:
-    a fresh unique one, so tests never see each other's frames).
+    end (default: everything, truth frames included); channel: the hub's name on received
+    frames (default: a fresh unique one). The plant's end takes only the plant's IDs.
     """
 
     def __init__(self, plant: Plant, *, clock: SimClock | None = None,
@@ -60,14 +62,11 @@ class LockstepBus:
                  channel: str | None = None) -> None:
         self.plant = plant
         self.clock = clock or SimClock(plant.time_s)
-        name = channel or f"wirearm-lockstep-{next(_channel_numbers)}"
-        interface = InterfaceConfig(interface="virtual", channel=name)
-        self._plant_bus = open_bus(interface, receive_ids=plant.ids.plant_receive_ids())
-        try:
-            self.controller_bus = open_bus(interface, receive_ids=controller_receive_ids)
-        except Exception:
-            self._plant_bus.shutdown()
-            raise
+        self.channel = channel or f"wirearm-lockstep-{next(_channel_numbers)}"
+        self.hub = LocalHub(self.channel, clock=self.clock)
+        self._ends: list[LocalBus] = []
+        self._plant_bus = self.open_endpoint(plant.ids.plant_receive_ids())
+        self.controller_bus: can.BusABC = self.open_endpoint(controller_receive_ids)
         self._period_s = plant.config.step_period_s
         self._tick = round(plant.time_s / self._period_s)
         self.frames_to_plant = 0
@@ -81,12 +80,20 @@ class LockstepBus:
         while (self._tick + 1) * self._period_s <= t_s + 1e-9:
             self._tick += 1
             tick_s = self._tick * self._period_s
+            self.clock.now_s = max(self.clock.now_s, tick_s)  # the frames' timestamps
             self.plant.step(tick_s)
             for frame in self.plant.outgoing(tick_s):
                 self._plant_bus.send(frame)
                 self.frames_from_plant += 1
         self.clock.now_s = max(self.clock.now_s, t_s)
         return self.plant.truth()
+
+    def open_endpoint(self, receive_ids: Iterable[int] | None = None) -> LocalBus:
+        """Another end on this harness's bus (None: every frame; empty: send only), shut
+        down with the harness (or earlier by its user)."""
+        end = self.hub.endpoint(receive_ids)
+        self._ends.append(end)
+        return end
 
     def advance(self, dt_s: float) -> Truth:
         return self.advance_to(self.clock.now_s + dt_s)
@@ -108,8 +115,8 @@ class LockstepBus:
         return frames
 
     def close(self) -> None:
-        self.controller_bus.shutdown()
-        self._plant_bus.shutdown()
+        for end in self._ends:
+            end.shutdown()
 
     def __enter__(self) -> LockstepBus:
         return self

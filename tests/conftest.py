@@ -1,4 +1,5 @@
-"""Shared fixtures: the paper's arm, and a guard that fails tests leaving virtual buses open."""
+"""Shared fixtures: the paper's arm, and guards that fail tests leaving buses open (python-can
+virtual channels, the lock-step harness's in-process `sim.local_bus` ends)."""
 
 from __future__ import annotations
 
@@ -32,3 +33,15 @@ def _no_virtual_bus_left_open() -> Iterator[None]:
     }
     if leaked:
         pytest.fail(f"test left virtual CAN buses open (receive queues per channel): {leaked}")
+
+
+@pytest.fixture(autouse=True)
+def _no_local_bus_left_open() -> Iterator[None]:
+    """The same for the lock-step harness's in-process bus ends (`sim.local_bus`)."""
+    from sim.local_bus import open_endpoints
+
+    before = open_endpoints()
+    yield
+    leaked = open_endpoints() - before
+    if leaked > 0:
+        pytest.fail(f"test left {leaked} in-process LocalBus end(s) open")

@@ -11,9 +11,8 @@ import can
 from controller.config import ArmConfig, load_arm_config
 from controller.control_config import ControlConfig, load_control_config
 from drivers import BusConfig, MotorDrive, load_bus_config
-from drivers.bus import open_bus
 from drivers.codec import decode_heartbeat
-from drivers.config import FrameIds, InterfaceConfig
+from drivers.config import FrameIds
 from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_frames
 from firmware_host.executive import CycleReport
 from firmware_host.lockstep import LockstepLoop
@@ -57,7 +56,7 @@ def make_loop(*, control: ControlConfig = CONTROL, sim: SimConfig = SIM,
 def run(loop: LockstepLoop, seconds: float, trace: Trace | None = None) -> Trace:
     """Step `loop` for `seconds`, listening to the heartbeat on the same channel."""
     trace = trace or Trace()
-    listener = open_bus(InterfaceConfig(interface="virtual", channel=loop.channel))
+    listener = loop.open_listener()
     try:
         for _ in range(round(seconds / loop.period_s)):
             report, truth = loop.step()

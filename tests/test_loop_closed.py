@@ -264,13 +264,11 @@ def test_stuck_pulley_faults_before_anything_is_overloaded(device: int) -> None:
 
 
 def test_estop_disables_the_drives() -> None:
-    from drivers.bus import open_bus
     from drivers.codec import DriveControl, decode_drive_command
-    from drivers.config import InterfaceConfig
 
     with make_loop() as loop:
         run(loop, 2.5)
-        listener = open_bus(InterfaceConfig(interface="virtual", channel=loop.channel))
+        listener = loop.open_listener()
         try:
             loop.send_operator(encode_estop(IDS.estop, EStop(True, 9, 0)))
             run(loop, 0.2)

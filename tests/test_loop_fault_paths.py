@@ -11,7 +11,6 @@ import can
 import pytest
 
 from drivers import DriveReading, WirearmDrive, make_drives
-from drivers.bus import open_bus
 from drivers.cia402_states import State402
 from drivers.codec import (
     ControllerCommand,
@@ -25,7 +24,7 @@ from drivers.codec import (
     encode_estop,
     encode_target,
 )
-from drivers.config import BusConfig, DriveConfig, InterfaceConfig
+from drivers.config import BusConfig, DriveConfig
 from drivers.odrive_codec import AxisState
 from drivers.teleop_script import OperatorFrames
 from firmware_host.lockstep import LockstepLoop
@@ -161,7 +160,7 @@ def test_a_driver_raising_in_the_cycle_faults_and_shutdown_still_disables_both()
         run(loop, 2.6)
         broken.failing = True
         report, _ = loop.step()  # must not raise
-        listener = open_bus(InterfaceConfig(interface="virtual", channel=loop.channel))
+        listener = loop.open_listener()
         try:
             loop.executive.shutdown(loop.cycle_index * loop.period_s)
             sent = [decode_drive_command(msg) for msg in iter(lambda: listener.recv(0.0), None)
