@@ -179,14 +179,20 @@ class CoupledKernel:
 
     def newton_step(self, point: Point, free: list[int], wires: WireState) -> list[float] | None:
         """-H_FF^-1 g_F on the free joints (0 on the others), or None where H_FF is not
-        positive definite (or a pivot of H0 vanishes)."""
+        positive definite (or a pivot of H0 vanishes).
+
+        With T = U_t P U_t^T the elimination (P the pivots), x^T T^-1 y is the sum of the
+        eliminated x and y over the pivots, so the Woodbury products J . H0^-1 b come out of
+        the elimination itself and one substitution, of g - J^T beta, gives the step.
+        """
         half_gap, half_spacing = self._half_gap, self._half_spacing
         halves, gradient = point.pose.half, point.gradient
         diagonal, dot = point.diagonal, point.dot
-        # Eliminated rows from the tip inward: (1 / pivot, y_g, y_1, y_2, D, J_1, J_2).
-        rows: list[tuple[float, float, float, float, float, float, float]] = []
+        # Eliminated rows from the tip inward: (1 / pivot, y_g, y_1, y_2, D).
+        rows: list[tuple[float, float, float, float, float]] = []
         next_d = next_dot = next_g = next_1 = next_2 = 0.0
         inverse_pivot = last_g = last_1 = last_2 = 0.0
+        j1a = j1y1 = j1y2 = j2a = j2y2 = 0.0
         negative_pivots = 0
         for i in reversed(free):
             d = diagonal[i]
@@ -207,32 +213,29 @@ class CoupledKernel:
             value_1 = jac1 - next_1 + factor * last_1
             value_2 = jac2 - next_2 + factor * last_2
             inverse_pivot = 1.0 / entry
-            rows.append((inverse_pivot, value_g, value_1, value_2, d, jac1, jac2))
+            scaled_1 = value_1 * inverse_pivot
+            scaled_2 = value_2 * inverse_pivot
+            j1a += scaled_1 * value_g
+            j1y1 += scaled_1 * value_1
+            j1y2 += scaled_1 * value_2
+            j2a += scaled_2 * value_g
+            j2y2 += scaled_2 * value_2
+            rows.append((inverse_pivot, value_g, value_1, value_2, d))
             next_d, next_dot, next_g, next_1, next_2 = d, lever_dot, g, jac1, jac2
             last_g, last_1, last_2 = value_g, value_1, value_2
-        # Substitution from the base outward: y = H0^-1 b = z_p - z_{p-1}, and J . y.
-        ys: list[tuple[float, float, float]] = []
-        prev_g = prev_1 = prev_2 = 0.0
-        j1a = j1y1 = j1y2 = j2a = j2y2 = 0.0
-        for inverse_pivot, value_g, value_1, value_2, d, jac1, jac2 in reversed(rows):
-            z_g = (value_g + d * prev_g) * inverse_pivot
-            z_1 = (value_1 + d * prev_1) * inverse_pivot
-            z_2 = (value_2 + d * prev_2) * inverse_pivot
-            y_g, y_1, y_2 = z_g - prev_g, z_1 - prev_1, z_2 - prev_2
-            prev_g, prev_1, prev_2 = z_g, z_1, z_2
-            ys.append((y_g, y_1, y_2))
-            j1a += jac1 * y_g
-            j1y1 += jac1 * y_1
-            j1y2 += jac1 * y_2
-            j2a += jac2 * y_g
-            j2y2 += jac2 * y_2
         weights = _woodbury_weights(point, wires, j1a, j1y1, j1y2, j2a, j2y2, negative_pivots)
         if weights is None:
             return None
         beta1, beta2 = weights
+        # Substitution from the base outward: z_p = (v_p + D_p z_{p-1}) / pivot_p for
+        # v = y_g - beta . y_J, and the step -H^-1 g = -(z_p - z_{p-1}).
         step = [0.0] * self.link_count
-        for i, (y_g, y_1, y_2) in zip(free, ys, strict=True):
-            step[i] = beta1 * y_1 + beta2 * y_2 - y_g
+        previous = 0.0
+        for i, (inverse_pivot, value_g, value_1, value_2, d) in zip(
+                free, reversed(rows), strict=True):
+            partial = (value_g - beta1 * value_1 - beta2 * value_2 + d * previous) * inverse_pivot
+            step[i] = previous - partial
+            previous = partial
         return step
 
     def solve(self, start: Pose, wires: WireState, load: TipLoad,

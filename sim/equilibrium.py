@@ -183,9 +183,12 @@ class CoupledArm:
         if last.earlier_angles is None:
             return last.pose
         lower, upper = self.kernel.lower_rad, self.kernel.upper_rad
-        return self.kernel.pose([min(max(angle + angle - earlier, lower), upper)
-                                 for angle, earlier in zip(last.pose.angles,
-                                                           last.earlier_angles, strict=True)])
+        angles = [angle + angle - earlier
+                  for angle, earlier in zip(last.pose.angles, last.earlier_angles, strict=True)]
+        if not lower <= min(angles) or not max(angles) <= upper:
+            angles = [lower if angle < lower else upper if angle > upper else angle
+                      for angle in angles]
+        return self.kernel.pose(angles)
 
     def solve_reference(self, reel_in_m: Pair, ratio: Pair,
                         load: TipLoad, theta_start: FloatArray,
