@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import can
-import numpy as np
 
 from controller.kinematics import FloatArray, TipPose
 from controller.statics import TipLoad
@@ -22,7 +21,7 @@ from drivers.codec import (
     encode_truth_tip_angle,
     encode_truth_tip_position,
 )
-from drivers.layout import Layout, Signal, pack, unpack
+from drivers.layout import Layout, Signal, unpack
 
 TRUTH_JOINTS_OFFSET = 2
 TRUTH_TENSION_OFFSET = 3
@@ -70,16 +69,17 @@ def truth_frames(truth_base: int, truth: Truth) -> list[can.Message]:
         encode_truth_tip_position(truth_base + 1, TruthTipPosition(truth.tip.x_m,
                                                                    truth.tip.y_m)),
     ]
-    theta = np.append(truth.theta_rad, 0.0) if truth.theta_rad.size % 2 else truth.theta_rad
+    theta = truth.theta_rad.tolist()
+    if len(theta) % 2:
+        theta.append(0.0)
     joints_id = truth_base + TRUTH_JOINTS_OFFSET
-    for pair in range(theta.size // 2):
-        values = {"pair": pair, "theta_a_rad": float(theta[2 * pair]),
-                  "theta_b_rad": float(theta[2 * pair + 1])}
-        frames.append(_message(TRUTH_JOINTS, joints_id, values))
+    joints = TRUTH_JOINTS.compiled
+    for pair in range(len(theta) // 2):
+        frames.append(_message(joints_id, joints.pack(
+            joints_id, (pair, theta[2 * pair], theta[2 * pair + 1]))))
     tension_id = truth_base + TRUTH_TENSION_OFFSET
-    frames.append(_message(TRUTH_TENSION, tension_id, {
-        "arm_tension1_n": float(truth.arm_tension_n[0]),
-        "arm_tension2_n": float(truth.arm_tension_n[1])}))
+    frames.append(_message(tension_id, TRUTH_TENSION.compiled.pack(
+        tension_id, truth.arm_tension_n.tolist())))
     return frames
 
 
@@ -95,6 +95,5 @@ def decode_truth_tension(msg: can.Message) -> tuple[float, float]:
     return values["arm_tension1_n"], values["arm_tension2_n"]
 
 
-def _message(layout: Layout, frame_id: int, values: dict[str, float]) -> can.Message:
-    return can.Message(arbitration_id=frame_id, is_extended_id=False,
-                       data=pack(layout, frame_id, values))
+def _message(frame_id: int, data: bytes) -> can.Message:
+    return can.Message(arbitration_id=frame_id, is_extended_id=False, data=data)
