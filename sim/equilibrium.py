@@ -12,6 +12,11 @@ so dU/dtheta is exactly the chord statics gradient at T = T_arm(theta), and the 
 r_j k_j J_j J_j^T for every taut wire (J_j = d dP_j / d theta). With the `chord` model
 StaticsModel's wire energy is T_j dP_j, so V_arm(T = 0) = V(T) - sum_j T_j dP_j: one
 evaluation per iterate gives U, its gradient and its Hessian.
+
+`CoupledArm.solve` runs the projected Newton method in scalar O(N) arithmetic
+(`sim.coupled_kernel`); `CoupledArm.solve_reference` is the same method on dense numpy
+matrices (one `StaticsModel.evaluate` per iterate, LAPACK Cholesky), kept as the fallback for
+an indefinite Hessian and as the independent check in tests/test_sim_equilibrium.py.
 """
 
 from __future__ import annotations

@@ -5,7 +5,8 @@ touches a bus: the real-time runner (`sim.realtime`) and the lock-step harness
 (`sim.lockstep`) drive the same code, so a lock-step run is deterministic for a given seed.
 Per call of `step`: faults that start now take effect, the drives integrate in sub-steps of at
 most `step_period_s`, the routing friction follows the pulley motion, the shape is re-solved
-warm-started from the previous one (quasi-static), and the load cells sample.
+warm-started from the previous ones (quasi-static; `CoupledArm.solve`), and the load cells
+sample.
 """
 
 from __future__ import annotations
