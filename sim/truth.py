@@ -44,7 +44,8 @@ class Truth:
 
     theta_rad (N,); tip pose; arm_tension_n (2,) what the arm feels; cell_tension_n (2,) the
     noise-free tension at the load cells; reel_in_m (2,) pulley reel-in s_j; pulley_rad (2,)
-    true pulley angles; friction_ratio (2,) T_arm / T_cell; load the tip load.
+    true pulley angles; friction_ratio (2,) T_arm / T_cell; load the tip load. The arrays are
+    read-only: snapshots share them with the plant's solved state instead of copying.
     """
 
     time_s: float
