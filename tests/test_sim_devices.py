@@ -1,4 +1,4 @@
-"""Simulated drives and load cells, seen only through their frames on the virtual bus."""
+"""Simulated drives and load cells, seen only through their frames on the harness bus."""
 
 from __future__ import annotations
 

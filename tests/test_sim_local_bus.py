@@ -88,3 +88,23 @@ def test_a_shut_down_end_leaves_the_hub_and_refuses_to_send():
     with pytest.raises(can.CanOperationError):
         sender.send(_frame(0x1))
     assert open_endpoints() == before
+
+
+def test_the_lockstep_harness_filters_the_plant_end_stamps_sim_time_and_closes_every_end():
+    from sim.config import load_sim_config
+    from sim.lockstep import LockstepBus
+    from sim.plant import Plant
+    from tests.conftest import REPO
+
+    before = open_endpoints()
+    with LockstepBus(Plant(load_sim_config(REPO / "configs" / "sim.yaml"))) as sim:
+        listener = sim.open_endpoint()
+        sim.controller_bus.send(_frame(0x7F0))  # no plant device listens to it
+        assert sim._plant_bus.pending == 0 and listener.pending == 1
+        sim.advance_to(0.003)
+        frames = sim.drain_controller()
+        ids = sim.plant.ids
+        assert {m.arbitration_id for m in frames} >= {*ids.drive_status, *ids.tension}
+        assert {round(m.timestamp, 9) for m in frames} <= {0.001, 0.002, 0.003}
+        assert open_endpoints() == before + 3
+    assert open_endpoints() == before
