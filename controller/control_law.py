@@ -27,6 +27,7 @@ from controller import control_setup as setup
 from controller.config import ArmConfig
 from controller.control_config import ControlConfig
 from controller.control_types import ControlInput, ControlOutput, Mode, Pair
+from controller.experiment import ExperimentProgram
 from controller.forward import forward_statics
 from controller.inverse import InverseSolution, InverseStatics, Target
 from controller.kinematics import (
@@ -62,9 +63,11 @@ class TensionController:
     Per-wire state is pairs of floats: on two numbers a numpy call costs more than the sums.
     """
 
-    def __init__(self, arm: ArmConfig, control: ControlConfig) -> None:
+    def __init__(self, arm: ArmConfig, control: ControlConfig,
+                 experiment: ExperimentProgram | None = None) -> None:
         self.arm = arm
         self.control = control
+        self.experiment = experiment  # what Mode.EXPERIMENT runs (wirearm calibrate)
         self.load = TipLoad(control.known_tip_fex_n, control.known_tip_fey_n,
                             control.known_tip_me_nm)
         pretension = float(max(arm.pretension_n, control.min_tension_n))
@@ -156,6 +159,9 @@ class TensionController:
             return self._track(inputs, dt)
         if mode is Mode.PRETENSION:
             return self._pretension(inputs, dt)
+        if (mode is Mode.EXPERIMENT and self._pulley_zero_rad is not None
+                and self.experiment is not None):
+            return self._experiment(inputs, dt)
         self._pretension_setpoint_n = None
         if mode is Mode.RETURN_TO_ZERO and self._pulley_zero_rad is not None:
             return self._finish(self._pulley_zero_rad, dt, inputs.target_tip_angle_rad,
@@ -192,6 +198,18 @@ class TensionController:
         return self._finish(command, dt, target_rad, desired, feedforward, correction,
                             model_tip=solution.tip.angle_rad, reachable=solution.reachable,
                             tracking=True)
+
+    def _experiment(self, inputs: ControlInput, dt: float) -> ControlOutput:
+        """The pulleys at zero + the experiment's offsets; no tension setpoint (NaN), so the
+        tension-tracking watchdog stands aside while the slack, over-tension and following
+        watchdogs and the travel and rate limits of `_finish` all apply."""
+        assert self._pulley_zero_rad is not None and self.experiment is not None
+        common, differential = self.experiment.offsets_rad(inputs, dt)
+        zero1, zero2 = self._pulley_zero_rad
+        offsets = (common + differential, common - differential)
+        return self._finish((zero1 + offsets[0], zero2 + offsets[1]), dt,
+                            inputs.target_tip_angle_rad, (math.nan, math.nan), (0.0, 0.0),
+                            offsets)
 
     def _corrected_target(self, target_rad: float, inputs: ControlInput, dt: float) -> float:
         """The tip target handed to the inverse statics: the operator's, plus the outer loop's

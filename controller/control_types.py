@@ -17,6 +17,7 @@ class Mode(Enum):
     PRETENSION = "pretension"            # tension control to Tp from wherever the pulleys are
     TRACK = "track"                      # feedforward + feedback toward the tip target
     RETURN_TO_ZERO = "return_to_zero"    # safe action: pulleys back to the pretension zero
+    EXPERIMENT = "experiment"            # identification: pulleys follow an ExperimentProgram
 
 
 @dataclass(frozen=True)

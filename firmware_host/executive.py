@@ -18,6 +18,7 @@ import can
 from controller.config import ArmConfig, ConfigError
 from controller.control_config import ControlConfig
 from controller.control_law import ControlInput, ControlOutput, Mode, TensionController
+from controller.experiment import ExperimentProgram
 from controller.teleop import TargetGenerator
 from drivers import (
     BusConfig,
@@ -59,7 +60,8 @@ class Executive:
     def __init__(self, bus: can.BusABC, arm: ArmConfig, control: ControlConfig,
                  bus_config: BusConfig, *, telemetry: TelemetryWriter | None = None,
                  truth_tip_angle: Callable[[], float] | None = None,
-                 drives: Sequence[MotorDrive] | None = None) -> None:
+                 drives: Sequence[MotorDrive] | None = None,
+                 experiment: ExperimentProgram | None = None) -> None:
         self.bus = bus
         self.control = control
         self.ids = FrameIds(bus_config)
@@ -72,7 +74,8 @@ class Executive:
                                 log_interval_s=bus_config.timing.log_interval_s)
         self.writer = BusWriter(bus, send_timeout_s=bus_config.bus.send_timeout_s,
                                 log_interval_s=bus_config.timing.log_interval_s)
-        self.controller = TensionController(arm, control)
+        # With an experiment (wirearm calibrate), RUN runs it instead of tracking the tip.
+        self.controller = TensionController(arm, control, experiment)
         low, high = self.controller.reachable_tip_angle_rad
         self.targets = TargetGenerator(low, high, control.jog_max_rate_rad_s,
                                        control.jog_max_accel_rad_s2,
@@ -286,6 +289,8 @@ class Executive:
             mode = self._safe_mode or Mode.HOLD
         elif state is State.PRETENSION:
             mode = Mode.PRETENSION
+        elif state is State.RUN and self.controller.experiment is not None:
+            mode = Mode.EXPERIMENT
         else:
             mode = Mode.TRACK
         position1, position2 = snapshot.pulley_angle_rad
