@@ -17,6 +17,7 @@ from firmware_host.errors import UserError
 # Order is the order of `wirearm --help`.
 COMMAND_MODULES: tuple[str, ...] = (
     "firmware_host.commands.demo",
+    "firmware_host.commands.calibrate",
     "firmware_host.commands.run",
     "firmware_host.commands.jog",
     "firmware_host.commands.model",
