@@ -16,8 +16,14 @@ The experiments (docs/calibration.md has the physics):
   guard, down to the other guard, and back to u = 0, while the common loop holds the mean
   tension at `differential_common_n` (bending shortens both wire paths by the chord terms). Its
   gain uses the compliance measured in `equal` (the stiffest the wires can be: bending only
-  adds). The sweep slows in proportion to the distance from the nearest guard, because at the
-  joint stops the wires stiffen a hundredfold.
+  adds). The arm's differential stiffness K = d(T1 - T2)/du grows a hundredfold from free
+  bending to all joints at their stops, and the last joint reaching its stop makes it jump
+  faster than any loop can react, so the sweep slows as K grows: speed = top speed x
+  (K_softest / K)^1.5, K measured over the last `STIFFNESS_TRAVEL_RAD` of travel and K_softest
+  the smallest seen in the leg. With one joint left free (K ~ 9 K_softest) that is 1/27 of the
+  top speed, slow enough for the tension guard to catch the final jump. On top, the speed
+  keeps d(T1 - T2)/dt below `tension_rate_n_per_s` (+2 % per cycle below it, -20 % above)
+  and slows in proportion to the distance from the nearest guard.
 - `return`: u and w back to 0 (the pulley zero) at `return_rate_rad_s`.
 """
 
@@ -29,6 +35,11 @@ from dataclasses import dataclass
 from controller.control_types import ControlInput
 
 PHASES = ("equal", "differential", "return")
+RATE_WINDOW = 10  # cycles over which the tension rate is measured (noise / window)
+STIFFNESS_TRAVEL_RAD = 0.03  # differential travel over which K is measured
+STIFFNESS_POWER = 1.0
+SMOOTHING_CYCLES = 5  # tension difference averaged before K is measured (noise)
+SPEED_UP, SLOW_DOWN = 1.02, 0.8  # per cycle, below / above the tension rate
 
 
 @dataclass(frozen=True)
@@ -37,14 +48,15 @@ class ExperimentPlan:
 
     equal_high_n: float = 8.0
     equal_low_n: float = 1.0
-    differential_common_n: float = 5.5
-    differential_high_n: float = 10.5
-    differential_low_n: float = 1.0
+    differential_common_n: float = 6.0
+    differential_high_n: float = 11.0
+    differential_low_n: float = 1.5
     common_rate_n_per_s: float = 12.0
     common_bandwidth_hz: float = 5.0
     differential_rate_rad_s: float = 1.2
     slow_band_n: float = 3.0
     slowest_fraction: float = 0.01
+    tension_rate_n_per_s: float = 20.0
     arrive_tolerance_n: float = 0.15
     return_rate_rad_s: float = 0.5
     travel_fraction: float = 0.9  # of pulley_travel_rad: the sweep turns round before it
@@ -94,6 +106,9 @@ class ExperimentProgram:
         self._direction = 1.0
         self._fit = _LineFit()
         self._elapsed_s = 0.0
+        self._speed_rad_s = plan.slowest_fraction * plan.differential_rate_rad_s
+        self._recent_difference_n: list[float] = []
+        self._stiffness = _StiffnessMeter()
 
     # -- status ------------------------------------------------------------------------------
     @property
@@ -130,6 +145,24 @@ class ExperimentProgram:
         self._setpoint_n = None
         self._direction = 1.0
 
+    def _next_leg(self) -> None:
+        self.leg += 1
+        self._stiffness = _StiffnessMeter()
+
+    def _sweep_speed(self, difference_n: float, dt: float, limit_rad_s: float) -> float:
+        """Pulley speed that keeps d(T1 - T2)/dt near the plan's rate (AIMD, see module)."""
+        recent = self._recent_difference_n
+        recent.append(difference_n)
+        if len(recent) > RATE_WINDOW:
+            recent.pop(0)
+        rate = abs(recent[-1] - recent[0]) / (dt * max(len(recent) - 1, 1))
+        factor = SLOW_DOWN if rate > self.plan.tension_rate_n_per_s else SPEED_UP
+        slowest = self.plan.slowest_fraction * self.plan.differential_rate_rad_s
+        ratio = self._stiffness.softening(self.differential_rad, difference_n)
+        limit_rad_s *= ratio**STIFFNESS_POWER
+        self._speed_rad_s = max(slowest, min(limit_rad_s, self._speed_rad_s * factor))
+        return self._speed_rad_s
+
     def _common_loop(self, target_n: float, mean_n: float, dt: float) -> None:
         gain = 2.0 * math.pi * self.plan.common_bandwidth_hz * dt
         self.common_rad += gain * self.compliance_m_per_n / self.radius_m * (target_n - mean_n)
@@ -159,7 +192,8 @@ class ExperimentProgram:
         plan = self.plan
         self._common_loop(plan.differential_common_n, 0.5 * (tension1 + tension2), dt)
         if self.leg == 2:  # back to u = 0: closes the loop
-            step = plan.differential_rate_rad_s * dt
+            speed = self._sweep_speed(tension1 - tension2, dt, plan.differential_rate_rad_s)
+            step = speed * dt
             self.differential_rad += max(-step, min(step, -self.differential_rad))
             if self.differential_rad == 0.0:
                 self._next_phase()
@@ -168,11 +202,13 @@ class ExperimentProgram:
         pulled, released = (tension1, tension2) if up else (tension2, tension1)
         margin_n = min(plan.differential_high_n - pulled, released - plan.differential_low_n)
         fraction = max(plan.slowest_fraction, min(1.0, margin_n / plan.slow_band_n))
+        speed = self._sweep_speed(tension1 - tension2, dt,
+                                  plan.differential_rate_rad_s * fraction)
         direction = 1.0 if up else -1.0
-        self.differential_rad += direction * plan.differential_rate_rad_s * fraction * dt
+        self.differential_rad += direction * speed * dt
         at_travel = abs(self.differential_rad) + abs(self.common_rad) >= self.travel_rad
         if margin_n <= plan.arrive_tolerance_n or at_travel:
-            self.leg += 1
+            self._next_leg()
 
     def _return(self, dt: float) -> None:
         step = self.plan.return_rate_rad_s * dt
@@ -180,6 +216,32 @@ class ExperimentProgram:
         self.common_rad += max(-step, min(step, -self.common_rad))
         if self.differential_rad == 0.0 and self.common_rad == 0.0:
             self._next_phase()
+
+
+class _StiffnessMeter:
+    """K = |d(T1 - T2)/du| over the last STIFFNESS_TRAVEL_RAD of differential travel (N/rad),
+    on a tension difference averaged over SMOOTHING_CYCLES; `softening` is K_softest / K."""
+
+    def __init__(self) -> None:
+        self.history: list[tuple[float, float]] = []
+        self.recent: list[float] = []
+        self.softest = math.inf
+
+    def softening(self, differential_rad: float, difference_n: float) -> float:
+        self.recent.append(difference_n)
+        if len(self.recent) > SMOOTHING_CYCLES:
+            self.recent.pop(0)
+        smoothed = sum(self.recent) / len(self.recent)
+        history = self.history
+        history.append((differential_rad, smoothed))
+        while len(history) > 2 and abs(differential_rad - history[1][0]) >= STIFFNESS_TRAVEL_RAD:
+            history.pop(0)
+        travel = abs(differential_rad - history[0][0])
+        if travel < STIFFNESS_TRAVEL_RAD:
+            return 1.0
+        stiffness = max(abs(smoothed - history[0][1]) / travel, 1e-9)
+        self.softest = min(self.softest, stiffness)
+        return min(1.0, self.softest / stiffness)
 
 
 class _LineFit:

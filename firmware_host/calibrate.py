@@ -21,7 +21,7 @@ from types import FrameType
 
 import numpy as np
 
-from controller.calibration.points import CalibrationSample
+from controller.calibration.points import CalibrationSample, FitPoints, fit_points
 from controller.config import ArmConfig
 from controller.control_config import ControlConfig
 from controller.experiment import ExperimentPlan, ExperimentProgram, ProgramStatus
@@ -32,6 +32,9 @@ from firmware_host.lockstep import LockstepLoop
 from firmware_host.state_machine import Event, State
 from sim.config import SimConfig
 
+DIFFERENTIAL_SETTLE_M = 2.0e-4  # wire travel after a turn-round left out (pre-sliding)
+BLOCK_CYCLES = 10
+MAX_POINTS = 250  # per experiment: the fit's cost grows with the points, its information not
 SETTLE_AFTER_S = 0.1  # in READY after STOP, before the loop ends
 PROTRACTOR_STD_RAD = 0.0044  # the simulated external measurement: 0.25 deg, one reading
 
@@ -58,6 +61,15 @@ class ExperimentRun:
     simulated_s: float = 0.0
     wall_s: float = 0.0
     measured_compliance_m_per_n: float = math.nan
+
+
+def experiment_points(run: ExperimentRun, pulley_radius_m: float) -> list[FitPoints]:
+    """The fit points of both experiments: the equal sweep's mean only, the differential
+    sweep without the pre-sliding travel after each turn-round."""
+    return [fit_points(run.samples, "equal", pulley_radius_m, BLOCK_CYCLES, common_only=True,
+                       max_points=MAX_POINTS),
+            fit_points(run.samples, "differential", pulley_radius_m, BLOCK_CYCLES,
+                       settle_m=DIFFERENTIAL_SETTLE_M, max_points=MAX_POINTS)]
 
 
 def make_program(arm: ArmConfig, control: ControlConfig, plan: ExperimentPlan,

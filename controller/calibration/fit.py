@@ -70,6 +70,7 @@ class StaticsFit:
     residual_rms_m: float
     residual_rms_before_m: float
     chi2_reduced: float
+    residual_lag1_correlation: float
     converged: bool
     iterations: int
     correlation: FloatArray
@@ -157,7 +158,12 @@ def fit_statics(arm: ArmConfig, points: Sequence[FitPoints], *, friction_start: 
     dof = max(int(predictor.used.sum()) - x.size, 1)
     chi2 = float(residual @ residual) / dof
     information = jacobian.T @ jacobian
-    covariance = np.linalg.pinv(information) * max(chi2, 1.0)
+    # Residuals of neighbouring points are correlated (pre-sliding tails, timing skew, the
+    # model's own small errors drift slowly), so there are fewer independent points than
+    # points: the AR(1) variance inflation (1 + r) / (1 - r) of the lag-1 correlation r.
+    correlation_lag1 = _lag1_correlation(residual.reshape(-1, 2), predictor.used, points)
+    inflation = min(100.0, max(1.0, (1.0 + correlation_lag1) / (1.0 - correlation_lag1)))
+    covariance = np.linalg.pinv(information) * max(chi2, 1.0) * inflation
     std_fitted = np.sqrt(np.maximum(np.diag(covariance), 0.0))
     scale = np.where(std_fitted > 0.0, std_fitted, 1.0)
     correlation = covariance / np.outer(scale, scale)
@@ -170,7 +176,7 @@ def fit_statics(arm: ArmConfig, points: Sequence[FitPoints], *, friction_start: 
         residual_rms_m=_rms(predictor.project(predictor.measured_m - predicted)[predictor.used]),
         residual_rms_before_m=_rms(
             predictor.project(predictor.measured_m - before)[predictor.used]),
-        chi2_reduced=chi2,
+        chi2_reduced=chi2, residual_lag1_correlation=correlation_lag1,
         converged=converged and converged_again, iterations=iterations + more,
         correlation=correlation, singular_values=singular,
         predicted_m=_split(predicted, points), before_m=_split(before, points))
@@ -258,6 +264,26 @@ def _levenberg_marquardt(predictor: _Predictor, x: FloatArray, sigma: FloatArray
             return x, True, iteration, change
         residual, jacobian = _residual_and_jacobian(predictor, x, sigma, change)
     return x, False, MAX_ITERATIONS, change
+
+
+def _lag1_correlation(residual: FloatArray, used: np.ndarray,
+                      points: Sequence[FitPoints]) -> float:
+    """Pooled lag-1 autocorrelation of the weighted residuals, in time order within each
+    experiment and fitted channel; in [0, 0.99]."""
+    products = squares = 0.0
+    start = 0
+    for p in points:
+        for channel in (0, 1):
+            series = residual[start:start + p.count, channel][used[start:start + p.count,
+                                                                   channel]]
+            if series.size > 2:
+                series = series - series.mean()
+                products += float(series[1:] @ series[:-1])
+                squares += float(series @ series)
+        start += p.count
+    if squares <= 0.0:
+        return 0.0
+    return min(0.99, max(0.0, products / squares))
 
 
 def _split(values: FloatArray, points: Sequence[FitPoints]) -> dict[str, FloatArray]:

@@ -57,9 +57,12 @@ class FitPoints:
 
 def fit_points(samples: Sequence[CalibrationSample], experiment: str, radius_m: float,
                block: int = 10, settle_m: float = 0.0, common_only: bool = False,
-               ) -> FitPoints:
-    """Block means of the samples of `experiment` (legs never mixed in one block)."""
+               max_points: int | None = None) -> FitPoints:
+    """Block means of the samples of `experiment` (legs never mixed in one block); blocks grow
+    beyond `block` cycles where that keeps the points under `max_points` (the fit's cost)."""
     rows = [s for s in samples if s.phase == experiment]
+    if max_points is not None:
+        block = max(block, -(-len(rows) // max_points))
     times, tensions, reel_ins, directions, tension_var, reel_var = [], [], [], [], [], []
     # The start of an experiment is a turn too: the friction still holds the previous one's.
     travel_since_turn = np.zeros(2)

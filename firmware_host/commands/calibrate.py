@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from controller.calibration.fit import StaticsFit, fit_statics
-from controller.calibration.points import FitPoints, fit_points
+from controller.calibration.points import FitPoints
 from controller.calibration.result import (
     FitRefusedError,
     calibrated_configs,
@@ -29,6 +29,7 @@ from firmware_host.calibrate import (
     PROTRACTOR_STD_RAD,
     CalibrationAbortedError,
     ExperimentRun,
+    experiment_points,
     make_program,
     run_lockstep,
     run_on_bus,
@@ -42,9 +43,6 @@ from firmware_host.commands.common import (
     load_loop_configs,
 )
 from firmware_host.errors import UserError
-
-DIFFERENTIAL_SETTLE_M = 2.0e-4  # wire travel after a turn-round left out (pre-sliding)
-BLOCK_CYCLES = 10
 
 JSON_HELP = """\
 --json prints one object: parameters {name: {value, unit, std}}, residual_rms (m, after the
@@ -121,10 +119,7 @@ def run(args: argparse.Namespace) -> int:
         _emit(args, summary, error=err.reason)
         return err.exit_code
     progress.finish()
-    points = [fit_points(experiment_run.samples, "equal", configs.arm.pulley_radius_m,
-                         BLOCK_CYCLES, common_only=True),
-              fit_points(experiment_run.samples, "differential", configs.arm.pulley_radius_m,
-                         BLOCK_CYCLES, settle_m=DIFFERENTIAL_SETTLE_M)]
+    points = experiment_points(experiment_run, configs.arm.pulley_radius_m)
     fit = fit_statics(configs.arm, points,
                       compliance_start_m_per_n=experiment_run.measured_compliance_m_per_n)
     summary.update(_fit_summary(fit, points, experiment_run))

@@ -24,7 +24,10 @@ simulation ignored the stops), labelling ("paper_eq2": dL1 is the lower wire),
 tolerance_mm (0.5), figures (list of PNG paths), and rows, a list with one object per row:
 case (1-4), paper_t1_n, model_t1_n (T1 we computed at; case 2 appears twice, at 6 N and at
 4.5 N), t2_n, paper_dl_mm [dL1, dL2], model_dl_mm [dL1, dL2], residual_mm (ours - paper),
-max_abs_residual_mm, within_tolerance (bool), reproducible (false for case 2), note."""
+max_abs_residual_mm, within_tolerance (bool), reproducible (false for case 2), note;
+shapes_fit: the offline calibration of the shipped Exp. 1 shapes CSV (wirearm calibrate
+--from-shapes, no stops, k kept): parameters {name: {value, unit, std}}, residual_rms_before,
+residual_rms_after (in units of the measurement noise)."""
 
 
 def register(subparsers: Any) -> None:
@@ -47,6 +50,7 @@ def register(subparsers: Any) -> None:
 
 def run_paper(args: argparse.Namespace) -> int:
     # Imported here: matplotlib costs ~0.5 s and no other command needs it.
+    from firmware_host.commands.calibrate_shapes import PAPER_FIT, paper_shapes_fit
     from firmware_host.paper_figures import (
         RESIDUAL_TOLERANCE_MM,
         exp1_length_table,
@@ -57,6 +61,7 @@ def run_paper(args: argparse.Namespace) -> int:
     arm = load_arm_config(args.config)
     rows = exp1_length_table(arm)
     figures = write_figures(arm, args.out)
+    shapes = paper_shapes_fit(arm)
     if args.json:
         document = {
             "wire_spacing_m": arm.wire_spacing_m,
@@ -65,6 +70,9 @@ def run_paper(args: argparse.Namespace) -> int:
             "tolerance_mm": RESIDUAL_TOLERANCE_MM,
             "figures": [str(path) for path in figures],
             "rows": [row.as_dict() for row in rows],
+            "shapes_fit": {"parameters": shapes.values,
+                           "residual_rms_before": shapes.residual_rms_before,
+                           "residual_rms_after": shapes.residual_rms_after},
         }
         print(json.dumps(document))
         return 0
@@ -84,6 +92,11 @@ def run_paper(args: argparse.Namespace) -> int:
           "numbers are what T1 ~ 4.5 N gives.")
     print("Cases 3 and 4 need joints beyond the 14.25 deg stops: with stops the arm bends "
           "less (Figs. 5, 6).")
+    fitted = ", ".join(f"{name} = {float(entry['value']):.5g} +- {float(entry['std']):.2g} "
+                       f"{entry['unit']}" for name, entry in shapes.values.items())
+    print(f"Calibrated from these shapes (wirearm calibrate --from-shapes, fitting "
+          f"{' and '.join(PAPER_FIT)}, no stops): {fitted}; residual "
+          f"{shapes.residual_rms_before:.2f} -> {shapes.residual_rms_after:.2f} x the noise.")
     print()
     for path in figures:
         print(f"wrote {path}")
