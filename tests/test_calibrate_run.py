@@ -95,3 +95,30 @@ def test_lockstep_calibration_writes_loadable_configs_close_to_the_plant(tmp_pat
     assert friction == pytest.approx(SIM.friction.coefficient * math.pi / 2, rel=0.05)
     assert control.zero_pose_tip_angle_rad is not None
     assert "fitted by wirearm calibrate" in (out / "arm.yaml").read_text(encoding="utf-8")
+
+
+def test_an_estop_during_an_experiment_aborts_with_the_drives_disabled() -> None:
+    from drivers.codec import DriveState, EStop, encode_estop
+    from firmware_host.calibrate import CalibrationSession, make_program
+    from firmware_host.lockstep import LockstepLoop
+    from firmware_host.state_machine import State
+    from tests.loop_support import IDS
+
+    control = with_auto_run(CONTROL)
+    program = make_program(ARM, control, ExperimentPlan())
+    with LockstepLoop(ARM, control, BUS, SIM, experiment=program) as loop:
+        session = CalibrationSession(loop.executive, program)
+        while not session.over:
+            report, _ = loop.step()
+            session.on_cycle(report)
+            if program.status.phase == "differential" and program.status.leg == 0:
+                loop.send_operator(encode_estop(IDS.estop, EStop(True, 0x20, 0)))
+        for _ in range(10):
+            loop.step()
+        assert loop.executive.machine.state is State.ESTOP
+        assert all(drive.status().state is DriveState.DISABLED  # type: ignore[union-attr]
+                   for drive in loop.executive.drives)
+    assert session.abort_reason is not None and "ESTOP" in session.abort_reason
+    assert session.run.samples and not program.status.done
+    with pytest.raises(CalibrationAbortedError, match="nothing was written"):
+        session.result()
