@@ -122,3 +122,18 @@ def test_an_estop_during_an_experiment_aborts_with_the_drives_disabled() -> None
     assert session.run.samples and not program.status.done
     with pytest.raises(CalibrationAbortedError, match="nothing was written"):
         session.result()
+
+
+def test_on_a_bus_where_nothing_answers_the_device_timeout_aborts_and_writes_nothing(
+        tmp_path: Path, capsys) -> None:
+    control_yaml = (REPO / "configs" / "control.yaml").read_text(encoding="utf-8")
+    short = tmp_path / "control.yaml"
+    short.write_text(control_yaml.replace("device_wait_timeout_s: 5.0",
+                                          "device_wait_timeout_s: 0.2"), encoding="utf-8")
+    out = tmp_path / "out"
+    status = main(["calibrate", "--bus", "virtual", "--channel", f"calibrate-{tmp_path.name}",
+                   "--control-config", str(short), "--out", str(out), "--json"])
+    assert status == 1
+    assert not out.exists()
+    summary = json.loads(capsys.readouterr().out)
+    assert "DEVICE_TIMEOUT" in summary["refused"] and summary["out_dir"] is None
