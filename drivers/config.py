@@ -80,6 +80,14 @@ class DriveConfig:
         default=0.05, unit="s", min=0.0, max=10.0,
         doc="drive-side setpoint watchdog (cia402: RPDO deadline 0x1400:05, 0 = off; "
             "odrive: axis.config.watchdog_timeout, set over USB)")
+    input_vel_scale: float = spec(
+        default=0.001, unit="rev/s", min=1e-6, max=1.0,
+        doc="odrive: Vel_FF of Set_Input_Pos per count, axis.config.can.input_vel_scale "
+            "(0.6.x; 0.001 by default, set over USB)")
+    input_torque_scale: float = spec(
+        default=0.001, unit="Nm", min=1e-6, max=1.0,
+        doc="odrive: Torque_FF of Set_Input_Pos per count, axis.config.can.input_torque_scale "
+            "(0.6.x; 0.001 by default)")
     sdo_timeout_s: float = spec(
         default=0.3, unit="s", min=0.01, max=30.0,
         doc="cia402: how long start-up waits for each SDO answer (canopen retries once)")

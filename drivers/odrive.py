@@ -16,16 +16,25 @@ To the ODrive, only when something is to be done:
   is what matters, still goes out and the ODrive's position loop makes up the rest;
 - on disable: Set_Axis_State(IDLE); `request_estop`: Estop.
 
+Heartbeat period: a factory-default ODrive sends its heartbeat every 100 ms. From the first
+heartbeats it sees, the driver measures the period the axis actually uses and, if
+`heartbeat_timeout_s` is not at least `HEARTBEAT_TIMEOUT_PERIODS` of it (one lost frame would
+read as "heartbeat lost"), logs once what to set (`heartbeat_check` holds the message).
+
 Watchdog: the ODrive's own `axis.config.enable_watchdog = True` and
 `axis.config.watchdog_timeout = watchdog_timeout_s` (set over USB with odrivetool and
 `save_configuration()`, like the CAN node id and message rates; CAN Simple has no stable way
 to write them). Every command to the axis feeds it, and the only command we send cyclically is
 Set_Input_Pos carrying the control law's setpoint of that cycle: there is no keep-alive timer,
-so a hung loop stops the feed and the ODrive idles with WATCHDOG_TIMER_EXPIRED.
+so a hung loop stops the feed and the ODrive idles with WATCHDOG_TIMER_EXPIRED. The firmware
+checks the watchdog in every state, so while we are disabled (nothing sent) it also expires
+in IDLE: that error, latched while IDLE and not asked to enable, is expected, not a fault
+(the axis is still disabled and healthy); on enable Clear_Errors goes first.
 """
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -37,7 +46,9 @@ from drivers.drive import DriveReading, MotorDrive
 from drivers.errors import FrameError
 from drivers.health import Health, HealthState, RejectionCounter
 from drivers.odrive_codec import (
-    VEL_FF_LIMIT_TURNS_S,
+    INT16_MAX,
+    TORQUE_FF_SCALE,
+    VEL_FF_SCALE,
     AxisError,
     AxisState,
     Cmd,
@@ -61,7 +72,11 @@ from drivers.odrive_codec import (
 )
 from drivers.receiver import FrameSupervisor, outside
 
+log = logging.getLogger("drivers.odrive")
+
 STATE_REQUEST_RETRY_S = 0.1  # a lost Set_Axis_State is repeated, but not every cycle
+HEARTBEAT_TIMEOUT_PERIODS = 2.5  # heartbeat_timeout_s >= this many observed periods
+HEARTBEAT_PERIODS_OBSERVED = 3  # intervals measured before the check
 
 _FAULT_OF_ERROR = (
     (AxisError.DC_BUS_OVER_CURRENT | AxisError.CURRENT_LIMIT_VIOLATION | AxisError.DRV_FAULT,
@@ -83,6 +98,8 @@ class OdriveSettings:
     velocity_limit_rad_s: float
     stale_after_s: float
     log_interval_s: float = 1.0
+    input_vel_scale: float = VEL_FF_SCALE  # rev/s per Vel_FF count (axis.config.can.*)
+    input_torque_scale: float = TORQUE_FF_SCALE  # Nm per Torque_FF count
 
 
 @dataclass(frozen=True)
@@ -114,10 +131,14 @@ class OdriveDrive(MotorDrive):
         self._heartbeat_id = frame_id(self.node_id, Cmd.HEARTBEAT)
         self.heartbeat: OdriveHeartbeat | None = None
         self._heartbeat_s: float | None = None
+        self._heartbeat_intervals: list[float] = []
+        self.heartbeat_check: str | None = None  # what to set, if the timeout is too short
+        self._idle_error = False  # the latched error appeared while IDLE and not enabling
         self._mode_sent = False
         self._closed_loop_requested_s: float | None = None
         self._idle_requested_s: float | None = None
         self._reset_requested = False
+        self._clear_sent_s: float | None = None
         self._estop_requested = False
         self.setpoints_sent = 0
         self.vel_ff_saturated = 0  # setpoints whose velocity feed-forward was clipped
@@ -142,16 +163,46 @@ class OdriveDrive(MotorDrive):
 
     def handle(self, msg: can.Message, now: float) -> bool:
         if msg.arbitration_id == self._heartbeat_id:
+            previous = self.heartbeat
             try:
                 self.heartbeat = decode_heartbeat(msg)
             except FrameError as err:
                 self.rejections.reject(err.reason, now, msg, err.detail)
                 return False
+            if self.heartbeat.axis_error and (previous is None or not previous.axis_error):
+                was_closed_loop = (previous is not None
+                                   and previous.axis_state is AxisState.CLOSED_LOOP_CONTROL)
+                self._idle_error = not was_closed_loop and self._closed_loop_requested_s is None
+            if len(self._heartbeat_intervals) < HEARTBEAT_PERIODS_OBSERVED:
+                self._observe_heartbeat(now)
             self._heartbeat_s = now
             if self.heartbeat.axis_state is AxisState.CLOSED_LOOP_CONTROL or self.axis_error:
                 self._closed_loop_requested_s = None  # request answered (or refused)
             return True
         return self._encoder.handle(msg, now) is not None
+
+    def _observe_heartbeat(self, now: float) -> None:
+        if self._heartbeat_s is not None and now > self._heartbeat_s:
+            self._heartbeat_intervals.append(now - self._heartbeat_s)
+        if len(self._heartbeat_intervals) < HEARTBEAT_PERIODS_OBSERVED:
+            return
+        period_s = max(self._heartbeat_intervals)
+        needed_s = HEARTBEAT_TIMEOUT_PERIODS * period_s
+        if self.settings.heartbeat_timeout_s < needed_s:
+            self.heartbeat_check = (
+                f"{self.name}: the ODrive sends its heartbeat every {period_s:.3f} s but "
+                f"heartbeat_timeout_s is {self.settings.heartbeat_timeout_s:g} s: set "
+                f"heartbeat_timeout_s to at least {needed_s:.3f} s, or "
+                f"axis.config.can.heartbeat_msg_rate_ms to at most "
+                f"{int(1000 * self.settings.heartbeat_timeout_s / HEARTBEAT_TIMEOUT_PERIODS)}")
+            log.error("%s", self.heartbeat_check)
+
+    @property
+    def expected_idle_error(self) -> bool:
+        """Only WATCHDOG_TIMER_EXPIRED, latched in IDLE while we did not ask to enable: the
+        watchdog ran out because a disabled axis is not fed. Not a fault."""
+        return (self._idle_error and self.axis_error == AxisError.WATCHDOG_TIMER_EXPIRED
+                and self.axis_state is AxisState.IDLE)
 
     # -- transmit -------------------------------------------------------------------------------
     @property
@@ -177,20 +228,26 @@ class OdriveDrive(MotorDrive):
             self._closed_loop_requested_s = None
             frames.append(encode_clear_errors(node))
         closed_loop = self.axis_state is AxisState.CLOSED_LOOP_CONTROL
+        # An IDLE watchdog expiry is cleared with the request (the axis reads them in order).
+        clearing = enable and self.expected_idle_error and self._may_clear(now)
+        if clearing:
+            frames.append(encode_clear_errors(node))
         if enable:
             self._idle_requested_s = None
             if closed_loop or self._closed_loop_requested_s is not None:
                 # Real setpoints only: this is what feeds the ODrive's watchdog.
                 velocity_ff = turns_from_rad(velocity_rad_s, gear)
-                clipped = saturated(velocity_ff, VEL_FF_LIMIT_TURNS_S)
+                clipped = saturated(velocity_ff, INT16_MAX * self.settings.input_vel_scale)
                 if clipped != velocity_ff:
                     self.vel_ff_saturated += 1
                 setpoint = InputPos(turns_from_rad(position_rad, gear), clipped, 0.0)
                 if not closed_loop:
                     setpoint = self._hold_setpoint() or setpoint
-                frames.append(encode_set_input_pos(node, setpoint))
+                frames.append(encode_set_input_pos(node, setpoint, self.settings.input_vel_scale,
+                                                   self.settings.input_torque_scale))
                 self.setpoints_sent += 1
-            if not closed_loop and self._may_request(self._closed_loop_requested_s, now):
+            if not closed_loop and (clearing or self._may_request(self._closed_loop_requested_s,
+                                                                   now)):
                 frames.extend(self._closed_loop_request(now))
         elif closed_loop and self._may_request(self._idle_requested_s, now):
             self._closed_loop_requested_s = None
@@ -202,6 +259,12 @@ class OdriveDrive(MotorDrive):
         if self.axis_error or self.heartbeat is None:
             return False  # latched error: only Clear_Errors (request_fault_reset) helps
         return last_s is None or now - last_s >= STATE_REQUEST_RETRY_S
+
+    def _may_clear(self, now: float) -> bool:
+        if self._clear_sent_s is not None and now - self._clear_sent_s < STATE_REQUEST_RETRY_S:
+            return False
+        self._clear_sent_s = now
+        return True
 
     def _hold_setpoint(self) -> InputPos | None:
         latest = self._encoder.latest
@@ -218,7 +281,8 @@ class OdriveDrive(MotorDrive):
         hold = self._hold_setpoint()
         if hold is not None and self._closed_loop_requested_s is None:
             # The axis enters closed loop at the measured position, not at a stale input_pos.
-            frames.append(encode_set_input_pos(self.node_id, hold))
+            frames.append(encode_set_input_pos(self.node_id, hold, self.settings.input_vel_scale,
+                                               self.settings.input_torque_scale))
         frames.append(encode_set_axis_state(self.node_id, AxisState.CLOSED_LOOP_CONTROL))
         self._closed_loop_requested_s = now
         return frames
@@ -232,6 +296,8 @@ class OdriveDrive(MotorDrive):
 
     # -- what the controller sees ---------------------------------------------------------------
     def _drive_state(self) -> DriveState:
+        if self.expected_idle_error:
+            return DriveState.DISABLED
         if self.axis_error:
             return DriveState.FAULT
         state = self.axis_state
@@ -247,8 +313,9 @@ class OdriveDrive(MotorDrive):
         latest, received_s = self._encoder.latest, self._encoder.last_valid_s
         if latest is None or received_s is None:
             return None
+        error = 0 if self.expected_idle_error else self.axis_error
         return DriveReading(latest.position_rad, latest.velocity_rad_s, self._drive_state(),
-                            drive_fault_of_axis_error(self.axis_error), received_s, 0)
+                            drive_fault_of_axis_error(error), received_s, 0)
 
     def health(self, now: float) -> Health:
         state, detail = self._health_state(now)
@@ -262,12 +329,13 @@ class OdriveDrive(MotorDrive):
         if self._heartbeat_s is not None:
             age_s = now - self._heartbeat_s
             if age_s > self.settings.heartbeat_timeout_s:
-                return HealthState.FAULTED, f"heartbeat lost ({age_s:.3f} s since the last)"
+                hint = f"; {self.heartbeat_check}" if self.heartbeat_check else ""
+                return HealthState.FAULTED, f"heartbeat lost ({age_s:.3f} s since the last){hint}"
         if self._encoder.freshness(now) is HealthState.STALE:
             return HealthState.STALE, ""
         if self.heartbeat is None:
             return HealthState.STALE, "no heartbeat yet"
-        if self.axis_error:
+        if self.axis_error and not self.expected_idle_error:
             return HealthState.FAULTED, f"axis error {describe_axis_error(self.axis_error)}"
         return HealthState.FRESH, ""
 
@@ -281,5 +349,6 @@ def odrive_settings(config: BusConfig, index: int) -> OdriveSettings:
         position_limit_rad=config.limits.pulley_position_limit_rad,
         velocity_limit_rad_s=config.limits.pulley_velocity_limit_rad_s,
         stale_after_s=config.timing.drive_stale_after_s,
-        log_interval_s=config.timing.log_interval_s)
+        log_interval_s=config.timing.log_interval_s,
+        input_vel_scale=drive.input_vel_scale, input_torque_scale=drive.input_torque_scale)
 

@@ -5,12 +5,14 @@ Frame ID = node_id << 5 | cmd_id (node 0..63, 11-bit IDs). Little-endian payload
     0x001 Heartbeat (ODrive ->, 8 B): Axis_Error u32 | Axis_State u8 | Procedure_Result u8 |
           Trajectory_Done u8 (bit 0) | reserved
     0x002 Estop (-> ODrive, 0 B)
-    0x007 Set_Axis_State (4 B): Axis_Requested_State u32
+    0x007 Set_Axis_State (4 B; the DBC's 8 B, zero-padded, read the same): Axis_Requested_State
+          u32
     0x009 Get_Encoder_Estimates (ODrive ->, cyclic, 8 B): Pos_Estimate f32 [rev] |
           Vel_Estimate f32 [rev/s]
     0x00B Set_Controller_Mode (8 B): Control_Mode u32 | Input_Mode u32
-    0x00C Set_Input_Pos (8 B): Input_Pos f32 [rev] | Vel_FF i16 [0.001 rev/s] |
-          Torque_FF i16 [0.001 Nm]
+    0x00C Set_Input_Pos (8 B): Input_Pos f32 [rev] | Vel_FF i16 [input_vel_scale rev/s] |
+          Torque_FF i16 [input_torque_scale Nm] (`axis.config.can.input_vel_scale` and
+          `input_torque_scale` on 0.6; 0.001 by default)
     0x018 Clear_Errors (1 B): Identify u8 (0: do not blink)
 
 Turns are motor turns; `turns_from_rad` / `rad_from_turns` convert pulley radians with the
@@ -31,8 +33,8 @@ from drivers.health import RejectReason
 
 MAX_NODE_ID = 0x3F
 CMD_MASK = 0x1F  # the low 5 bits of a frame id: the command
-VEL_FF_SCALE = 0.001  # rev/s per count
-TORQUE_FF_SCALE = 0.001  # Nm per count
+VEL_FF_SCALE = 0.001  # rev/s per count (the firmware's default input_vel_scale)
+TORQUE_FF_SCALE = 0.001  # Nm per count (the firmware's default input_torque_scale)
 INT16_MIN, INT16_MAX = -(1 << 15), (1 << 15) - 1
 VEL_FF_LIMIT_TURNS_S = INT16_MAX * VEL_FF_SCALE  # 32.767 motor rev/s: Vel_FF's range
 
@@ -48,8 +50,9 @@ class Cmd(enum.IntEnum):
 
 
 class AxisState(enum.IntEnum):
-    """Axis_State of the heartbeat: every state of firmware 0.6.x (the DBC's choices), so a
-    heartbeat in any of them is decoded and its Axis_Error is seen."""
+    """Axis_State of the heartbeat: every state of firmware 0.6.x up to 0.6.11, so a
+    heartbeat in any of them is decoded and its Axis_Error is seen. A state a later firmware
+    adds decodes as UNDEFINED, which the driver reads as starting (not enabled)."""
 
     UNDEFINED = 0
     IDLE = 1
@@ -66,6 +69,8 @@ class AxisState(enum.IntEnum):
     ENCODER_HALL_POLARITY_CALIBRATION = 12
     ENCODER_HALL_PHASE_CALIBRATION = 13
     ANTICOGGING_CALIBRATION = 14
+    HARMONIC_CALIBRATION = 15  # 0.6.11
+    HARMONIC_CALIBRATION_COMMUTATION = 16  # 0.6.11
 
 
 class ControlMode(enum.IntEnum):
@@ -203,7 +208,12 @@ def encode_set_axis_state(node_id: int, state: AxisState) -> can.Message:
 
 
 def decode_set_axis_state(msg: can.Message) -> int:
-    (state,) = _U32.unpack(_payload(msg, _U32.size, "Set_Axis_State"))
+    """Axis_Requested_State of a 4-byte frame or of the DBC's 8-byte one."""
+    data = bytes(msg.data)
+    if len(data) not in (_U32.size, 8):
+        raise FrameError(RejectReason.WRONG_DLC,
+                         f"Set_Axis_State: {len(data)} bytes, expected 4 or 8")
+    (state,) = _U32.unpack_from(data)
     return int(state)
 
 
@@ -219,18 +229,25 @@ def decode_set_controller_mode(msg: can.Message) -> tuple[int, int]:
     return int(control), int(input_mode)
 
 
-def encode_set_input_pos(node_id: int, setpoint: InputPos) -> can.Message:
+def encode_set_input_pos(node_id: int, setpoint: InputPos, vel_scale: float = VEL_FF_SCALE,
+                         torque_scale: float = TORQUE_FF_SCALE) -> can.Message:
+    """`vel_scale` [rev/s], `torque_scale` [Nm] per count: the axis's input_vel_scale and
+    input_torque_scale."""
     if not math.isfinite(setpoint.position_turns):
         raise FrameEncodeError(f"position {setpoint.position_turns!r} rev is not finite")
-    vel = _scaled_i16(setpoint.velocity_ff_turns_s, VEL_FF_SCALE, "Vel_FF [rev/s]")
-    torque = _scaled_i16(setpoint.torque_ff_nm, TORQUE_FF_SCALE, "Torque_FF [Nm]")
+    vel = _scaled_i16(setpoint.velocity_ff_turns_s, vel_scale, "Vel_FF [rev/s]")
+    torque = _scaled_i16(setpoint.torque_ff_nm, torque_scale, "Torque_FF [Nm]")
     return _frame(node_id, Cmd.SET_INPUT_POS,
                   _INPUT_POS.pack(setpoint.position_turns, vel, torque))
 
 
-def decode_set_input_pos(msg: can.Message) -> InputPos:
+def decode_set_input_pos(msg: can.Message, vel_scale: float = VEL_FF_SCALE,
+                         torque_scale: float = TORQUE_FF_SCALE) -> InputPos:
+    """The setpoint; FrameError if its position is not finite (the axis would run away)."""
     position, vel, torque = _INPUT_POS.unpack(_payload(msg, _INPUT_POS.size, "Set_Input_Pos"))
-    return InputPos(position, vel * VEL_FF_SCALE, torque * TORQUE_FF_SCALE)
+    if not math.isfinite(position):
+        raise FrameError(RejectReason.OUT_OF_RANGE, f"Input_Pos {position!r} is not finite")
+    return InputPos(position, vel * vel_scale, torque * torque_scale)
 
 
 def encode_clear_errors(node_id: int, identify: bool = False) -> can.Message:
@@ -247,8 +264,8 @@ def decode_heartbeat(msg: can.Message) -> OdriveHeartbeat:
     error, state, result, done = _HEARTBEAT.unpack(_payload(msg, _HEARTBEAT.size, "Heartbeat"))
     try:
         axis_state = AxisState(state)
-    except ValueError as err:
-        raise FrameError(RejectReason.OUT_OF_RANGE, f"axis state {state} unknown") from err
+    except ValueError:
+        axis_state = AxisState.UNDEFINED  # a newer firmware's state: not enabled, errors seen
     return OdriveHeartbeat(AxisError(error), axis_state, result, bool(done & 1))
 
 

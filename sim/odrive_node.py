@@ -1,16 +1,22 @@
 """An emulated ODrive axis (CAN Simple, firmware 0.6 layouts) in front of a plant motor.
 
-What it does: IDLE <-> CLOSED_LOOP_CONTROL on Set_Axis_State (closed loop only in POSITION
-control, without an axis error, and after the motor's power-up); in closed loop each
-Set_Input_Pos moves the motor's setpoint (position + velocity feed-forward) and feeds the
-watchdog (`axis.config.watchdog_timeout`); a watchdog expiry, Estop, the wirearm e-stop or a
+What it does: IDLE <-> CLOSED_LOOP_CONTROL on Set_Axis_State (4 or the DBC's 8 bytes; closed
+loop only in POSITION control, without an axis error, and after the motor's power-up); in
+closed loop each Set_Input_Pos moves the motor's setpoint (position + velocity feed-forward,
+Vel_FF scaled by `input_vel_scale`). Like the firmware, every command to the axis (any id of
+its block it does not send itself) feeds the watchdog (`axis.config.watchdog_timeout`), and
+the watchdog is checked in every state: it expires in IDLE too, latching
+WATCHDOG_TIMER_EXPIRED until Clear_Errors. A watchdog expiry, Estop, the wirearm e-stop or a
 motor fault latch an axis error and drop to IDLE; Clear_Errors clears it. It sends Heartbeat
 every `heartbeat_period_s` and Get_Encoder_Estimates on the plant's status schedule
-(`encoder_msg_rate_ms`). Frames are built and parsed with `drivers.odrive_codec` only.
+(`encoder_msg_rate_ms`). Frames are built and parsed with `drivers.odrive_codec` only; a frame
+it cannot use is counted in `rejections` (by reason) and ignored, never raised.
 """
 
 from __future__ import annotations
 
+import collections
+import logging
 import math
 
 import can
@@ -18,6 +24,9 @@ import can
 from drivers.codec import DriveControl, DriveFault
 from drivers.errors import FrameError
 from drivers.odrive_codec import (
+    CMD_MASK,
+    TORQUE_FF_SCALE,
+    VEL_FF_SCALE,
     AxisError,
     AxisState,
     Cmd,
@@ -31,11 +40,12 @@ from drivers.odrive_codec import (
     encode_heartbeat,
     frame_id,
     rad_from_turns,
-    split_frame_id,
     turns_from_rad,
 )
 from sim.devices import SimDrive
 from sim.motor_link import MotorLink
+
+log = logging.getLogger("sim.odrive")
 
 _ERROR_OF_FAULT = (
     (DriveFault.OVERCURRENT, AxisError.DC_BUS_OVER_CURRENT),
@@ -44,8 +54,7 @@ _ERROR_OF_FAULT = (
     (DriveFault.FOLLOWING_ERROR, AxisError.POSITION_LIMIT_VIOLATION),
     (DriveFault.COMMAND_TIMEOUT, AxisError.WATCHDOG_TIMER_EXPIRED),
 )
-_RECEIVED = (Cmd.ESTOP, Cmd.SET_AXIS_STATE, Cmd.SET_CONTROLLER_MODE, Cmd.SET_INPUT_POS,
-             Cmd.CLEAR_ERRORS)
+_SENT = (Cmd.HEARTBEAT, Cmd.GET_ENCODER_ESTIMATES)  # the axis's own cyclic frames
 
 
 class OdriveNode:
@@ -53,8 +62,11 @@ class OdriveNode:
 
     def __init__(self, motor: SimDrive, node_id: int, *, gear_ratio: float,
                  heartbeat_period_s: float, watchdog_timeout_s: float,
-                 start_s: float = 0.0) -> None:
+                 start_s: float = 0.0, input_vel_scale: float = VEL_FF_SCALE,
+                 input_torque_scale: float = TORQUE_FF_SCALE) -> None:
         self.link = MotorLink(motor)
+        self.input_vel_scale = input_vel_scale
+        self.input_torque_scale = input_torque_scale
         self.node_id = node_id
         self.gear_ratio = gear_ratio
         self.heartbeat_period_s = heartbeat_period_s
@@ -68,25 +80,40 @@ class OdriveNode:
         self._last_feed_s = start_s
         self._outbox: list[can.Message] = []
         self.setpoints = 0
-        self.commands_rejected = 0
+        self.rejections: collections.Counter[str] = collections.Counter()
+        self.internal_errors = 0
+        first = frame_id(self.node_id, Cmd.HEARTBEAT) & ~CMD_MASK
+        sent = {frame_id(self.node_id, cmd) for cmd in _SENT}
+        self._receive_ids = set(range(first, first + CMD_MASK + 1)) - sent
+
+    @property
+    def commands_rejected(self) -> int:
+        return sum(self.rejections.values())
 
     def receive_ids(self) -> set[int]:
-        return {frame_id(self.node_id, cmd) for cmd in _RECEIVED}
+        return self._receive_ids
 
     def handle(self, msg: can.Message, now_s: float) -> bool:
-        node, cmd = split_frame_id(msg.arbitration_id)
-        if node != self.node_id:
+        """One frame at now_s; True if the axis used it. Never raises."""
+        if msg.is_extended_id or msg.is_error_frame or msg.arbitration_id not in self._receive_ids:
             return False
+        self._last_feed_s = now_s  # every command to the axis feeds its watchdog
         try:
-            return self._handle(cmd, msg, now_s)
-        except FrameError:
-            self.commands_rejected += 1
+            return self._handle(msg.arbitration_id & CMD_MASK, msg, now_s)
+        except FrameError as err:
+            self.rejections[f"0x{msg.arbitration_id & CMD_MASK:02x} {err.reason.name}"] += 1
+            return False
+        except Exception:  # a bug, not a frame: keep the axis running, count it
+            self.internal_errors += 1
+            log.exception("node %d: frame 0x%03x dropped", self.node_id, msg.arbitration_id)
             return False
 
     def _handle(self, cmd: int, msg: can.Message, now_s: float) -> bool:
+        if msg.is_remote_frame:
+            self.rejections["remote request (not emulated)"] += 1
+            return False
         if cmd == Cmd.SET_INPUT_POS:
-            setpoint = decode_set_input_pos(msg)
-            self._last_feed_s = now_s
+            setpoint = decode_set_input_pos(msg, self.input_vel_scale, self.input_torque_scale)
             if self.axis_state is AxisState.CLOSED_LOOP_CONTROL:
                 self.setpoints += 1
                 self.link.command(
@@ -112,10 +139,10 @@ class OdriveNode:
             if self.link.faulted:
                 self.link.command(DriveControl.FAULT_RESET, now_s)
             return True
+        self.rejections[f"0x{cmd:02x} not emulated"] += 1  # fed the watchdog, nothing else
         return False
 
     def _request_state(self, requested: int, now_s: float) -> None:
-        self._last_feed_s = now_s
         if requested == AxisState.IDLE:
             self.axis_state = AxisState.IDLE
             self.link.command(DriveControl.DISABLE, now_s)
@@ -137,11 +164,19 @@ class OdriveNode:
         self.link.command(DriveControl.DISABLE, now_s)
 
     def advance(self, now_s: float) -> None:
-        """Watchdog, motor faults and e-stop, and the motor command, each plant tick."""
-        if self.axis_state is not AxisState.CLOSED_LOOP_CONTROL:
-            return
+        """Watchdog (every state), motor faults and e-stop, and the motor command, each tick."""
+        try:
+            self._advance(now_s)
+        except Exception:
+            self.internal_errors += 1
+            log.exception("node %d: advance", self.node_id)
+
+    def _advance(self, now_s: float) -> None:
         if self.watchdog_timeout_s > 0.0 and now_s - self._last_feed_s > self.watchdog_timeout_s:
-            self._error(AxisError.WATCHDOG_TIMER_EXPIRED, now_s)
+            if not self.axis_error & AxisError.WATCHDOG_TIMER_EXPIRED:
+                self._error(AxisError.WATCHDOG_TIMER_EXPIRED, now_s)
+            return
+        if self.axis_state is not AxisState.CLOSED_LOOP_CONTROL:
             return
         if self.link.faulted:
             error = AxisError.NONE

@@ -52,7 +52,8 @@ def make_protocol_devices(bus_config: BusConfig, motors: Sequence[SimDrive],
             devices.append(OdriveNode(motor, drive.node_id, gear_ratio=drive.gear_ratio,
                                       heartbeat_period_s=drive.heartbeat_period_s,
                                       watchdog_timeout_s=drive.watchdog_timeout_s,
-                                      start_s=start_s))
+                                      start_s=start_s, input_vel_scale=drive.input_vel_scale,
+                                      input_torque_scale=drive.input_torque_scale))
         else:
             devices.append(None)
     return devices

@@ -65,5 +65,7 @@ def test_a_drive_fault_moves_the_executive_to_fault(protocol: str) -> None:
     assert states[-1][1:] == (State.FAULT, FaultReason.DRIVE_FAULT)
     assert states[-1][0] - 1.9 <= 0.03  # EMCY / heartbeat within a few cycles
     detail = executive.drives[0].health(states[-1][0]).detail
+    # An idle ODrive's watchdog also runs out once the setpoints stop (checked in every state)
     assert detail in ("EMCY 0x2310 (continuous over-current), register 0x03",
-                      "axis error DC_BUS_OVER_CURRENT")
+                      "axis error DC_BUS_OVER_CURRENT",
+                      "axis error DC_BUS_OVER_CURRENT|WATCHDOG_TIMER_EXPIRED")

@@ -128,8 +128,10 @@ def test_enable_goes_closed_loop_and_sends_one_setpoint_per_cycle() -> None:
     with DriveLoop(CONFIG) as loop:
         loop.run(3)
         first = loop.sent[0]
-        # mode once, the measured position as input_pos, then the closed-loop request
-        assert [f.arbitration_id for f in first[:3]] == [0x14B, 0x14C, 0x147]
+        # Nothing fed the watchdog during the 60 ms boot, and the firmware checks it in IDLE
+        # too: Clear_Errors first, then mode once, the measured position as input_pos, then
+        # the closed-loop request
+        assert [f.arbitration_id for f in first[:4]] == [0x158, 0x14B, 0x14C, 0x147]
         loop.run(20)
         drive = loop.drives[0]
         assert isinstance(drive, OdriveDrive)
