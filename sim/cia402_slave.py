@@ -1,35 +1,33 @@
-"""An emulated CiA 402 servo: canopen's `LocalNode` (same EDS as the master) on the plant's clock.
+"""An emulated CiA 402 servo: a `CanopenSlave` (same EDS as the master) in front of a plant motor.
 
-canopen provides the object dictionary, the SDO server, the NMT slave (with its heartbeat
-producer) and the EMCY producer. `SimNetwork` makes them deterministic: frames they send go to
-an outbox the plant returns from `outgoing`, and periodic sends (the heartbeat) are emitted on
-plant time instead of python-can's threads. This module adds what canopen leaves to the
-application: PDOs from the mapping the master wrote (read from the object dictionary at each
-use), SYNC-driven CSP (RPDO data applied and TPDOs sampled at SYNC, the velocity between targets
-over the interpolation time period 0x60C2), profile position on the new-set-point edge, the
-RPDO deadline (0x1400:05), the 402 power state machine (`drivers.cia402_states`), and EMCY +
-FAULT when the motor faults.
+`sim.canopen_device` is the CiA 301 node (NMT, SDO, SYNC, PDOs, rejections); this module is
+the drive behind it:
+
+- the power state machine (`drivers.cia402_states`) acts on the controlword when it is written,
+  whatever wrote it and in any NMT state the master can reach (an SDO, an event-driven RPDO on
+  arrival, a synchronous RPDO at its SYNC);
+- CSP (8) is synchronous: at each SYNC the target position 0x607A becomes the end of a new
+  segment, which the drive interpolates to linearly over the interpolation time period 0x60C2
+  (velocity feed-forward = the segment's slope), then holds; statusword bit 12 (follows the
+  command value) in operation, bit 13 (following error) beyond the window 0x6065 or when the
+  motor latched a following error;
+- profile position (1) moves on the rising edge of controlword bit 4 (acknowledged in bit 12);
+- the RPDO deadline (0x1400:05), a motor fault and EMCY + FAULT; NMT STOPPED takes voltage off
+  (the master can no longer reach the drive); reset node restores every default and leaves
+  the drive SWITCH ON DISABLED, as does reset communication (its command channel is gone).
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import struct
 from pathlib import Path
 
 import can
-import canopen
-from canopen.network import PeriodicMessageTask
 from canopen.sdo.exceptions import SdoAbortedError
 
-from drivers.cia402_codec import (
-    HEARTBEAT_BASE,
-    NMT_ID,
-    SDO_REQUEST_BASE,
-    SYNC_ID,
-    increments_per_rad,
-    velocity_units_per_rad_s,
-)
+from drivers.cia402_codec import increments_per_rad, velocity_units_per_rad_s
 from drivers.cia402_states import (
     CW_PP_NEW_SETPOINT,
     STATE_STATUSWORD,
@@ -42,11 +40,16 @@ from drivers.cia402_states import (
     drive_transition,
 )
 from drivers.codec import DriveControl, DriveFault
+from sim.canopen_device import ABORT_VALUE_RANGE, CanopenSlave
 from sim.devices import SimDrive
 from sim.motor_link import MotorLink
 
+log = logging.getLogger("sim.cia402")
+
 MODE_PP, MODE_CSP = 1, 8
-ABORT_VALUE_RANGE = 0x06090030
+SW_FOLLOWS_COMMAND = 0x1000  # CSP: bit 12, the target is used as the position loop's input
+SW_FOLLOWING_ERROR = 0x2000  # CSP: bit 13
+_WINDOW_OFF = 0xFFFFFFFF  # 0x6065 = this: following error window monitoring off
 _POWERED = (State402.READY_TO_SWITCH_ON, State402.SWITCHED_ON, State402.OPERATION_ENABLED,
             State402.QUICK_STOP_ACTIVE)
 # Motor faults as EMCY (error code, error register bits: 1 generic, 2 current, 4 voltage,
@@ -60,58 +63,7 @@ _EMCY_OF_FAULT = (
 )
 
 
-class SimPeriodicTask(PeriodicMessageTask):
-    """canopen's periodic send on plant time (first frame one period after the start)."""
-
-    def __init__(self, network: SimNetwork, can_id: int, data: bytes, period_s: float) -> None:
-        # No super().__init__: it would start a python-can thread on a bus we do not have.
-        self.msg = can.Message(arbitration_id=can_id, data=bytes(data), is_extended_id=False)
-        self.period = period_s
-        self._network = network
-        self.next_s = network.now_s + period_s
-        self.active = True
-
-    def stop(self) -> None:
-        self.active = False
-
-    def update(self, data: bytes) -> None:
-        self.msg = can.Message(arbitration_id=self.msg.arbitration_id, data=bytes(data),
-                               is_extended_id=False)
-
-
-class SimNetwork(canopen.Network):
-    """A canopen network with no bus: an outbox and plant-time periodic tasks."""
-
-    def __init__(self) -> None:
-        super().__init__(bus=None)
-        self.now_s = 0.0
-        self.outbox: list[can.Message] = []
-        self.tasks: list[SimPeriodicTask] = []
-
-    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
-        self.outbox.append(can.Message(arbitration_id=can_id, data=bytes(data),
-                                       is_extended_id=False, is_remote_frame=remote))
-
-    def send_periodic(self, can_id: int, data: bytes, period: float,
-                      remote: bool = False) -> PeriodicMessageTask:
-        del remote
-        task = SimPeriodicTask(self, can_id, data, period)
-        self.tasks = [t for t in self.tasks if t.active] + [task]
-        return task
-
-    def take(self, now_s: float) -> list[can.Message]:
-        """Periodic frames due by now_s (one per task even if late), then the outbox."""
-        frames: list[can.Message] = []
-        for task in self.tasks:
-            if task.active and task.next_s <= now_s + 1e-9:
-                frames.append(task.msg)
-                task.next_s = max(task.next_s + task.period, now_s)
-        frames.extend(self.outbox)
-        self.outbox = []
-        return frames
-
-
-class Cia402Slave:
+class Cia402Slave(CanopenSlave):
     """One emulated CiA 402 drive in front of a plant motor."""
 
     def __init__(self, motor: SimDrive, node_id: int, eds_path: Path, *, counts_per_rev: int,
@@ -121,48 +73,38 @@ class Cia402Slave:
         show the previous mode (a drive that switches modes in its own time).
         `velocity_unit`: of 0x606C, as `drivers.cia402_codec.VELOCITY_UNITS`."""
         self.link = MotorLink(motor)
-        self.node_id = node_id
-        self.network = SimNetwork()
-        self.network.now_s = start_s
-        self.node = canopen.LocalNode(node_id, str(eds_path))
-        self.network.add_node(self.node)
-        self.node.set_data(0x6502, 0, struct.pack("<I", supported_modes))
-        self.node.add_write_callback(self._on_write)  # type: ignore[no-untyped-call]
-        self.node.add_read_callback(self._on_read)  # type: ignore[no-untyped-call]
+        self.state = State402.NOT_READY_TO_SWITCH_ON
+        self._supported_modes = supported_modes
         self._mode_display_lag_reads = mode_display_lag_reads
         self._lagging_reads = 0
         self._previous_mode = 0
         self._inc_per_rad = increments_per_rad(counts_per_rev, gear_ratio)
         self._velocity_per_rad_s = velocity_units_per_rad_s(velocity_unit, counts_per_rev,
                                                             gear_ratio)
-        self.state = State402.NOT_READY_TO_SWITCH_ON
         self._controlword = 0
-        self._pending_rpdo: dict[int, bytes] = {}
-        self._last_rpdo_s: float | None = None
-        self._last_sync_s: float | None = None
-        self._previous_target: int | None = None
-        self._sync_count = 0
+        self._controlword_written = False
+        self._segment: tuple[float, float, float, float] | None = None  # t0, from, to, T
+        self._last_advance_s = start_s
+        self._tick_s = 0.0
         self._setpoint_ack = False
         self.emcy_sent: list[int] = []
-        self.syncs = 0
-        # Power-up: boot-up message, then pre-operational (canopen starts the heartbeat here
-        # if 0x1017 is already non-zero).
-        self.network.send_message(HEARTBEAT_BASE + node_id, bytes((0,)))
-        self.node.nmt.state = "PRE-OPERATIONAL"
+        super().__init__(node_id, eds_path, start_s)
+        self.node.add_write_callback(self._on_write)  # type: ignore[no-untyped-call]
+        self.node.add_read_callback(self._on_read)  # type: ignore[no-untyped-call]
+        self._restore_application_defaults()
 
-    # -- object dictionary ----------------------------------------------------------------------
-    def _u(self, index: int, subindex: int = 0) -> int:
-        return int.from_bytes(self.node.get_data(index, subindex), "little", signed=False)
+    def _restore_application_defaults(self) -> None:
+        self._store(0x6502, "<I", self._supported_modes)
+        self._controlword, self._setpoint_ack, self._segment = 0, False, None
+        self._lagging_reads = 0
+        self._publish_status()
 
-    def _i(self, index: int) -> int:
-        return int.from_bytes(self.node.get_data(index, 0), "little", signed=True)
-
-    def _put(self, index: int, fmt: str, value: int) -> None:
-        self.node.set_data(index, 0, struct.pack(fmt, value))
-
+    # -- object dictionary callbacks ----------------------------------------------------------
     def _on_write(self, index: int, subindex: int, od: object, data: bytes) -> None:
         del subindex, od
-        if index == 0x6060:
+        if index == 0x6040:
+            self._controlword_written = True
+        elif index == 0x6060:
             (mode,) = struct.unpack("<b", data)
             if mode not in (MODE_PP, MODE_CSP) or not self._u(0x6502) & (1 << (mode - 1)):
                 raise SdoAbortedError(ABORT_VALUE_RANGE)
@@ -170,6 +112,7 @@ class Cia402Slave:
             self._previous_mode = struct.unpack("<b", display.get(0, b"\x00"))[0]
             self._lagging_reads = self._mode_display_lag_reads
             display[0] = bytes(data)
+            self._segment = None  # a new mode starts from where the motor is
 
     def _on_read(self, index: int, subindex: int, od: object) -> int | None:
         del subindex, od
@@ -178,85 +121,48 @@ class Cia402Slave:
             return self._previous_mode  # the drive has not switched yet
         return None
 
-    def _mapping(self, map_index: int) -> list[tuple[int, int, int]]:
-        """(index, subindex, bits) of each entry of a PDO mapping object."""
-        entries = []
-        for sub in range(1, self._u(map_index, 0) + 1):
-            entry = self._u(map_index, sub)
-            entries.append((entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF))
-        return entries
-
-    def _pdo_cob_ids(self, comm_base: int) -> list[tuple[int, int]]:
-        """(number, COB-ID) of the valid PDOs (bit 31 clear) with comm objects at comm_base."""
-        found = []
-        for number in range(512):
-            index = comm_base + number
-            if index not in self.node.object_dictionary:
-                break
-            cob_id = self._u(index, 1)
-            if not cob_id & 0x80000000:
-                found.append((number, cob_id & 0x7FF))
-        return found
-
-    # -- receive --------------------------------------------------------------------------------
-    @property
-    def operational(self) -> bool:
-        return self.node.nmt.state == "OPERATIONAL"
-
-    def receive_ids(self) -> set[int]:
-        ids = {NMT_ID, SYNC_ID, SDO_REQUEST_BASE + self.node_id}
-        ids.update(cob for _, cob in self._pdo_cob_ids(0x1400))
-        return ids
-
-    def handle(self, msg: can.Message, now_s: float) -> bool:
-        self.network.now_s = now_s
-        frame_id = msg.arbitration_id
-        if frame_id == SYNC_ID:
-            if self.operational:
-                self._on_sync(now_s)
-            return True
-        for number, cob_id in self._pdo_cob_ids(0x1400):
-            if frame_id == cob_id:
-                if not self.operational:
-                    return False
-                self._pending_rpdo[number] = bytes(msg.data)
-                self._last_rpdo_s = now_s
-                return True
-        if frame_id in (NMT_ID, SDO_REQUEST_BASE + self.node_id):
-            self.network.notify(frame_id, bytearray(msg.data), now_s)
-            if self.node.nmt.state == "INITIALISING":  # after a reset: boot-up, then pre-op
-                self.node.nmt.state = "PRE-OPERATIONAL"
-            return True
-        return False
-
-    # -- SYNC: apply RPDOs, run the state machine, command the motor, send TPDOs --------------
-    def _on_sync(self, now_s: float) -> None:
-        self.syncs += 1
-        for number, data in sorted(self._pending_rpdo.items()):
-            self._apply_rpdo(0x1600 + number, data)
-        new_setpoint = bool(self._pending_rpdo) or self._previous_target is None
-        self._pending_rpdo = {}
+    # -- hooks of the CiA 301 node --------------------------------------------------------------
+    def _after_write(self, now_s: float) -> None:
+        if not self._controlword_written:
+            return
+        self._controlword_written = False
         controlword = self._u(0x6040)
         self._step_state(command_of_controlword(controlword, self._controlword), now_s)
-        self._command_motor(controlword, now_s, new_setpoint)
+        if self.state is State402.OPERATION_ENABLED and self._i(0x6061) == MODE_PP:
+            edge = controlword & CW_PP_NEW_SETPOINT and not self._controlword & CW_PP_NEW_SETPOINT
+            self._setpoint_ack = bool(edge)
+            if edge:
+                self._enable(now_s, self._i(0x607A) / self._inc_per_rad)
         self._controlword = controlword
-        self._last_sync_s = now_s
-        self._sync_count += 1
         self._publish_status()
-        for number, cob_id in self._pdo_cob_ids(0x1800):
-            trans_type = self._u(0x1800 + number, 2)
-            if 1 <= trans_type <= 240 and self._sync_count % trans_type == 0:
-                data = b"".join(self.node.get_data(i, s) for i, s, _ in
-                                self._mapping(0x1A00 + number))
-                self.network.send_message(cob_id, data)
 
-    def _apply_rpdo(self, map_index: int, data: bytes) -> None:
-        offset = 0
-        for index, subindex, bits in self._mapping(map_index):
-            size = bits // 8
-            self.node.set_data(index, subindex, data[offset:offset + size])
-            offset += size
+    def _on_sync_app(self, now_s: float) -> None:
+        if self.state is State402.OPERATION_ENABLED and self._i(0x6061) == MODE_CSP:
+            start = self._setpoint_increments(now_s)
+            self._segment = (now_s, start, float(self._i(0x607A)),
+                             self._interpolation_period_s())
+            self._command_csp(now_s)
+        self._publish_status()
 
+    def _on_stopped(self, now_s: float) -> None:
+        self._step_state(Command402.DISABLE_VOLTAGE, now_s)
+        self._publish_status()
+
+    def _reset_application(self, now_s: float, *, node: bool) -> None:
+        if node and self.link.faulted:
+            self.link.command(DriveControl.FAULT_RESET, now_s)  # a reboot clears the latches
+        self.link.command(DriveControl.DISABLE, now_s)
+        self.state = (State402.SWITCH_ON_DISABLED if self.link.ready
+                      else State402.NOT_READY_TO_SWITCH_ON)
+        if node:
+            self._restore_application_defaults()
+        else:
+            self._publish_status()
+
+    def _application_error(self) -> bool:
+        return self.state in (State402.FAULT, State402.FAULT_REACTION_ACTIVE)
+
+    # -- power state machine and motor --------------------------------------------------------
     def _step_state(self, command: Command402, now_s: float) -> None:
         previous = self.state
         if self.state is State402.NOT_READY_TO_SWITCH_ON and self.link.ready:
@@ -264,74 +170,107 @@ class Cia402Slave:
         self.state = drive_transition(self.state, command)
         if previous is State402.FAULT and self.state is not State402.FAULT:
             self.link.command(DriveControl.FAULT_RESET, now_s)
-            self._put(0x603F, "<H", 0)
-            self.node.set_data(0x1001, 0, b"\x00")
+            self._store(0x603F, "<H", 0)
+            self._store(0x1001, "<B", 0)
             self.node.emcy.reset()
         if self.state is State402.OPERATION_ENABLED and previous is not self.state:
-            self._previous_target = None
-
-    def _command_motor(self, controlword: int, now_s: float, new_setpoint: bool) -> None:
-        if self.state is not State402.OPERATION_ENABLED:
+            self._segment = None
+            self._enable(now_s, self.link.position_rad())  # hold until a target comes
+        elif self.state is not State402.OPERATION_ENABLED:
+            self._segment = None
             if self.link.control is DriveControl.ENABLE:
                 self.link.command(DriveControl.DISABLE, now_s)
-            self._previous_target = None
+
+    def _enable(self, now_s: float, setpoint_rad: float, feedforward_rad_s: float = 0.0) -> None:
+        self.link.command(DriveControl.ENABLE, now_s, setpoint_rad, feedforward_rad_s)
+        if not self.link.enabled and not self.link.faulted:
+            self.state = State402.SWITCH_ON_DISABLED  # the motor refused (e-stop): like STO
+            self.link.command(DriveControl.DISABLE, now_s)
+
+    def _setpoint_increments(self, at_s: float) -> float:
+        """Where the interpolation is at at_s (the motor's setpoint outside a segment)."""
+        if self._segment is None:
+            return self.link.setpoint_rad * self._inc_per_rad
+        start_s, origin, target, period_s = self._segment
+        if period_s <= 0.0 or at_s >= start_s + period_s:
+            return target
+        return origin + (target - origin) * max(0.0, at_s - start_s) / period_s
+
+    def _command_csp(self, now_s: float) -> None:
+        """The setpoint for the next plant tick: the interpolation at the middle of it (a
+        ramp held for a tick is then right on average), with the segment's slope."""
+        if self._segment is None:
             return
-        target = self._i(0x607A)
-        mode = self._i(0x6061)
-        if mode == MODE_PP:
-            edge = controlword & CW_PP_NEW_SETPOINT and not self._controlword & CW_PP_NEW_SETPOINT
-            self._setpoint_ack = bool(edge)
-            if edge or self.link.control is not DriveControl.ENABLE:
-                self.link.command(DriveControl.ENABLE, now_s, target / self._inc_per_rad)
-            return
-        feedforward = 0.0
-        period_s = self._interpolation_period_s()
-        if period_s <= 0.0 and self._last_sync_s is not None:
-            period_s = now_s - self._last_sync_s
-        if self._previous_target is not None and new_setpoint and period_s > 0.0:
-            feedforward = (target - self._previous_target) / self._inc_per_rad / period_s
-        self._previous_target = target
-        self.link.command(DriveControl.ENABLE, now_s, target / self._inc_per_rad, feedforward)
-        if not self.link.enabled:  # the motor refused (e-stop inhibit): like STO
-            self.state = State402.SWITCH_ON_DISABLED
+        start_s, origin, target, period_s = self._segment
+        at_s = now_s + 0.5 * self._tick_s
+        slope = 0.0
+        if period_s > 0.0 and at_s < start_s + period_s:
+            slope = (target - origin) / period_s / self._inc_per_rad
+        self._enable(now_s, self._setpoint_increments(at_s) / self._inc_per_rad, slope)
 
     def _interpolation_period_s(self) -> float:
-        """The time each CSP target is interpolated over: 0x60C2 (value x 10^index s; the
-        EDS default, 1 ms, until the master writes it), else 0x1006, else 0 (measured)."""
-        value = self._u(0x60C2, 1)
-        if value:
-            index = int.from_bytes(self.node.get_data(0x60C2, 2), "little", signed=True)
-            return float(value * 10.0 ** index)
+        """0x60C2 (value x 10^index s; the EDS default, 1 ms, until the master writes it),
+        else 0x1006, else 0 (the target is taken at once)."""
+        if 0x60C2 in self.node.object_dictionary:
+            value = self._u(0x60C2, 1)
+            if value:
+                return float(value * 10.0 ** self._i(0x60C2, 2))
         return self._u(0x1006) * 1e-6
 
     def _publish_status(self) -> None:
         statusword = STATE_STATUSWORD[self.state] | SW_REMOTE
         if self.state in _POWERED:
             statusword |= SW_VOLTAGE_ENABLED
-        if self._setpoint_ack:
-            statusword |= SW_PP_SETPOINT_ACK
-        self._put(0x6041, "<H", statusword)
-        self._put(0x6064, "<i", _clamp_i32(self.link.position_rad() * self._inc_per_rad))
-        self._put(0x606C, "<i", _clamp_i32(self.link.velocity_rad_s()
-                                           * self._velocity_per_rad_s))
+        mode = self._i(0x6061)
+        enabled = self.state is State402.OPERATION_ENABLED
+        if (mode == MODE_PP and self._setpoint_ack) or (mode == MODE_CSP and enabled):
+            statusword |= SW_PP_SETPOINT_ACK if mode == MODE_PP else SW_FOLLOWS_COMMAND
+        position = self.link.position_rad() * self._inc_per_rad
+        if mode == MODE_CSP and self._following_error(position):
+            statusword |= SW_FOLLOWING_ERROR
+        self._store(0x6041, "<H", statusword)
+        self._store(0x6064, "<i", _clamp_i32(position))
+        self._store(0x606C, "<i", _clamp_i32(self.link.velocity_rad_s()
+                                             * self._velocity_per_rad_s))
+
+    def _following_error(self, position: float) -> bool:
+        if self.link.faults & DriveFault.FOLLOWING_ERROR:
+            return True
+        window = self._u(0x6065) if 0x6065 in self.node.object_dictionary else _WINDOW_OFF
+        if self.state is not State402.OPERATION_ENABLED or window == _WINDOW_OFF:
+            return False
+        return abs(self.link.setpoint_rad * self._inc_per_rad - position) > window
 
     # -- every plant tick -----------------------------------------------------------------------
     def advance(self, now_s: float) -> None:
         """Faults, the RPDO deadline and the motor command; before `outgoing` at now_s."""
         self.network.now_s = now_s
+        try:
+            self._advance(now_s)
+        except Exception:  # never stop the plant: the error is counted (and tested for)
+            self.internal_errors += 1
+            log.exception("node %d: advance", self.node_id)
+
+    def _advance(self, now_s: float) -> None:
+        if now_s > self._last_advance_s:
+            self._tick_s = now_s - self._last_advance_s
+        self._last_advance_s = now_s
         if self.state is State402.NOT_READY_TO_SWITCH_ON and self.link.ready:
             self.state = State402.SWITCH_ON_DISABLED
-            self._publish_status()
-        deadline_ms = self._u(0x1400, 5)
-        if (self.state is State402.OPERATION_ENABLED and deadline_ms > 0
-                and self._last_rpdo_s is not None
-                and now_s - self._last_rpdo_s > deadline_ms * 1e-3):
+        if self.state is State402.OPERATION_ENABLED and self.rpdo_deadline_missed(now_s):
             self.link.motor.raise_fault(DriveFault.COMMAND_TIMEOUT)
         if self.link.faulted and self.state not in (State402.FAULT,
                                                      State402.FAULT_REACTION_ACTIVE):
             self._fault(self.link.faults)
         if self.state is State402.OPERATION_ENABLED:
-            self.link.refresh(now_s)
+            if self._segment is not None:
+                self._command_csp(now_s)
+            else:
+                self.link.refresh(now_s)
+            if not self.link.enabled and not self.link.faulted:
+                self.state = State402.SWITCH_ON_DISABLED  # the motor dropped out (e-stop)
+                self.link.command(DriveControl.DISABLE, now_s)
+        self._publish_status()
 
     def _fault(self, faults: DriveFault) -> None:
         code, register = 0x1000, 0x01
@@ -341,18 +280,16 @@ class Cia402Slave:
                 break
         # FAULT REACTION ACTIVE lasts no time here: the motor already holds (brake).
         self.state = State402.FAULT
-        self._put(0x603F, "<H", code)
-        self.node.set_data(0x1001, 0, bytes((register,)))
+        self._segment = None
+        self.link.command(DriveControl.DISABLE, self.network.now_s)
+        self._store(0x603F, "<H", code)
+        self._store(0x1001, "<B", register)
         self.node.emcy.send(code, register)
         self.emcy_sent.append(code)
         self._publish_status()
 
-    def outgoing(self, now_s: float) -> list[can.Message]:
-        """Everything the drive sent since the last call (SDO, TPDO, EMCY) and heartbeats due."""
-        return self.network.take(now_s)
-
     def status_frames(self, now_s: float) -> list[can.Message]:
-        """Nothing on the plant's status schedule: TPDOs go out on SYNC."""
+        """Nothing on the plant's status schedule: TPDOs go out on SYNC or on events."""
         del now_s
         return []
 
