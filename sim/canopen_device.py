@@ -35,6 +35,7 @@ log = logging.getLogger("sim.canopen")
 
 NMT_ID, SYNC_DEFAULT_ID = 0x000, 0x080
 SDO_REQUEST_BASE, HEARTBEAT_BASE = 0x600, 0x700
+ABORT_COMMAND_SPECIFIER = 0x05040001
 ABORT_UNSUPPORTED_ACCESS = 0x06010000
 ABORT_NOT_MAPPABLE = 0x06040041
 ABORT_PDO_LENGTH = 0x06040042
@@ -147,6 +148,7 @@ class CanopenSlave:
         self._tpdo_sent: dict[int, tuple[bytes, float]] = {}
         self._comm_errors: set[int] = set()
         self._sync_count = 0
+        self._sdo_transfer: str | None = None  # a segmented transfer in progress
         self.syncs = 0
         # Power-up: boot-up message, then pre-operational (canopen starts the heartbeat here
         # if 0x1017 is already non-zero).
@@ -313,13 +315,40 @@ class CanopenSlave:
         if frame_id == SDO_REQUEST_BASE + self.node_id:
             if len(data) != 8:
                 return self._reject("SDO request length")
-            self.node.sdo.on_request(frame_id, bytearray(data), now_s)  # type: ignore[no-untyped-call]
+            self._on_sdo_request(data)
             self._after_write(now_s)
             return True
         for pdo in self.pdos[0]:
             if frame_id == pdo.cob_id:
                 return self._on_rpdo(pdo, data, now_s)
         return False
+
+    def _on_sdo_request(self, data: bytes) -> None:
+        """canopen's SDO server, with the sequence checks it leaves out: a segment outside a
+        segmented transfer and block transfers (not offered) are aborted here."""
+        ccs, server = data[0] & 0xE0, self.node.sdo
+        segment = {0x00: "download", 0x60: "upload"}.get(ccs)
+        if ccs in (0xA0, 0xC0) or (segment is not None and self._sdo_transfer != segment):
+            self._sdo_transfer = None
+            self.rejections["SDO out of sequence or block transfer"] += 1
+            index, subindex = struct.unpack_from("<HB", data, 1)
+            server._index, server._subindex = index, subindex
+            server.abort(ABORT_COMMAND_SPECIFIER)  # type: ignore[no-untyped-call]
+            return
+        if ccs in (0x20, 0x40):
+            server._buffer = None
+        server.on_request(self.sdo_request_id, bytearray(data), 0.0)  # type: ignore[no-untyped-call]
+        if ccs == 0x20:
+            self._sdo_transfer = None if data[0] & 0x02 else "download"
+        elif ccs == 0x40:
+            self._sdo_transfer = "upload" if server._buffer else None
+        elif (segment == "download" and data[0] & 0x01) or (
+                segment == "upload" and not server._buffer) or ccs == 0x80:
+            self._sdo_transfer = None
+
+    @property
+    def sdo_request_id(self) -> int:
+        return SDO_REQUEST_BASE + self.node_id
 
     def _reject(self, reason: str) -> bool:
         self.rejections[reason] += 1

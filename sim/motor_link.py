@@ -23,6 +23,7 @@ from sim.devices import SimDrive
 
 _COMMAND_ID = 0x7FF  # not on any bus: the frame only carries the command into SimDrive
 _FEEDFORWARD_LIMIT_RAD_S = 32.0  # the DriveCommand field's range (int16 x 1e-3 rad/s)
+_SETPOINT_LIMIT_RAD = 2147.0  # the DriveCommand field's range: a firmware's position limit
 
 
 class MotorLink:
@@ -40,7 +41,7 @@ class MotorLink:
         """Change what the motor does, effective now."""
         self.control = control
         if setpoint_rad is not None:
-            self.setpoint_rad = setpoint_rad
+            self.setpoint_rad = max(-_SETPOINT_LIMIT_RAD, min(_SETPOINT_LIMIT_RAD, setpoint_rad))
             self.feedforward_rad_s = max(-_FEEDFORWARD_LIMIT_RAD_S,
                                          min(_FEEDFORWARD_LIMIT_RAD_S, feedforward_rad_s))
         self.refresh(now_s)
