@@ -62,15 +62,18 @@ def session() -> Iterator[Session]:
             notifier.stop(0.5)
 
 
-def _map(session: Session) -> None:
+def _map(session: Session, control_kind: int = 255) -> None:
     """canopen's advice: controlword + mode in an event-driven RPDO, statusword in an
-    event-driven TPDO; CSP target synchronous, position/velocity on every SYNC."""
+    event-driven TPDO (or both on every SYNC: `control_kind` 1); CSP target synchronous,
+    position on every SYNC."""
     node = session.node
     node.rpdo.read()
     node.tpdo.read()
     rpdo1, rpdo2, tpdo1, tpdo2 = node.rpdo[1], node.rpdo[2], node.tpdo[1], node.tpdo[2]
-    for pdo_map, objects, kind in ((rpdo1, (0x6040, 0x6060), 255), (rpdo2, (0x607A,), 1),
-                                   (tpdo1, (0x6041, 0x6061), 255), (tpdo2, (0x6064,), 1)):
+    for pdo_map, objects, kind in ((rpdo1, (0x6040, 0x6060), control_kind),
+                                   (rpdo2, (0x607A,), 1),
+                                   (tpdo1, (0x6041, 0x6061), control_kind),
+                                   (tpdo2, (0x6064,), 1)):
         pdo_map.clear()
         for index in objects:
             pdo_map.add_variable(index)
@@ -144,6 +147,21 @@ def test_state_machine_over_event_pdos_then_csp_with_sync(session: Session) -> N
     assert server.call(lambda: slave.syncs) > 0
     node.state = "SWITCHED ON"
     assert server.call(lambda: slave.link.motor.state) is DriveState.DISABLED
+
+
+def test_state_machine_over_synchronous_pdos(session: Session) -> None:
+    """Controlword in an RPDO on every SYNC, statusword in a TPDO on every SYNC: canopen
+    then waits for each TPDO, and the drive acts on the controlword at its SYNC."""
+    node, slave, server = session.node, session.slave, session.server
+    node.nmt.state = "PRE-OPERATIONAL"
+    _map(session, control_kind=1)
+    node.nmt.state = "OPERATIONAL"
+    node.rpdo[1].start(0.002)
+    session.network.sync.start(0.002)
+    node.state = "OPERATION ENABLED"
+    assert server.call(lambda: slave.link.motor.state) is DriveState.ENABLED
+    node.state = "READY TO SWITCH ON"
+    assert server.call(lambda: slave.state) is State402.READY_TO_SWITCH_ON
 
 
 def test_fault_emcy_and_reset_from_fault(session: Session) -> None:
