@@ -1,11 +1,11 @@
 """A CiA 301 slave on the plant's clock around canopen's `LocalNode`, that no frame can crash.
 
 canopen gives the object dictionary (from the EDS), the SDO server, the heartbeat producer
-and the EMCY producer. `SimNetwork` makes them deterministic (frames they send go to an
-outbox, periodic sends run on plant time). `CanopenSlave` adds what CiA 301 leaves to the
-device and canopen's `LocalNode` does not do: NMT (boot-up after every reset, communication
-parameters restored by reset communication, everything by reset node, no SDO or PDO in
-STOPPED), PDOs from the mapping in the object dictionary (synchronous RPDOs applied at SYNC,
+and the EMCY producer. `sim.canopen_network.SimNetwork` makes them deterministic (frames they
+send go to an outbox, periodic sends run on plant time). `CanopenSlave` adds what CiA 301
+leaves to the device and canopen's `LocalNode` does not do: NMT (boot-up after every reset,
+communication parameters restored by reset communication, everything by reset node, no SDO or
+PDO in STOPPED), PDOs from the mapping in the object dictionary (synchronous RPDOs applied at SYNC,
 event-driven ones on arrival, TPDOs of types 0, 1-240, 254/255 with inhibit time and event
 timer), mapping and COB-ID writes validated with the CiA 301 abort codes, and the reaction to
 frames it cannot use: counted in `rejections` (by reason), answered as a device would (SDO
@@ -22,111 +22,34 @@ from __future__ import annotations
 import collections
 import logging
 import struct
-from dataclasses import dataclass
 from pathlib import Path
 
 import can
 import canopen
-from canopen import objectdictionary
-from canopen.network import PeriodicMessageTask
 from canopen.sdo.exceptions import SdoAbortedError
+
+from sim.canopen_network import (
+    INVALID,
+    RPDO_COMM,
+    RPDO_MAP,
+    TPDO_COMM,
+    TPDO_MAP,
+    Pdo,
+    SimNetwork,
+    check_communication_write,
+    mapping_entry_problem,
+)
 
 log = logging.getLogger("sim.canopen")
 
 NMT_ID, SYNC_DEFAULT_ID = 0x000, 0x080
 SDO_REQUEST_BASE, HEARTBEAT_BASE = 0x600, 0x700
 ABORT_COMMAND_SPECIFIER = 0x05040001
-ABORT_UNSUPPORTED_ACCESS = 0x06010000
-ABORT_NOT_MAPPABLE = 0x06040041
-ABORT_PDO_LENGTH = 0x06040042
-ABORT_VALUE_RANGE = 0x06090030
 EMCY_PDO_LENGTH = 0x8210  # PDO not processed: shorter than its mapping
 EMCY_PDO_LENGTH_EXCEEDED = 0x8220  # processed, the extra bytes ignored
 ERROR_REGISTER_COMMUNICATION = 0x10
-_INVALID = 0x80000000
-_EXTENDED = 0x20000000
-_RPDO_COMM, _RPDO_MAP, _TPDO_COMM, _TPDO_MAP = 0x1400, 0x1600, 0x1800, 0x1A00
-_TRANSMISSION_TYPES = frozenset((*range(241), 254, 255))  # 252/253 (RTR only): not offered
 _NMT_COMMANDS = {0x01: "OPERATIONAL", 0x02: "STOPPED", 0x80: "PRE-OPERATIONAL"}
 _RESET_NODE, _RESET_COMMUNICATION = 0x81, 0x82
-
-
-def restricted_cob_id(cob_id: int) -> bool:
-    """CiA 301 Table 'restricted CAN-IDs': never a PDO's (NMT, SYNC/EMCY range, TIME, SDO,
-    NMT error control, LSS)."""
-    return (cob_id <= 0x07F or 0x101 <= cob_id <= 0x180 or 0x581 <= cob_id <= 0x5FF
-            or 0x601 <= cob_id <= 0x67F or 0x6E0 <= cob_id <= 0x6FF
-            or 0x701 <= cob_id <= 0x77F or cob_id >= 0x780)
-
-
-class SimPeriodicTask(PeriodicMessageTask):
-    """canopen's periodic send on plant time (first frame one period after the start)."""
-
-    def __init__(self, network: SimNetwork, can_id: int, data: bytes, period_s: float) -> None:
-        # No super().__init__: it would start a python-can thread on a bus we do not have.
-        self.msg = can.Message(arbitration_id=can_id, data=bytes(data), is_extended_id=False)
-        self.period = period_s
-        self.next_s = network.now_s + period_s
-        self.active = True
-
-    def stop(self) -> None:
-        self.active = False
-
-    def update(self, data: bytes) -> None:
-        self.msg = can.Message(arbitration_id=self.msg.arbitration_id, data=bytes(data),
-                               is_extended_id=False)
-
-
-class SimNetwork(canopen.Network):
-    """A canopen network with no bus: an outbox and plant-time periodic tasks."""
-
-    def __init__(self) -> None:
-        super().__init__(bus=None)
-        self.now_s = 0.0
-        self.outbox: list[can.Message] = []
-        self.tasks: list[SimPeriodicTask] = []
-
-    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
-        self.outbox.append(can.Message(arbitration_id=can_id, data=bytes(data),
-                                       is_extended_id=False, is_remote_frame=remote))
-
-    def send_periodic(self, can_id: int, data: bytes, period: float,
-                      remote: bool = False) -> PeriodicMessageTask:
-        del remote
-        task = SimPeriodicTask(self, can_id, data, period)
-        self.tasks = [t for t in self.tasks if t.active] + [task]
-        return task
-
-    def take(self, now_s: float) -> list[can.Message]:
-        """Periodic frames due by now_s (one per task even if late), then the outbox."""
-        frames: list[can.Message] = []
-        for task in self.tasks:
-            if task.active and task.next_s <= now_s + 1e-9:
-                frames.append(task.msg)
-                task.next_s = max(task.next_s + task.period, now_s)
-        frames.extend(self.outbox)
-        self.outbox = []
-        return frames
-
-
-@dataclass(frozen=True)
-class Pdo:
-    """One valid PDO as the object dictionary configures it; `entries`: (index, sub, bytes)."""
-
-    number: int
-    cob_id: int
-    transmission_type: int
-    event_timer_ms: int
-    inhibit_100us: int
-    entries: tuple[tuple[int, int, int], ...]
-
-    @property
-    def size(self) -> int:
-        return sum(size for _, _, size in self.entries)
-
-    @property
-    def synchronous(self) -> bool:
-        return self.transmission_type <= 240
 
 
 class CanopenSlave:
@@ -185,8 +108,8 @@ class CanopenSlave:
     @property
     def pdos(self) -> tuple[list[Pdo], list[Pdo]]:
         if self._pdos is None:
-            self._pdos = (self._read_pdos(_RPDO_COMM, _RPDO_MAP),
-                          self._read_pdos(_TPDO_COMM, _TPDO_MAP))
+            self._pdos = (self._read_pdos(RPDO_COMM, RPDO_MAP),
+                          self._read_pdos(TPDO_COMM, TPDO_MAP))
         return self._pdos
 
     def _read_pdos(self, comm_base: int, map_base: int) -> list[Pdo]:
@@ -196,9 +119,9 @@ class CanopenSlave:
             if comm is None:
                 break
             cob_id = self._u(comm_base + number, 1)
-            if cob_id & _INVALID:
+            if cob_id & INVALID:
                 continue
-            entries = self._mapping(map_base + number, receive=comm_base == _RPDO_COMM)
+            entries = self._mapping(map_base + number, receive=comm_base == RPDO_COMM)
             if entries is None:
                 self.rejections["PDO mapping unusable"] += 1
                 continue
@@ -217,68 +140,14 @@ class CanopenSlave:
         return tuple(entries)
 
     def _entry_problem(self, entry: int, receive: bool) -> str | None:
-        index, subindex, bits = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
-        whole = self.node.object_dictionary.get(index)
-        obj = self.node.object_dictionary.get_variable(index, subindex)
-        if obj is None or (isinstance(whole, objectdictionary.ODVariable) and subindex):
-            return "no such object"
-        if not obj.pdo_mappable:
-            return "not mappable"
-        if (receive and not obj.writable) or (not receive and not obj.readable):
-            return "wrong access type"
-        if bits == 0 or bits % 8 or bits != len(obj):
-            return "wrong length"
-        return None
+        return mapping_entry_problem(self.node, entry, receive=receive)
 
     def _check_communication_write(self, index: int, subindex: int, od: object,
                                    data: bytes) -> None:
-        """CiA 301's checks of a write to the PDO parameters and 0x1005 (raising the abort)."""
         del od
-        if not 0x1005 <= index < 0x1C00:
-            return
-        value = int.from_bytes(data, "little")
-        if index == 0x1005 and value & (0x40000000 | _EXTENDED):
-            raise SdoAbortedError(ABORT_VALUE_RANGE)  # SYNC consumer, 11-bit, only
-        comm_base = next((b for b in (_RPDO_COMM, _TPDO_COMM) if b <= index < b + 0x200), None)
-        map_base = next((b for b in (_RPDO_MAP, _TPDO_MAP) if b <= index < b + 0x200), None)
-        if comm_base is not None:
-            self._check_comm_parameter(index, subindex, value)
-        elif map_base is not None:
-            comm_index = index - map_base + (_RPDO_COMM if map_base == _RPDO_MAP else _TPDO_COMM)
-            self._check_mapping(index, subindex, value, comm_index, map_base == _RPDO_MAP)
-        self._pdos = None  # re-read at the next use (the write is stored after this check)
-
-    def _check_comm_parameter(self, index: int, subindex: int, value: int) -> None:
-        if subindex == 1:
-            current = self._u(index, 1)
-            if not value & _INVALID:
-                if value & _EXTENDED or restricted_cob_id(value & 0x7FF):
-                    raise SdoAbortedError(ABORT_VALUE_RANGE)
-                if not current & _INVALID and (current ^ value) & 0x7FF:
-                    raise SdoAbortedError(ABORT_VALUE_RANGE)  # a valid PDO keeps its COB-ID
-        elif subindex == 2 and value not in _TRANSMISSION_TYPES:
-            raise SdoAbortedError(ABORT_VALUE_RANGE)
-
-    def _check_mapping(self, index: int, subindex: int, value: int, comm_index: int,
-                       receive: bool) -> None:
-        if comm_index in self.node.object_dictionary and not self._u(comm_index, 1) & _INVALID:
-            raise SdoAbortedError(ABORT_UNSUPPORTED_ACCESS)  # remap only a disabled PDO
-        if subindex != 0:
-            if self._u(index, 0) != 0:
-                raise SdoAbortedError(ABORT_UNSUPPORTED_ACCESS)  # sub-index 0 first to 0
-            if value and self._entry_problem(value, receive) is not None:
-                raise SdoAbortedError(ABORT_NOT_MAPPABLE)
-            return
-        if self.node.object_dictionary.get_variable(index, value) is None or value > 64:
-            raise SdoAbortedError(ABORT_VALUE_RANGE)
-        bits = 0
-        for sub in range(1, value + 1):
-            entry = self._u(index, sub)
-            if self._entry_problem(entry, receive) is not None:
-                raise SdoAbortedError(ABORT_NOT_MAPPABLE)
-            bits += entry & 0xFF
-        if bits > 64:
-            raise SdoAbortedError(ABORT_PDO_LENGTH)
+        if 0x1005 <= index < 0x1C00:
+            check_communication_write(self.node, index, subindex, int.from_bytes(data, "little"))
+            self._pdos = None  # re-read at the next use (the write is stored after this check)
 
     # -- receive --------------------------------------------------------------------------------
     def receive_ids(self) -> set[int]:

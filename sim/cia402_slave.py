@@ -40,7 +40,8 @@ from drivers.cia402_states import (
     drive_transition,
 )
 from drivers.codec import DriveControl, DriveFault
-from sim.canopen_device import ABORT_VALUE_RANGE, CanopenSlave
+from sim.canopen_device import CanopenSlave
+from sim.canopen_network import ABORT_VALUE_RANGE
 from sim.devices import SimDrive
 from sim.motor_link import MotorLink
 
