@@ -151,12 +151,19 @@ class CanopenSlave:
 
     # -- receive --------------------------------------------------------------------------------
     def receive_ids(self) -> set[int]:
-        ids = {NMT_ID, self._sync_id(), SDO_REQUEST_BASE + self.node_id}
-        ids.update(pdo.cob_id for pdo in self.pdos[0])
+        ids = {NMT_ID, SDO_REQUEST_BASE + self.node_id}
+        try:
+            ids.add(self._sync_id())
+            ids.update(pdo.cob_id for pdo in self.pdos[0])
+        except Exception:  # the plant asks before every frame: it must get an answer
+            self.internal_errors += 1
+            log.exception("node %d: receive ids", self.node_id)
         return ids
 
     def _sync_id(self) -> int:
-        return self._u(0x1005) & 0x7FF if 0x1005 in self.node.object_dictionary else 0x080
+        if 0x1005 not in self.node.object_dictionary:
+            return SYNC_DEFAULT_ID
+        return self._u(0x1005) & 0x7FF
 
     def handle(self, msg: can.Message, now_s: float) -> bool:
         """One frame at now_s; True if this node used it. Never raises."""

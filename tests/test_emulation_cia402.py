@@ -33,7 +33,7 @@ class Bench:
 
     def write(self, index: int, subindex: int, value: int, command: int = 0x23) -> bytes:
         self.slave.handle(sdo(1, command, index, subindex, value), self.now_s)
-        return bytes(self.collect()[-1].data)
+        return next(bytes(f.data) for f in self.collect() if f.arbitration_id == 0x581)
 
     def collect(self) -> list[can.Message]:
         frames = self.slave.outgoing(self.now_s)
@@ -137,3 +137,17 @@ def test_reset_communication_boots_up_with_the_default_mapping() -> None:
     assert bench.slave._u(0x1600, 0) == 0 and bench.slave._u(0x1017) == 0
     assert bench.slave.state is State402.SWITCH_ON_DISABLED
     assert bench.slave._i(0x6061) == 8  # the application keeps its mode: not a reset node
+
+
+def test_profile_position_moves_on_the_new_set_point_edge_and_acknowledges() -> None:
+    bench = Bench()
+    assert bench.write(0x6040, 0, 0x07, 0x2B)[0] == 0x60  # disable operation
+    assert bench.write(0x6060, 0, 1, 0x2F)[0] == 0x60  # profile position
+    assert bench.write(0x6040, 0, 0x0F, 0x2B)[0] == 0x60  # enable: holds where it is
+    assert bench.write(0x607A, 0, 500)[0] == 0x60
+    bench.tick(50)
+    assert abs(bench.slave._i(0x6064)) < 5  # no edge yet: the target is not taken
+    assert bench.write(0x6040, 0, 0x1F, 0x2B)[0] == 0x60  # bit 4 rises: go
+    assert bench.slave._u(0x6041) & 0x1000  # set-point acknowledged
+    bench.tick(300)
+    assert abs(bench.slave._i(0x6064) - 500) < 5
