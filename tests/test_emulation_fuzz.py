@@ -89,3 +89,17 @@ def test_bad_rpdos_through_the_lockstep_plant_are_counted_not_raised() -> None:
         assert slave.rejections["SDO request length"] == 1
         assert slave.internal_errors == 0
         assert loop.plant.time_s == pytest.approx(loop.now_s)
+
+
+def test_the_fuzz_benchmark_reports_rejections_per_device(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from benchmarks.bench_emulation_fuzz import main
+
+    assert main(["--frames", "400", "--seed", "3"]) == 0
+    table = capsys.readouterr().out.splitlines()
+    rows = {line[:22].strip(): line[22:].split() for line in table[1:]}
+    assert set(rows) == {"Cia402Slave", "OdriveNode", "SimDrive", "Plant (wirearm)",
+                         "Plant (cia402)", "Plant (odrive)"}
+    # frames, used, rejected, exceptions, internal errors
+    assert all(int(row[0]) == 400 and int(row[2]) > 0 and row[3:5] == ["0", "0"]
+               for row in rows.values())
