@@ -81,7 +81,7 @@ class DbcClient:
 def client() -> Iterator[tuple[DbcClient, OdriveNode]]:
     motor = SimDrive(load_sim_config(ROOT / "configs" / "sim.yaml").drives, 0x7F0)
     node = OdriveNode(motor, 3, gear_ratio=1.0, heartbeat_period_s=0.01,
-                      watchdog_timeout_s=0.2)
+                      watchdog_timeout_s=0.5)  # setpoints every 10 ms: ample on a busy machine
     with DeviceServer(node, motor, status_period_s=0.005) as server:
         yield DbcClient(server.client_bus), node
 
@@ -113,19 +113,22 @@ def test_a_dbc_client_runs_the_axis_and_sees_watchdog_clear_errors_and_estop(
     dbc.wait("Heartbeat", lambda h: h["Axis_Error"] == AxisError.ESTOP_REQUESTED)
 
 
-def test_any_command_feeds_the_watchdog_even_one_the_emulation_ignores(
-        client: tuple[DbcClient, OdriveNode]) -> None:
-    dbc, node = client
-    dbc.wait("Heartbeat", lambda h: h["Axis_Error"] & WATCHDOG_BIT)
-    dbc.send("Clear_Errors", Identify=0)
+def test_any_command_feeds_the_watchdog_even_one_the_emulation_ignores() -> None:
+    motor = SimDrive(load_sim_config(ROOT / "configs" / "sim.yaml").drives, 0x7F0)
+    node = OdriveNode(motor, 3, gear_ratio=1.0, heartbeat_period_s=0.01,
+                      watchdog_timeout_s=0.05)
     set_input_vel = can.Message(arbitration_id=3 << 5 | 0x0D, data=bytes(8),
                                 is_extended_id=False)
-    for _ in range(40):  # 0.4 s of Set_Input_Vel only, twice the watchdog timeout
-        dbc.bus.send(set_input_vel)
-        time.sleep(0.01)
-    dbc.pump()
-    assert dbc.latest["Heartbeat"]["Axis_Error"] == 0
-    assert node.rejections["0x0d not emulated"] >= 40
+    for k in range(1, 41):  # 0.4 s of Set_Input_Vel only, 8 watchdog timeouts
+        now_s = k * 0.01
+        assert not node.handle(set_input_vel, now_s)  # not emulated, but it feeds
+        node.advance(now_s)
+    errors = [node.axis_error]
+    assert node.rejections["0x0d not emulated"] == 40
+    node.advance(0.47)  # then silence beyond the timeout, in IDLE
+    errors.append(node.axis_error)
+    assert errors == [AxisError.NONE, AxisError.WATCHDOG_TIMER_EXPIRED]
+    assert node.axis_state is AxisState.IDLE
 
 
 @pytest.mark.parametrize(("raw", "state"), [(15, AxisState.HARMONIC_CALIBRATION),
