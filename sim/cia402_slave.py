@@ -51,6 +51,7 @@ MODE_PP, MODE_CSP = 1, 8
 SW_FOLLOWS_COMMAND = 0x1000  # CSP: bit 12, the target is used as the position loop's input
 SW_FOLLOWING_ERROR = 0x2000  # CSP: bit 13
 _WINDOW_OFF = 0xFFFFFFFF  # 0x6065 = this: following error window monitoring off
+_LIVE = (0x6041, 0x6064, 0x606C)  # statusword, position and velocity actual value
 _POWERED = (State402.READY_TO_SWITCH_ON, State402.SWITCHED_ON, State402.OPERATION_ENABLED,
             State402.QUICK_STOP_ACTIVE)
 # Motor faults as EMCY (error code, error register bits: 1 generic, 2 current, 4 voltage,
@@ -116,11 +117,22 @@ class Cia402Slave(CanopenSlave):
             self._segment = None  # a new mode starts from where the motor is
 
     def _on_read(self, index: int, subindex: int, od: object) -> int | None:
+        """What a master (SDO) or a TPDO reads: the actual values now, computed on demand
+        (not stored every tick), and the mode display lagging behind if configured."""
         del subindex, od
+        if index in _LIVE:
+            return self._live(index)
         if index == 0x6061 and self._lagging_reads > 0:
             self._lagging_reads -= 1
             return self._previous_mode  # the drive has not switched yet
         return None
+
+    def _live(self, index: int) -> int:
+        if index == 0x6041:
+            return self._statusword()
+        if index == 0x6064:
+            return _clamp_i32(self.link.position_rad() * self._inc_per_rad)
+        return _clamp_i32(self.link.velocity_rad_s() * self._velocity_per_rad_s)
 
     # -- hooks of the CiA 301 node --------------------------------------------------------------
     def _after_write(self, now_s: float) -> None:
@@ -219,6 +231,11 @@ class Cia402Slave(CanopenSlave):
         return self._u(0x1006) * 1e-6
 
     def _publish_status(self) -> None:
+        """Store the actual values (for the device's own reads; masters read them live)."""
+        for index, fmt in ((0x6041, "<H"), (0x6064, "<i"), (0x606C, "<i")):
+            self._store(index, fmt, self._live(index))
+
+    def _statusword(self) -> int:
         statusword = STATE_STATUSWORD[self.state] | SW_REMOTE
         if self.state in _POWERED:
             statusword |= SW_VOLTAGE_ENABLED
@@ -226,21 +243,18 @@ class Cia402Slave(CanopenSlave):
         enabled = self.state is State402.OPERATION_ENABLED
         if (mode == MODE_PP and self._setpoint_ack) or (mode == MODE_CSP and enabled):
             statusword |= SW_PP_SETPOINT_ACK if mode == MODE_PP else SW_FOLLOWS_COMMAND
-        position = self.link.position_rad() * self._inc_per_rad
-        if mode == MODE_CSP and self._following_error(position):
+        if mode == MODE_CSP and self._following_error():
             statusword |= SW_FOLLOWING_ERROR
-        self._store(0x6041, "<H", statusword)
-        self._store(0x6064, "<i", _clamp_i32(position))
-        self._store(0x606C, "<i", _clamp_i32(self.link.velocity_rad_s()
-                                             * self._velocity_per_rad_s))
+        return statusword
 
-    def _following_error(self, position: float) -> bool:
+    def _following_error(self) -> bool:
         if self.link.faults & DriveFault.FOLLOWING_ERROR:
             return True
         window = self._u(0x6065) if 0x6065 in self.node.object_dictionary else _WINDOW_OFF
         if self.state is not State402.OPERATION_ENABLED or window == _WINDOW_OFF:
             return False
-        return abs(self.link.setpoint_rad * self._inc_per_rad - position) > window
+        error_rad = self.link.setpoint_rad - self.link.position_rad()
+        return abs(error_rad * self._inc_per_rad) > window
 
     # -- every plant tick -----------------------------------------------------------------------
     def advance(self, now_s: float) -> None:
@@ -258,6 +272,7 @@ class Cia402Slave(CanopenSlave):
         self._last_advance_s = now_s
         if self.state is State402.NOT_READY_TO_SWITCH_ON and self.link.ready:
             self.state = State402.SWITCH_ON_DISABLED
+            self._publish_status()
         if self.state is State402.OPERATION_ENABLED and self.rpdo_deadline_missed(now_s):
             self.link.motor.raise_fault(DriveFault.COMMAND_TIMEOUT)
         if self.link.faulted and self.state not in (State402.FAULT,
@@ -271,7 +286,7 @@ class Cia402Slave(CanopenSlave):
             if not self.link.enabled and not self.link.faulted:
                 self.state = State402.SWITCH_ON_DISABLED  # the motor dropped out (e-stop)
                 self.link.command(DriveControl.DISABLE, now_s)
-        self._publish_status()
+                self._publish_status()
 
     def _fault(self, faults: DriveFault) -> None:
         code, register = 0x1000, 0x01

@@ -54,6 +54,11 @@ class Bench:
         self.collect()
         self.tick(2)
 
+    def live(self, index: int) -> int:
+        """What a master reads now (the drive computes its actual values on demand)."""
+        signed = index in (0x6064, 0x606C)
+        return int.from_bytes(self.slave.node.get_data(index, 0), "little", signed=signed)
+
     def of(self, frame_id: int) -> list[bytes]:
         return [bytes(f.data) for f in self.sent if f.arbitration_id == frame_id]
 
@@ -71,7 +76,7 @@ def test_csp_interpolates_over_0x60c2_so_the_velocity_at_sync_has_no_dip() -> No
 def test_csp_statusword_follows_command_and_following_error_bits() -> None:
     bench = Bench()
     bench.cycle(0x0F, 0)
-    statusword = bench.slave._u(0x6041)
+    statusword = bench.live(0x6041)
     assert statusword & 0x6F == 0x27 and statusword & 0x1000 and not statusword & 0x2000
     assert bench.write(0x6065, 0, 20)[0] == 0x60  # following error window: 20 increments
     bench.slave.handle(SYNC, bench.now_s)
@@ -81,7 +86,7 @@ def test_csp_statusword_follows_command_and_following_error_bits() -> None:
     assert struct.unpack_from("<H", bench.of(0x181)[-1])[0] & 0x2000  # in the event TPDO
     bench.cycle(0x06, 600)  # shutdown (applied at the next SYNC): no following error
     bench.cycle(0x06, 600)  # outside operation
-    assert not bench.slave._u(0x6041) & 0x3000
+    assert not bench.live(0x6041) & 0x3000
 
 
 def test_tpdo_types_event_timer_and_inhibit_time() -> None:
@@ -146,8 +151,8 @@ def test_profile_position_moves_on_the_new_set_point_edge_and_acknowledges() -> 
     assert bench.write(0x6040, 0, 0x0F, 0x2B)[0] == 0x60  # enable: holds where it is
     assert bench.write(0x607A, 0, 500)[0] == 0x60
     bench.tick(50)
-    assert abs(bench.slave._i(0x6064)) < 5  # no edge yet: the target is not taken
+    assert abs(bench.live(0x6064)) < 5  # no edge yet: the target is not taken
     assert bench.write(0x6040, 0, 0x1F, 0x2B)[0] == 0x60  # bit 4 rises: go
-    assert bench.slave._u(0x6041) & 0x1000  # set-point acknowledged
+    assert bench.live(0x6041) & 0x1000  # set-point acknowledged
     bench.tick(300)
-    assert abs(bench.slave._i(0x6064) - 500) < 5
+    assert abs(bench.live(0x6064) - 500) < 5
