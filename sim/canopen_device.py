@@ -214,6 +214,9 @@ class CanopenSlave:
         if ccs in (0x20, 0x40):
             server._buffer = None
         server.on_request(self.sdo_request_id, bytearray(data), 0.0)  # type: ignore[no-untyped-call]
+        answer = self.network.outbox[-1].data if self.network.outbox else b""
+        if len(answer) == 8 and answer[0] == 0x80:  # the server refused: count why
+            self.rejections[f"SDO abort 0x{int.from_bytes(answer[4:], 'little'):08X}"] += 1
         if ccs == 0x20:
             self._sdo_transfer = None if data[0] & 0x02 else "download"
         elif ccs == 0x40:

@@ -127,6 +127,9 @@ def test_pdo_mapping_is_validated_with_cia_301_abort_codes(session: Session) -> 
     sdo[0x1600][0].raw = 2
     sdo[0x1400][1].raw = 0x200 + NODE_ID
     assert session.slave.pdos[0][0].entries == ((0x607A, 0, 4), (0x607A, 0, 4))
+    counted = session.server.call(lambda: dict(session.slave.rejections))
+    assert counted == {"SDO abort 0x06010000": 1, "SDO abort 0x06040041": 4,
+                       "SDO abort 0x06040042": 1, "SDO abort 0x06090030": 1}
 
 
 def test_state_machine_over_event_pdos_then_csp_with_sync(session: Session) -> None:
