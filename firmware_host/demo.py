@@ -29,7 +29,7 @@ from firmware_host.demo_realtime import PlantJob, PlantReport, TwoProcessDemo
 from firmware_host.executive import CycleReport
 from firmware_host.lockstep import LockstepLoop
 from firmware_host.state_machine import State
-from firmware_host.telemetry import TelemetryWriter
+from firmware_host.telemetry import TelemetrySink
 from firmware_host.timing import CycleTiming
 from sim.config import SimConfig, TipLoadStep
 from sim.faults import FaultSpec
@@ -94,7 +94,7 @@ def plant_config(sim_config: SimConfig, settings: DemoSettings) -> SimConfig:
 
 def run_demo(settings: DemoSettings, arm: ArmConfig, control: ControlConfig,
              bus_config: BusConfig, sim_config: SimConfig,
-             telemetry: TelemetryWriter | None = None,
+             telemetry: TelemetrySink | None = None,
              on_cycle: Callable[[CycleReport, float], None] | None = None) -> DemoResult:
     """Run the scenario; `on_cycle(report, truth_tip_angle_rad)` after every cycle."""
     steps = parse_jog_script(settings.script, bus_config.limits)
@@ -137,7 +137,7 @@ def _collector(result: DemoResult, truth: Callable[[], float],
 
 def _run_lockstep(settings: DemoSettings, arm: ArmConfig, control: ControlConfig,
                   bus_config: BusConfig, config: SimConfig,
-                  frames: Sequence[tuple[float, object]], telemetry: TelemetryWriter | None,
+                  frames: Sequence[tuple[float, object]], telemetry: TelemetrySink | None,
                   result: DemoResult,
                   on_cycle: Callable[[CycleReport, float], None] | None) -> None:
     with LockstepLoop(arm, control, bus_config, config, faults=settings.faults or None,
@@ -150,7 +150,7 @@ def _run_lockstep(settings: DemoSettings, arm: ArmConfig, control: ControlConfig
 def _run_realtime(settings: DemoSettings, arm: ArmConfig, control: ControlConfig,
                   bus_config: BusConfig, config: SimConfig,
                   frames: Sequence[tuple[float, can.Message]],
-                  telemetry: TelemetryWriter | None, result: DemoResult,
+                  telemetry: TelemetrySink | None, result: DemoResult,
                   on_cycle: Callable[[CycleReport, float], None] | None) -> None:
     """The controller on absolute wall-clock deadlines in this process, the plant in its own
     (`firmware_host.demo_realtime`): the loop's thread does only the controller's work."""

@@ -48,7 +48,7 @@ from drivers.bus import open_bus
 from drivers.config import FrameIds, InterfaceConfig
 from firmware_host.executive import CycleReport, Executive
 from firmware_host.realtime import apply_realtime_settings, release_realtime_settings, run_loop
-from firmware_host.telemetry import TelemetryWriter
+from firmware_host.telemetry import TelemetrySink
 from firmware_host.timing import SPIN_MARGIN_S, CycleTiming
 from sim.config import SimConfig
 from sim.faults import FaultSpec
@@ -254,7 +254,7 @@ class TwoProcessDemo:
 
     # -- the parent -----------------------------------------------------------------------
     def run(self, arm: ArmConfig, control: ControlConfig, duration_s: float,
-            telemetry: TelemetryWriter | None, on_cycle: Callable[[CycleReport], None],
+            telemetry: TelemetrySink | None, on_cycle: Callable[[CycleReport], None],
             realtime_settings: bool, realtime_cpu: int | None) -> CycleTiming:
         """Build the executive, start both on the shared clock, run, shut down."""
         executive = Executive(self.controller_bus, arm, control, self.job.bus_config,

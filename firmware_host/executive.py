@@ -31,10 +31,12 @@ from drivers import (
 from drivers.codec import ControllerCommandKind, DriveState, Heartbeat, encode_heartbeat
 from drivers.config import FrameIds
 from drivers.health import HealthState
+from drivers.jog import JogReading
 from firmware_host.cycle_report import CycleReport, telemetry_record
 from firmware_host.drive_enable import DriveEnables
+from firmware_host.remote_jog import RemoteJog
 from firmware_host.state_machine import Event, FaultReason, State, StateMachine
-from firmware_host.telemetry import TelemetryWriter
+from firmware_host.telemetry import TelemetrySink
 from firmware_host.watchdog import DeviceSnapshot, Watchdog
 
 log = logging.getLogger("firmware_host.executive")
@@ -57,9 +59,10 @@ class Executive:
     """Owns the drivers, the control law, the target generator and the state machine."""
 
     def __init__(self, bus: can.BusABC, arm: ArmConfig, control: ControlConfig,
-                 bus_config: BusConfig, *, telemetry: TelemetryWriter | None = None,
+                 bus_config: BusConfig, *, telemetry: TelemetrySink | None = None,
                  truth_tip_angle: Callable[[], float] | None = None,
-                 drives: Sequence[MotorDrive] | None = None) -> None:
+                 drives: Sequence[MotorDrive] | None = None,
+                 remote_jog: RemoteJog | None = None) -> None:
         self.bus = bus
         self.control = control
         self.ids = FrameIds(bus_config)
@@ -68,6 +71,7 @@ class Executive:
             raise ValueError(f"the executive needs 2 drives, got {len(self.drives)}")
         self.load_cells = [LoadCell.from_config(bus_config, index) for index in range(2)]
         self.operator = OperatorInput.from_config(bus_config)
+        self.remote_jog = remote_jog  # a second jog source (Foxglove's Teleop panel), or None
         self.reader = BusReader(bus, [*self.drives, *self.load_cells, self.operator],
                                 log_interval_s=bus_config.timing.log_interval_s)
         self.writer = BusWriter(bus, send_timeout_s=bus_config.bus.send_timeout_s,
@@ -162,7 +166,7 @@ class Executive:
     def _snapshot(self, now: float) -> DeviceSnapshot:
         # Once per cycle, so spelled out for the two drives and cells (no lists, no Health
         # objects: the cycle only decides on the health states).
-        jog = self.operator.jog(now)
+        jog = self._jog(now)
         drive1, drive2 = self.drives
         cell1, cell2 = self.load_cells
         status1, status2 = drive1.status(), drive2.status()
@@ -182,6 +186,15 @@ class Executive:
             desired_tension_n=self._last_desired_tension_n(),
             jog_rate_rad_s=jog.tip_angle_rate_rad_s,
         )
+
+    def _jog(self, now: float) -> JogReading:
+        """The pendant's jog, or a remote session's while the pendant's deadman is not held
+        (an e-stop request refuses remote jogging: `firmware_host.remote_jog`)."""
+        jog = self.operator.jog(now)
+        if self.remote_jog is None:
+            return jog
+        remote = self.remote_jog.jog(now, refuse=self.operator.estop_requested)
+        return jog if remote is None or jog.deadman else remote
 
     def _last_desired_tension_n(self) -> tuple[float, float] | None:
         report = self.last_report

@@ -24,7 +24,7 @@ from drivers.bus import open_bus
 from drivers.config import InterfaceConfig
 from firmware_host.executive import CycleReport, Executive
 from firmware_host.state_machine import State
-from firmware_host.telemetry import TelemetryWriter
+from firmware_host.telemetry import TelemetrySink
 from sim.config import SimConfig
 from sim.faults import FaultSpec
 from sim.lockstep import LockstepBus
@@ -50,7 +50,7 @@ class LockstepLoop:
     def __init__(self, arm: ArmConfig, control: ControlConfig, bus_config: BusConfig,
                  sim_config: SimConfig, *, faults: Sequence[FaultSpec] | None = None,
                  operator_frames: OperatorFrames = (),
-                 telemetry: TelemetryWriter | None = None,
+                 telemetry: TelemetrySink | None = None,
                  drives: Sequence[MotorDrive] | None = None) -> None:
         # The truth is read in-process here; on the bus its frames would only be counted
         # as unknown IDs by the controller (which has no kernel filter on a virtual bus).

@@ -10,14 +10,23 @@ import numpy as np
 from firmware_host.telemetry import read_telemetry
 
 
+def read_any_telemetry(log_path: str | Path) -> dict[str, list[float]]:
+    """The columns of a telemetry CSV, or of the per-cycle channel of a telemetry MCAP."""
+    if Path(log_path).suffix.lower() == ".mcap":
+        from firmware_host.mcap_log import read_mcap_telemetry
+
+        return read_mcap_telemetry(log_path)
+    return read_telemetry(log_path)
+
+
 def plot_telemetry(log_path: str | Path, png_path: str | Path) -> Path:
-    """Draw a telemetry CSV to a four-panel PNG and return its path."""
+    """Draw a telemetry CSV or MCAP to a four-panel PNG and return its path."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    data = {k: np.asarray(v) for k, v in read_telemetry(log_path).items()}
+    data = {k: np.asarray(v) for k, v in read_any_telemetry(log_path).items()}
     time_s = data["time_s"]
     figure, axes = plt.subplots(2, 2, figsize=(12, 8))
     tension, pulley, tip, lateness = axes.ravel()

@@ -15,6 +15,7 @@ import threading
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from types import TracebackType
+from typing import Protocol
 
 from firmware_host.state_machine import State
 
@@ -28,6 +29,17 @@ COLUMNS: tuple[str, ...] = (
 )
 
 Record = tuple[float | int | str, ...]
+
+
+class TelemetrySink(Protocol):
+    """What the executive records into: `record` is called from the loop and never blocks;
+    `dropped` counts the records that could not be kept (the CSV writer, the MCAP/Foxglove
+    sink of `firmware_host.foxglove_telemetry`, or a tee of both)."""
+
+    @property
+    def dropped(self) -> int: ...
+
+    def record(self, values: Record) -> None: ...
 
 
 class TelemetryWriter:

@@ -22,11 +22,11 @@ from firmware_host.commands.common import (
     load_loop_configs,
     realtime_cpu,
 )
+from firmware_host.commands.telemetry_options import add_telemetry_arguments, open_telemetry
 from firmware_host.demo import DEMO_SCRIPT, DemoSettings, run_demo, summarize
 from firmware_host.errors import UserError
 from firmware_host.executive import CycleReport
 from firmware_host.plot import plot_telemetry
-from firmware_host.telemetry import TelemetryWriter
 from sim.config import load_sim_config
 from sim.faults import FaultSpec, fault_kinds, parse_fault
 
@@ -60,6 +60,7 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--sim-config", type=Path, default=CONFIG_DIR / "sim.yaml",
                         metavar="YAML", help="the plant's truth (default: configs/sim.yaml)")
     add_config_arguments(parser)
+    add_telemetry_arguments(parser, jog=False)
     parser.set_defaults(func=run)
 
 
@@ -96,16 +97,19 @@ def run(args: argparse.Namespace) -> int:
     log_path = args.out / "telemetry.csv"
     show_status = not args.json or sys.stderr.isatty()
     status = _StatusLine(enabled=show_status)
-    with TelemetryWriter(log_path) as telemetry:
+    paths = (args.config, args.control_config, args.bus_config, args.sim_config)
+    with open_telemetry(args, log_path, arm=configs.arm, control=control, bus=bus_config,
+                        config_paths=paths, metadata={"command": "demo"}) as telemetry:
         result = run_demo(settings, configs.arm, control, bus_config, sim_config,
-                          telemetry=telemetry, on_cycle=status.update)
+                          telemetry=telemetry.sink, on_cycle=status.update)
     status.finish()
     summary = summarize(result, settings)
     summary["drive"] = bus_config.drives[0].protocol
-    summary["telemetry_path"] = str(log_path)
+    summary["telemetry_path"] = None if telemetry.log_path is None else str(telemetry.log_path)
     summary["telemetry_dropped"] = telemetry.dropped
-    if not args.no_plot:
-        summary["plot_path"] = str(plot_telemetry(log_path, args.out / "demo.png"))
+    summary.update(telemetry.summary())
+    if not args.no_plot and telemetry.log_path is not None:
+        summary["plot_path"] = str(plot_telemetry(telemetry.log_path, args.out / "demo.png"))
     if args.json:
         print(json.dumps(summary))
     else:

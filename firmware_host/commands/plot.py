@@ -11,8 +11,8 @@ from firmware_host.plot import plot_telemetry
 
 
 def register(subparsers: Any) -> None:
-    parser = subparsers.add_parser("plot", help="draw a telemetry log (CSV) to a PNG")
-    parser.add_argument("log", type=Path, help="telemetry CSV written by run or demo")
+    parser = subparsers.add_parser("plot", help="draw a telemetry log (CSV or MCAP) to a PNG")
+    parser.add_argument("log", type=Path, help="telemetry CSV or MCAP written by run or demo")
     parser.add_argument("--out", type=Path, help="PNG path (default: LOG with .png)")
     parser.set_defaults(func=run)
 
