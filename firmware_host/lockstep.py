@@ -23,6 +23,7 @@ from drivers import BusConfig, MotorDrive
 from drivers.bus import open_bus
 from drivers.config import InterfaceConfig
 from firmware_host.executive import CycleReport, Executive
+from firmware_host.remote_jog import RemoteJog
 from firmware_host.state_machine import State
 from firmware_host.telemetry import TelemetrySink
 from sim.config import SimConfig
@@ -51,7 +52,8 @@ class LockstepLoop:
                  sim_config: SimConfig, *, faults: Sequence[FaultSpec] | None = None,
                  operator_frames: OperatorFrames = (),
                  telemetry: TelemetrySink | None = None,
-                 drives: Sequence[MotorDrive] | None = None) -> None:
+                 drives: Sequence[MotorDrive] | None = None,
+                 remote_jog: RemoteJog | None = None) -> None:
         # The truth is read in-process here; on the bus its frames would only be counted
         # as unknown IDs by the controller (which has no kernel filter on a virtual bus).
         sim_config = dataclasses.replace(sim_config, truth_rate_hz=0.0)
@@ -67,7 +69,8 @@ class LockstepLoop:
         try:
             self.executive = Executive(
                 self.sim.controller_bus, arm, control, bus_config, telemetry=telemetry,
-                drives=drives, truth_tip_angle=lambda: self.plant.truth().tip.angle_rad)
+                drives=drives, truth_tip_angle=lambda: self.plant.truth().tip.angle_rad,
+                remote_jog=remote_jog)
         except Exception:
             self.close()
             raise

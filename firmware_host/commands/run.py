@@ -23,10 +23,10 @@ from firmware_host.commands.common import (
     load_loop_configs,
     realtime_cpu,
 )
+from firmware_host.commands.telemetry_options import add_telemetry_arguments, open_telemetry
 from firmware_host.errors import UserError
 from firmware_host.executive import CycleReport, Executive
 from firmware_host.realtime import apply_realtime_settings, release_realtime_settings, run_loop
-from firmware_host.telemetry import TelemetryWriter
 from firmware_host.timing import RealClock
 
 
@@ -39,6 +39,7 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--log", type=Path, default=Path("out/run/telemetry.csv"),
                         metavar="CSV", help="telemetry log (default: out/run/telemetry.csv)")
     add_realtime_arguments(parser)
+    add_telemetry_arguments(parser)
     parser.add_argument("--json", action="store_true",
                         help="print a JSON summary (timing, final state) at the end")
     parser.set_defaults(func=run)
@@ -64,9 +65,14 @@ def run(args: argparse.Namespace) -> int:
     previous = {signum: signal.signal(signum, on_signal)
                 for signum in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with TelemetryWriter(args.log) as telemetry:
+        paths = (args.config, args.control_config, args.bus_config)
+        with open_telemetry(args, args.log, arm=configs.arm, control=configs.control,
+                            bus=configs.bus, config_paths=paths,
+                            metadata={"command": "run"}) as telemetry:
+            remote = telemetry.remote_jog
             executive = Executive(bus, configs.arm, configs.control, configs.bus,
-                                  telemetry=telemetry)
+                                  telemetry=telemetry.sink,
+                                  remote_jog=remote if remote and remote.allowed else None)
             # After the telemetry thread exists, so only the loop's thread is pinned.
             realtime = apply_realtime_settings(cpu=cpu) if args.rt else None
             if realtime is not None:
@@ -88,7 +94,8 @@ def run(args: argparse.Namespace) -> int:
     summary = {"cycles": timing.cycles, "missed_deadlines": timing.missed_deadlines,
                "final_state": executive.machine.state.name,
                "fault_reason": executive.machine.fault_reason.name,
-               "telemetry_path": str(args.log), "telemetry_dropped": telemetry.dropped,
+               "telemetry_path": None if telemetry.log_path is None else str(telemetry.log_path),
+               "telemetry_dropped": telemetry.dropped, **telemetry.summary(),
                **{k: v for k, v in timing.summary().items() if k.endswith("_us")},
                "rejections": _rejections(executive, RealClock().now())}
     print(json.dumps(summary) if args.json else
