@@ -28,6 +28,7 @@ from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_fr
 from firmware_host.demo_realtime import PlantJob, PlantReport, TwoProcessDemo
 from firmware_host.executive import CycleReport
 from firmware_host.lockstep import LockstepLoop
+from firmware_host.remote_jog import RemoteJog
 from firmware_host.state_machine import State
 from firmware_host.telemetry import TelemetrySink
 from firmware_host.timing import CycleTiming
@@ -95,18 +96,20 @@ def plant_config(sim_config: SimConfig, settings: DemoSettings) -> SimConfig:
 def run_demo(settings: DemoSettings, arm: ArmConfig, control: ControlConfig,
              bus_config: BusConfig, sim_config: SimConfig,
              telemetry: TelemetrySink | None = None,
-             on_cycle: Callable[[CycleReport, float], None] | None = None) -> DemoResult:
-    """Run the scenario; `on_cycle(report, truth_tip_angle_rad)` after every cycle."""
+             on_cycle: Callable[[CycleReport, float], None] | None = None,
+             remote_jog: RemoteJog | None = None) -> DemoResult:
+    """Run the scenario; `on_cycle(report, truth_tip_angle_rad)` after every cycle;
+    `remote_jog` a second jog source beside the scripted pendant."""
     steps = parse_jog_script(settings.script, bus_config.limits)
     frames = list(scheduled_frames(steps, OperatorFrames(FrameIds(bus_config))))
     config = plant_config(sim_config, settings)
     result = DemoResult()
     if settings.lockstep:
         _run_lockstep(settings, arm, control, bus_config, config, frames, telemetry, result,
-                      on_cycle)
+                      on_cycle, remote_jog)
     else:
         _run_realtime(settings, arm, control, bus_config, config, frames, telemetry, result,
-                      on_cycle)
+                      on_cycle, remote_jog)
     if telemetry is not None:
         result.telemetry_dropped = telemetry.dropped
     return result
@@ -139,10 +142,11 @@ def _run_lockstep(settings: DemoSettings, arm: ArmConfig, control: ControlConfig
                   bus_config: BusConfig, config: SimConfig,
                   frames: Sequence[tuple[float, object]], telemetry: TelemetrySink | None,
                   result: DemoResult,
-                  on_cycle: Callable[[CycleReport, float], None] | None) -> None:
+                  on_cycle: Callable[[CycleReport, float], None] | None,
+                  remote_jog: RemoteJog | None = None) -> None:
     with LockstepLoop(arm, control, bus_config, config, faults=settings.faults or None,
                       operator_frames=frames,  # type: ignore[arg-type]
-                      telemetry=telemetry) as loop:
+                      telemetry=telemetry, remote_jog=remote_jog) as loop:
         collect = _collector(result, lambda: loop.plant.truth().tip.angle_rad, on_cycle)
         loop.run(settings.duration_s, lambda report, _truth: collect(report))
 
@@ -151,7 +155,8 @@ def _run_realtime(settings: DemoSettings, arm: ArmConfig, control: ControlConfig
                   bus_config: BusConfig, config: SimConfig,
                   frames: Sequence[tuple[float, can.Message]],
                   telemetry: TelemetrySink | None, result: DemoResult,
-                  on_cycle: Callable[[CycleReport, float], None] | None) -> None:
+                  on_cycle: Callable[[CycleReport, float], None] | None,
+                  remote_jog: RemoteJog | None = None) -> None:
     """The controller on absolute wall-clock deadlines in this process, the plant in its own
     (`firmware_host.demo_realtime`): the loop's thread does only the controller's work."""
     job = PlantJob(config, bus_config, settings.faults or None, frames,
@@ -160,7 +165,8 @@ def _run_realtime(settings: DemoSettings, arm: ArmConfig, control: ControlConfig
         collect = _collector(result, demo.truth_tip_angle_rad, on_cycle)
         try:
             result.timing = demo.run(arm, control, settings.duration_s, telemetry, collect,
-                                     settings.realtime_settings, settings.realtime_cpu)
+                                     settings.realtime_settings, settings.realtime_cpu,
+                                     remote_jog=remote_jog)
         finally:
             result.realtime_report = getattr(demo, "realtime_lines", [])
             result.stalls = demo.clock.stalls

@@ -48,6 +48,7 @@ from drivers.bus import open_bus
 from drivers.config import FrameIds, InterfaceConfig
 from firmware_host.executive import CycleReport, Executive
 from firmware_host.realtime import apply_realtime_settings, release_realtime_settings, run_loop
+from firmware_host.remote_jog import RemoteJog
 from firmware_host.telemetry import TelemetrySink
 from firmware_host.timing import SPIN_MARGIN_S, CycleTiming
 from sim.config import SimConfig
@@ -255,10 +256,12 @@ class TwoProcessDemo:
     # -- the parent -----------------------------------------------------------------------
     def run(self, arm: ArmConfig, control: ControlConfig, duration_s: float,
             telemetry: TelemetrySink | None, on_cycle: Callable[[CycleReport], None],
-            realtime_settings: bool, realtime_cpu: int | None) -> CycleTiming:
+            realtime_settings: bool, realtime_cpu: int | None,
+            remote_jog: RemoteJog | None = None) -> CycleTiming:
         """Build the executive, start both on the shared clock, run, shut down."""
         executive = Executive(self.controller_bus, arm, control, self.job.bus_config,
-                              telemetry=telemetry, truth_tip_angle=self.truth_tip_angle_rad)
+                              telemetry=telemetry, truth_tip_angle=self.truth_tip_angle_rad,
+                              remote_jog=remote_jog)
         self._wait_ready()
         realtime = apply_realtime_settings(cpu=realtime_cpu) if realtime_settings else None
         self.realtime_lines = realtime.lines() if realtime is not None else []

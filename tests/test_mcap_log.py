@@ -147,3 +147,28 @@ def _message_class(schema: Any, descriptor_pb2: Any, descriptor_pool: Any,
     for file in files.file:
         pool.Add(file)
     return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+
+
+def test_a_fault_is_logged_and_the_file_stays_complete(tmp_path: Path) -> None:
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout):
+        assert main(["demo", "--lockstep", "--json", "--no-plot", "--duration", "3",
+                     "--out", str(tmp_path), "--log-format", "mcap",
+                     "--inject", "loadcell-silent@2.6"]) == 0
+    summary = json.loads(stdout.getvalue())
+    assert summary["final_state"] == "FAULT" and summary["mcap_dropped"] == 0
+    with Path(summary["mcap_path"]).open("rb") as handle:
+        reader = make_reader(handle)
+        logs = list(reader.iter_messages(topics=[fc.LOG_TOPIC]))
+        cycles = sum(1 for _ in reader.iter_messages(topics=[fc.CYCLE_TOPIC]))
+    assert cycles == summary["cycles"]
+    log_class = _message_class(logs[0][0], descriptor_pb2, descriptor_pool, message_factory)
+    decoded = [log_class.FromString(message.data) for _, _, message in logs]
+    faults = [log for log in decoded if log.message.startswith("state RUN -> FAULT")]
+    assert faults and summary["fault_reason"] in faults[0].message
+    assert faults[0].level == 4  # foxglove.Log ERROR
+    # The executive's own error line (a warning or worse) is forwarded too.
+    assert any(log.name == "firmware_host.executive" and "FAULT:" in log.message
+               for log in decoded)

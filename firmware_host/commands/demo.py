@@ -60,7 +60,7 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--sim-config", type=Path, default=CONFIG_DIR / "sim.yaml",
                         metavar="YAML", help="the plant's truth (default: configs/sim.yaml)")
     add_config_arguments(parser)
-    add_telemetry_arguments(parser, jog=False)
+    add_telemetry_arguments(parser)
     parser.set_defaults(func=run)
 
 
@@ -100,8 +100,10 @@ def run(args: argparse.Namespace) -> int:
     paths = (args.config, args.control_config, args.bus_config, args.sim_config)
     with open_telemetry(args, log_path, arm=configs.arm, control=control, bus=bus_config,
                         config_paths=paths, metadata={"command": "demo"}) as telemetry:
+        remote = telemetry.remote_jog
         result = run_demo(settings, configs.arm, control, bus_config, sim_config,
-                          telemetry=telemetry.sink, on_cycle=status.update)
+                          telemetry=telemetry.sink, on_cycle=status.update,
+                          remote_jog=remote if remote and remote.allowed else None)
     status.finish()
     summary = summarize(result, settings)
     summary["drive"] = bus_config.drives[0].protocol
