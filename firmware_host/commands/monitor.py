@@ -4,7 +4,8 @@ Every frame is decoded with the same codec the drivers and the plant use; per ID
 frame rate and the latest values, and it counts rejections (unknown ID, bad CRC, counter jumps,
 ...) by reason. `--duration S --json` makes it a non-interactive tool for tests and scripts.
 `--record FILE` writes every received frame through python-can's own loggers (`.blf`, `.asc`,
-`.log`, `.csv` by suffix) for replay (`python -m can.player`) and standard tools.
+`.log`, `.csv` by suffix) for replay (`python -m can.player`) and standard tools, or the
+decoded frames as MCAP (`.mcap`, the foxglove extra: `firmware_host.mcap_bus`).
 """
 
 from __future__ import annotations
@@ -165,6 +166,16 @@ class _Recorder:
         self._writer.stop()
 
 
+def _recorder(path: Path, config: BusConfig) -> _Recorder | Any:
+    if path.suffix.lower() != ".mcap":
+        return _Recorder(path)
+    from firmware_host.mcap_bus import McapBusRecorder
+
+    decoders = {frame_id: (name, _DECODERS[name.rstrip("0123456789")])
+                for name, frame_id in FrameIds(config).named_ids().items()}
+    return McapBusRecorder(path, decoders)
+
+
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser("monitor", help="live decoded view of the CAN bus",
                                    description=__doc__.split("\n\n")[0] if __doc__ else None)
@@ -176,7 +187,7 @@ def register(subparsers: Any) -> None:
                         help="print one summary and exit (after --duration, default 1 s)")
     parser.add_argument("--json", action="store_true", help="final summary as one JSON object")
     parser.add_argument("--record", type=Path, metavar="FILE",
-                        help="also record every frame (.blf, .asc, .log, .csv)")
+                        help="also record every frame (.blf, .asc, .log, .csv; .mcap: decoded)")
     parser.set_defaults(func=run)
 
 
@@ -192,7 +203,7 @@ def run(args: argparse.Namespace) -> int:
         bus = open_bus(interface)  # no filters: the monitor wants to see everything
     except DriverError as err:
         raise UserError(str(err)) from err
-    recorder = _Recorder(args.record) if args.record else None
+    recorder = _recorder(args.record, config) if args.record else None
     live = not (args.json or args.once)
     try:
         report = run_monitor(
