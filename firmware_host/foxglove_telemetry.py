@@ -46,6 +46,8 @@ log = logging.getLogger("firmware_host.foxglove_telemetry")
 
 EXTRA_HINT = "pip install 'wirearm[foxglove]' (foxglove-sdk and mcap)"
 FORWARDED_LOGGERS = ("firmware_host", "drivers")
+YIELD_EVERY_S = 200e-6  # the thread's longest run of Python between two GIL hand-overs
+YIELD_FOR_S = 50e-6
 
 
 def require_foxglove(what: str) -> ModuleType:
@@ -137,6 +139,7 @@ class FoxgloveTelemetry:
         self._queue: queue.Queue[list[Record] | None] = queue.Queue(maxsize=queue_size)
         self._batch: list[Record] = []
         self._batch_size = batch_size
+        self.yield_every_s = YIELD_EVERY_S
         self.dropped = 0
         self.written = 0
         self.scene_errors = 0   # shapes not solved (the forward statics did not converge)
@@ -222,6 +225,7 @@ class FoxgloveTelemetry:
 
     # -- the thread ------------------------------------------------------------------------
     def _run(self) -> None:
+        yielded_s = time.perf_counter()
         while (batch := self._queue.get()) is not None:
             for values in batch:
                 try:
@@ -232,6 +236,13 @@ class FoxgloveTelemetry:
                         log.exception("telemetry record not written to MCAP / Foxglove")
                     self.write_errors += 1
                     self.dropped += 1
+                # This thread's Python work holds the GIL; a loop thread waking for its
+                # deadline would wait for the interpreter's switch interval (5 ms). A short
+                # real sleep now and then hands the GIL over at once instead.
+                now_s = time.perf_counter()
+                if now_s - yielded_s > self.yield_every_s:
+                    time.sleep(YIELD_FOR_S)
+                    yielded_s = time.perf_counter()
             self._forward_logs()
 
     def _time_ns(self, time_s: float) -> int:
@@ -245,13 +256,13 @@ class FoxgloveTelemetry:
         file, live, slots = self._file, self._live, self._slots
         live_due = live is not None and slots["live"].due(time_s)
         if file is not None:
-            file.cycle.log(fc.encode(fc.cycle_message(values)), log_time=stamp)
+            file.cycle.log(fc.encode_cycle(values), log_time=stamp)
             if slots["plot"].due(time_s):
                 self._log_plots(file, values, stamp)
             if slots["flush"].due(time_s) and self.written:
                 self._writer.flush()
         if live is not None and live_due:
-            live.cycle.log(fc.encode(fc.cycle_message(values)), log_time=stamp)
+            live.cycle.log(fc.encode_cycle(values), log_time=stamp)
             self._log_plots(live, values, stamp)
             live.state.log(fc.encode(fc.state_message(values)), log_time=stamp)
             if self._remote_status is not None:

@@ -23,7 +23,7 @@ from controller.kinematics import joint_positions_m
 from firmware_host import foxglove_channels as fc
 from firmware_host.cli import main
 from firmware_host.mcap_log import read_mcap_telemetry
-from firmware_host.telemetry import COLUMNS, read_telemetry
+from firmware_host.telemetry import COLUMNS, Record, read_telemetry
 
 DURATION_S = 3.0
 RATE_HZ = 500.0  # configs/control.yaml
@@ -172,3 +172,11 @@ def test_a_fault_is_logged_and_the_file_stays_complete(tmp_path: Path) -> None:
     # The executive's own error line (a warning or worse) is forwarded too.
     assert any(log.name == "firmware_host.executive" and "FAULT:" in log.message
                for log in decoded)
+
+
+def test_the_fast_cycle_encoding_is_the_json_of_the_record() -> None:
+    record: Record = (0.002, 1.5e-05, -0.0, "PRETENSION", 4, math.nan, math.inf, -math.inf,
+                      *[1.0 / 3.0] * 12, 7, 1e-300)
+    assert len(record) == len(COLUMNS)
+    assert json.loads(fc.encode_cycle(record)) == fc.cycle_message(record)
+    assert json.loads(fc.encode_cycle(record))["model_tip_angle_rad"] is None
