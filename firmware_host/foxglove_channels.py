@@ -27,6 +27,7 @@ TRANSFORMS_TOPIC = "/tf"
 LOG_TOPIC = "/wirearm/log"
 REMOTE_JOG_TOPIC = "/wirearm/remote_jog"  # the server's report on remote jogging
 TELEOP_TOPIC = "/wirearm/teleop"           # what Foxglove's Teleop panel publishes on
+TRUTH_TOPIC = "/wirearm/truth"             # `wirearm sim` only: the simulated plant's truth
 
 _INTEGER_COLUMNS = frozenset({"fault_code", "missed_deadlines"})
 _INDEX = {name: index for index, name in enumerate(COLUMNS)}
@@ -90,6 +91,14 @@ REMOTE_JOG_SCHEMA = _object_schema("wirearm.RemoteJog", {
     "accepted": {"type": "integer"}, "refused": {"type": "integer"},
     "sessions": {"type": "integer"},
     "rejected": {"type": "object", "additionalProperties": {"type": "integer"}},
+})
+
+_VECTOR: dict[str, Any] = {"type": "array", "items": {"type": "number"}}
+TRUTH_SCHEMA = _object_schema("wirearm.PlantTruth", {
+    "time_s": {"type": "number"}, "tip_angle_rad": {"type": "number"},
+    "tip_x_m": {"type": "number"}, "tip_y_m": {"type": "number"},
+    "joint_angle_rad": _VECTOR, "arm_tension_n": _VECTOR, "cell_tension_n": _VECTOR,
+    "pulley_rad": _VECTOR,
 })
 
 

@@ -83,34 +83,79 @@ class _Slot:
         return True
 
 
+def json_channel(context: foxglove.Context, topic: str,
+                 schema: dict[str, Any]) -> foxglove.Channel:
+    """A JSON channel with its JSON schema (named by the schema's title)."""
+    import foxglove
+
+    return foxglove.Channel(topic, schema=foxglove.Schema(
+        name=schema["title"], encoding="jsonschema", data=fc.encode(schema)),
+        message_encoding="json", context=context)
+
+
+def proto_channel(context: foxglove.Context, topic: str, message_type: Any) -> foxglove.Channel:
+    """A channel of a foxglove-sdk message type (protobuf: the SDK's own encoding)."""
+    import foxglove
+
+    return foxglove.Channel(topic, schema=message_type.get_schema(),
+                            message_encoding="protobuf", context=context)
+
+
+def open_mcap_file(path: Path, context: foxglove.Context, attachments: Sequence[Path],
+                   metadata: Mapping[str, str]) -> Any:
+    """An MCAP writer on `context`, with the files attached and a `wirearm` metadata record."""
+    import foxglove
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        writer = foxglove.open_mcap(path, allow_overwrite=True, context=context)
+    except Exception as err:  # the SDK raises its own error type for I/O failures
+        raise UserError(f"cannot write the MCAP log {path}: {err}") from err
+    now_ns = time.time_ns()
+    for attachment in attachments:
+        try:
+            data = attachment.read_bytes()
+        except OSError as err:
+            raise UserError(f"cannot read {attachment} to attach it: {err.strerror}") from err
+        writer.attach(log_time=now_ns, create_time=now_ns, name=attachment.name,
+                      media_type="application/yaml", data=data)
+    writer.write_metadata("wirearm", dict(metadata))
+    return writer
+
+
+def start_live_server(server_at: tuple[str, int], context: foxglove.Context,
+                      listener: Any = None) -> Any:
+    """The WebSocket server on `context`; client publishing (JSON) when there is a listener."""
+    import foxglove
+    from foxglove.websocket import Capability
+
+    host, port = server_at
+    try:
+        return foxglove.start_server(
+            name="wirearm", host=host, port=port, context=context,
+            capabilities=[Capability.ClientPublish] if listener is not None else [],
+            supported_encodings=["json"], server_listener=listener)
+    except Exception as err:
+        raise UserError(f"--foxglove {host}:{port}: cannot listen there: {err}") from err
+
+
 class _Channels:
     """One context's channels."""
 
     def __init__(self, context: foxglove.Context) -> None:
-        import foxglove
-
-        self.context = context  # held: a context dropped closes its channels
         from foxglove.messages import FrameTransforms, Log, SceneUpdate
 
-        def json_channel(topic: str, schema: dict[str, Any]) -> foxglove.Channel:
-            return foxglove.Channel(topic, schema=foxglove.Schema(
-                name=schema["title"], encoding="jsonschema", data=fc.encode(schema)),
-                message_encoding="json", context=context)
-
-        def proto_channel(topic: str, message_type: Any) -> foxglove.Channel:
-            return foxglove.Channel(topic, schema=message_type.get_schema(),
-                               message_encoding="protobuf", context=context)
-
-        self.cycle = json_channel(fc.CYCLE_TOPIC, fc.CYCLE_SCHEMA)
-        self.tension = json_channel(fc.TENSION_TOPIC, fc.TENSION_SCHEMA)
-        self.pulley = json_channel(fc.PULLEY_TOPIC, fc.PULLEY_SCHEMA)
-        self.tip = json_channel(fc.TIP_TOPIC, fc.TIP_SCHEMA)
-        self.state = json_channel(fc.STATE_TOPIC, fc.STATE_SCHEMA)
-        self.joints = json_channel(fc.JOINTS_TOPIC, fc.JOINTS_SCHEMA)
-        self.remote = json_channel(fc.REMOTE_JOG_TOPIC, fc.REMOTE_JOG_SCHEMA)
-        self.scene = proto_channel(fc.SCENE_TOPIC, SceneUpdate)
-        self.transforms = proto_channel(fc.TRANSFORMS_TOPIC, FrameTransforms)
-        self.log = proto_channel(fc.LOG_TOPIC, Log)
+        self.context = context  # held: a context dropped closes its channels
+        self.cycle = json_channel(context, fc.CYCLE_TOPIC, fc.CYCLE_SCHEMA)
+        self.tension = json_channel(context, fc.TENSION_TOPIC, fc.TENSION_SCHEMA)
+        self.pulley = json_channel(context, fc.PULLEY_TOPIC, fc.PULLEY_SCHEMA)
+        self.tip = json_channel(context, fc.TIP_TOPIC, fc.TIP_SCHEMA)
+        self.state = json_channel(context, fc.STATE_TOPIC, fc.STATE_SCHEMA)
+        self.joints = json_channel(context, fc.JOINTS_TOPIC, fc.JOINTS_SCHEMA)
+        self.remote = json_channel(context, fc.REMOTE_JOG_TOPIC, fc.REMOTE_JOG_SCHEMA)
+        self.scene = proto_channel(context, fc.SCENE_TOPIC, SceneUpdate)
+        self.transforms = proto_channel(context, fc.TRANSFORMS_TOPIC, FrameTransforms)
+        self.log = proto_channel(context, fc.LOG_TOPIC, Log)
 
 
 class _LogForwarder(logging.Handler):
@@ -153,10 +198,14 @@ class FoxgloveTelemetry:
         self._writer: Any = None
         self.server: Any = None
         if self.mcap_path is not None:
-            self._writer, self._file = self._open_file(self.mcap_path, attachments,
-                                                       metadata or {})
+            context = self._sdk.Context()
+            self._writer = open_mcap_file(self.mcap_path, context, attachments, {
+                "columns": ",".join(fc.CYCLE_SCHEMA["properties"]), **(metadata or {})})
+            self._file = _Channels(context)
         if server_at is not None:
-            self.server, self._live = self._start_server(server_at, listener)
+            context = self._sdk.Context()
+            self.server = start_live_server(server_at, context, listener)
+            self._live = _Channels(context)
         self._epoch_ns = self._stamp_ns = 0
         self._first_s: float | None = None
         self._last_state: tuple[str, int] | None = None
@@ -169,41 +218,6 @@ class FoxgloveTelemetry:
         self._thread = threading.Thread(target=self._run, name="foxglove-telemetry",
                                         daemon=True)
         self._thread.start()
-
-    def _open_file(self, path: Path, attachments: Sequence[Path],
-                   metadata: Mapping[str, str]) -> tuple[Any, _Channels]:
-        sdk = self._sdk
-        context = sdk.Context()
-        path.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            writer = sdk.open_mcap(path, allow_overwrite=True, context=context)
-        except Exception as err:  # the SDK raises its own error type for I/O failures
-            raise UserError(f"cannot write the MCAP log {path}: {err}") from err
-        now_ns = time.time_ns()
-        for attachment in attachments:
-            try:
-                data = attachment.read_bytes()
-            except OSError as err:
-                raise UserError(f"cannot read {attachment} to attach it: {err.strerror}") from err
-            writer.attach(log_time=now_ns, create_time=now_ns, name=attachment.name,
-                          media_type="application/yaml", data=data)
-        writer.write_metadata("wirearm", {"columns": ",".join(fc.CYCLE_SCHEMA["properties"]),
-                                          **metadata})
-        return writer, _Channels(context)
-
-    def _start_server(self, server_at: tuple[str, int], listener: Any) -> tuple[Any, _Channels]:
-        sdk = self._sdk
-        from foxglove.websocket import Capability
-
-        context = sdk.Context()
-        host, port = server_at
-        try:
-            server = sdk.start_server(name="wirearm", host=host, port=port, context=context,
-                                      capabilities=[Capability.ClientPublish],
-                                      supported_encodings=["json"], server_listener=listener)
-        except Exception as err:
-            raise UserError(f"--foxglove {host}:{port}: cannot listen there: {err}") from err
-        return server, _Channels(context)
 
     @property
     def live_port(self) -> int | None:

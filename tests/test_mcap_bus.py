@@ -59,3 +59,43 @@ def test_the_decoded_bus_is_recorded_as_mcap(tmp_path: Path) -> None:
     assert rejected == ["bad_crc", "unknown_id"]
     assert frames[-1]["data"] == "01"
 
+
+
+def test_sim_records_the_plants_truth_and_its_shape(tmp_path: Path) -> None:
+    import contextlib
+    import io
+
+    import numpy as np
+
+    from controller.config.paths import shipped_root
+    from controller.kinematics import joint_positions_m
+    from firmware_host.cli import main
+    from sim.config import load_sim_config
+
+    path = tmp_path / "sim.mcap"
+    with contextlib.redirect_stderr(io.StringIO()):
+        assert main(["sim", "--bus", "virtual", "--channel", f"sim-{uuid.uuid4().hex[:8]}",
+                     "--duration", "0.5", "--status-interval", "0", "--mcap", str(path)]) == 0
+    with path.open("rb") as handle:
+        messages = list(make_reader(handle).iter_messages())
+    truths = [json.loads(m.data) for _, c, m in messages if c.topic == "/wirearm/truth"]
+    scenes = [(m.log_time, m.data) for _, c, m in messages if c.topic == "/wirearm/arm"]
+    # 100 Hz and 20 Hz of plant time (a loaded machine's plant takes longer steps, not fewer
+    # seconds: at least one of each, never more than the rate allows).
+    assert 1 <= len(truths) <= 51 and 1 <= len(scenes) <= 11
+    times = [t["time_s"] for t in truths]
+    assert times == sorted(times)
+    arm = load_sim_config(shipped_root() / "configs" / "sim.yaml").arm
+    theta = np.array(truths[0]["joint_angle_rad"])
+    expected = joint_positions_m(theta, arm.link_length_m, arm.base_angle_rad)
+    schema = next(s for s, c, _ in messages if c.topic == "/wirearm/arm")
+    assert schema is not None and schema.name == "foxglove.SceneUpdate"
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    files = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
+    pool = descriptor_pool.DescriptorPool()
+    for file in files.file:
+        pool.Add(file)
+    scene_class = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+    backbone = scene_class.FromString(scenes[0][1]).entities[0].lines[0]
+    np.testing.assert_allclose([[p.x, p.y] for p in backbone.points], expected, atol=1e-12)

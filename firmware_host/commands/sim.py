@@ -21,6 +21,10 @@ from controller.config.paths import shipped_root
 from drivers.bus import open_bus
 from drivers.config import BusConfig, load_bus_config
 from drivers.errors import BusOpenError
+from firmware_host.commands.telemetry_options import (
+    add_telemetry_arguments,
+    open_plant_telemetry,
+)
 from firmware_host.errors import UserError
 from sim.config import ScenarioConfig, SimConfig, load_sim_config
 from sim.faults import fault_kinds, parse_fault
@@ -49,6 +53,7 @@ def register(subparsers: Any) -> None:
                         + ", ".join(fault_kinds()) + ")")
     parser.add_argument("--status-interval", type=float, default=1.0, metavar="S",
                         help="seconds between status lines on stderr (0: none)")
+    add_telemetry_arguments(parser, jog=False)
     parser.set_defaults(func=run_sim)
 
 
@@ -76,7 +81,14 @@ def run_sim(args: argparse.Namespace) -> int:
     print(f"wirearm sim: {interface.interface}:{interface.channel}, faults: "
           + (", ".join(str(f) for f in plant.faults) or "none"), file=sys.stderr)
     try:
-        stats = run_realtime(plant, bus, duration_s=args.duration, on_tick=printer)
+        with open_plant_telemetry(args, plant.config.arm,
+                                  (args.config, args.bus_config)) as telemetry:
+            def on_tick(ticked: Plant) -> None:
+                printer(ticked)
+                if telemetry is not None:
+                    telemetry.observe(ticked)
+
+            stats = run_realtime(plant, bus, duration_s=args.duration, on_tick=on_tick)
     finally:
         bus.shutdown()
     print(f"wirearm sim: {stats.ticks} ticks, {stats.overruns} overruns "

@@ -153,9 +153,38 @@ def open_telemetry(args: argparse.Namespace, csv_path: Path | None, *, arm: ArmC
         yield result
 
 
-def _listening_line(host: str, port: int | None, allow_jog: bool) -> str:
+def _listening_line(host: str, port: int | None, allow_jog: bool | None) -> str:
     where = (f"ws://{host}:{port}" if host in (LOOPBACK, "localhost")
              else f"ws://{host}:{port} -- NOT loopback: reachable from other machines")
+    if allow_jog is None:  # the simulator: nothing to jog
+        return f"Foxglove live view on {where}"
     jog = (f"remote jog ON ({TELEOP_TOPIC})" if allow_jog
            else "remote jog off (--allow-remote-jog)")
     return f"Foxglove live view on {where}; {jog}"
+
+
+@contextlib.contextmanager
+def open_plant_telemetry(args: argparse.Namespace, arm: ArmConfig,
+                         config_paths: Sequence[Path]) -> Iterator[Any]:
+    """`wirearm sim`: the plant's truth as MCAP / live (`firmware_host.foxglove_plant`), or
+    None when neither is asked for (the plant writes no CSV)."""
+    if args.log_format in ("csv", "both"):
+        raise UserError(f"--log-format {args.log_format}: wirearm sim writes no CSV; "
+                        "--mcap PATH records the plant's truth")
+    want_mcap = args.mcap is not None
+    if args.log_format == "mcap" and not want_mcap:
+        raise UserError("--log-format mcap needs --mcap PATH here")
+    address = parse_address(args.foxglove) if args.foxglove else None
+    if not want_mcap and address is None:
+        yield None
+        return
+    from firmware_host.foxglove_plant import PlantTelemetry
+
+    with PlantTelemetry(arm, mcap_path=args.mcap if want_mcap else None, server_at=address,
+                        attachments=[p for p in config_paths if p.is_file()]) as telemetry:
+        if want_mcap:
+            print(f"wirearm: MCAP log: {args.mcap}", file=sys.stderr)
+        if address is not None:
+            print(f"wirearm: {_listening_line(address[0], telemetry.live_port, None)}",
+                  file=sys.stderr)
+        yield telemetry
