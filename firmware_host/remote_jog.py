@@ -111,14 +111,16 @@ class RemoteJog:
         uses the pendant's). `refuse` (an e-stop is requested) ends a session at once."""
         with self._lock:
             sequence, rate, client = self._sequence, self._rate_rad_s, self._client
-        if sequence != self._seen_sequence:
+        new = sequence != self._seen_sequence
+        if new:
             self._seen_sequence = sequence
             if client is not None:
                 self._fresh_until_s = now + self.stale_after_s
         fresh = client is not None and now <= self._fresh_until_s and rate != 0.0
         if refuse and fresh:
-            with self._lock:
-                self.rejected["estop"] += 1
+            if new:  # counted per message refused, not per cycle
+                with self._lock:
+                    self.rejected["estop"] += 1
             fresh = False
         if fresh:
             if self._session_client is None:

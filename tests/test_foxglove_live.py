@@ -7,6 +7,7 @@ Waits on the wall clock only for the server's thread to deliver (bounded), never
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import time
@@ -72,6 +73,7 @@ class LiveRun:
         return client
 
 
+@contextlib.contextmanager
 def _live_run(allowed: bool) -> Iterator[LiveRun]:
     arm = load_arm_config(CONFIGS / "arm.yaml")
     control = load_control_config(CONFIGS / "control.yaml")
@@ -95,12 +97,14 @@ def _live_run(allowed: bool) -> Iterator[LiveRun]:
 
 @pytest.fixture(scope="module")
 def allowed() -> Iterator[LiveRun]:
-    yield from _live_run(allowed=True)
+    with _live_run(allowed=True) as run:
+        yield run
 
 
 @pytest.fixture(scope="module")
 def refused() -> Iterator[LiveRun]:
-    yield from _live_run(allowed=False)
+    with _live_run(allowed=False) as run:
+        yield run
 
 
 def test_a_client_receives_every_channel_at_its_rate(allowed: LiveRun) -> None:
@@ -222,9 +226,42 @@ def test_remote_jog_unit_rules() -> None:
     assert remote.jog(1.1) is None
     remote.receive(1, twist(0.2))
     assert remote.jog(2.0) is not None
+    remote.receive(1, twist(0.2))
     refusal = remote.jog(2.002, refuse=True)  # an e-stop ends the session at once
     assert refusal is not None and not refusal.deadman
     assert remote.rejected["estop"] == 1 and remote.sessions == 2
     remote.client_gone(1)
     assert remote.jog(2.004) is None
     assert math.isclose(remote.status()["refused"], 2)
+
+
+def test_a_can_estop_overrides_a_remote_session() -> None:
+    from drivers import codec
+    from drivers.codec import EStop
+    from drivers.config import FrameIds
+
+    with _live_run(allowed=True) as run:
+        executive = run.loop.executive
+        client = run.client()
+        try:
+            client.advertise(5, fc.TELEOP_TOPIC)
+            client.drain(0.1)
+            client.publish(5, twist(TWIST_RAD_S))
+            _wait(lambda: run.remote.accepted == 1)
+            run.step(5)
+            assert run.remote.active
+            estop_id = FrameIds(load_bus_config(CONFIGS / "bus.yaml")).estop
+            run.loop.send_operator(codec.encode_estop(estop_id, EStop(True, 3, 0)))
+            run.step(1)
+            assert executive.machine.state is State.ESTOP and not run.remote.active
+            held = executive.targets.target_rad
+            for _ in range(5):  # still jogging from Foxglove: refused, the target stays
+                accepted = run.remote.accepted
+                client.publish(5, twist(TWIST_RAD_S))
+                _wait(lambda accepted=accepted: run.remote.accepted > accepted)
+                after = run.step(10)
+                assert all(target == held for _, target, _ in after)
+            assert run.remote.rejected["estop"] == 5 and run.remote.sessions == 1
+            assert executive.machine.state is State.ESTOP
+        finally:
+            client.close()
