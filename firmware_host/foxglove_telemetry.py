@@ -185,7 +185,8 @@ class FoxgloveTelemetry:
         self._batch: list[Record] = []
         self._batch_size = batch_size
         self.yield_every_s = YIELD_EVERY_S
-        self.dropped = 0
+        self._loop_dropped = 0    # each counter has one writing thread
+        self._thread_dropped = 0
         self.written = 0
         self.scene_errors = 0   # shapes not solved (the forward statics did not converge)
         self.write_errors = 0   # records the thread failed to write (logged once)
@@ -204,7 +205,12 @@ class FoxgloveTelemetry:
             self._file = _Channels(context)
         if server_at is not None:
             context = self._sdk.Context()
-            self.server = start_live_server(server_at, context, listener)
+            try:
+                self.server = start_live_server(server_at, context, listener)
+            except UserError:
+                if self._writer is not None:
+                    self._writer.close()
+                raise
             self._live = _Channels(context)
         self._epoch_ns = self._stamp_ns = 0
         self._first_s: float | None = None
@@ -223,6 +229,11 @@ class FoxgloveTelemetry:
     def live_port(self) -> int | None:
         return None if self.server is None else int(self.server.port)
 
+    @property
+    def dropped(self) -> int:
+        """Records not in the file: batches the queue had no room for, records not written."""
+        return self._loop_dropped + self._thread_dropped
+
     # -- the loop's side -------------------------------------------------------------------
     def record(self, values: Record) -> None:
         """Called from the loop: never blocks."""
@@ -235,7 +246,7 @@ class FoxgloveTelemetry:
         try:
             self._queue.put_nowait(batch)
         except queue.Full:
-            self.dropped += len(batch)
+            self._loop_dropped += len(batch)
 
     # -- the thread ------------------------------------------------------------------------
     def _run(self) -> None:
@@ -249,7 +260,7 @@ class FoxgloveTelemetry:
                     if not self.write_errors:
                         log.exception("telemetry record not written to MCAP / Foxglove")
                     self.write_errors += 1
-                    self.dropped += 1
+                    self._thread_dropped += 1
                 # This thread's Python work holds the GIL; a loop thread waking for its
                 # deadline would wait for the interpreter's switch interval (5 ms). A short
                 # real sleep now and then hands the GIL over at once instead.
@@ -368,12 +379,12 @@ class FoxgloveTelemetry:
                 try:
                     self._queue.put(batch, timeout=timeout_s)
                 except queue.Full:
-                    self.dropped += len(batch)
+                    self._loop_dropped += len(batch)
             with contextlib.suppress(queue.Full):
                 self._queue.put(None, timeout=timeout_s)
             self._thread.join(timeout_s)
         else:
-            self.dropped += len(self._batch)
+            self._loop_dropped += len(self._batch)
             self._batch = []
         if self._writer is not None:
             self._writer.close()

@@ -180,3 +180,22 @@ def test_the_fast_cycle_encoding_is_the_json_of_the_record() -> None:
     assert len(record) == len(COLUMNS)
     assert json.loads(fc.encode_cycle(record)) == fc.cycle_message(record)
     assert json.loads(fc.encode_cycle(record))["model_tip_angle_rad"] is None
+
+
+def test_every_record_is_in_the_file_or_counted_as_dropped(tmp_path: Path) -> None:
+    from firmware_host.foxglove_telemetry import FoxgloveTelemetry
+
+    arm = load_arm_config(shipped_root() / "configs" / "arm.yaml")
+    path = tmp_path / "burst.mcap"
+    sink = FoxgloveTelemetry(arm, mcap_path=path, queue_size=1, batch_size=1)
+    total = 3000
+    for index in range(total):  # far faster than the thread writes: the queue overflows
+        time_s = index * 1e-3
+        sink.record((time_s, 0.0, 0.0, "RUN", 0, *[0.1] * 15, 0, 0.1))
+    sink.close()
+    with path.open("rb") as handle:
+        times = [json.loads(m.data)["time_s"]
+                 for _, _, m in make_reader(handle).iter_messages(topics=[fc.CYCLE_TOPIC])]
+    assert sink.dropped > 0 and sink.written == len(times)
+    assert len(times) + sink.dropped == total
+    assert times == sorted(times)
