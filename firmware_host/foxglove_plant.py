@@ -48,6 +48,7 @@ class PlantTelemetry:
         self._targets: list[dict[str, Any]] = []
         self._writer: Any = None
         self.server: Any = None
+        self._port: int | None = None
         if mcap_path is not None:
             context = sdk.Context()
             self._writer = open_mcap_file(mcap_path, context, attachments,
@@ -56,6 +57,7 @@ class PlantTelemetry:
         if server_at is not None:
             context = sdk.Context()
             self.server = start_live_server(server_at, context)
+            self._port = int(self.server.port)
             self._targets.append(self._channels(context))
         self._epoch_ns: int | None = None
         self._thread = threading.Thread(target=self._run, name="foxglove-plant", daemon=True)
@@ -72,7 +74,7 @@ class PlantTelemetry:
 
     @property
     def live_port(self) -> int | None:
-        return None if self.server is None else int(self.server.port)
+        return self._port
 
     def observe(self, plant: Plant) -> None:
         """On the plant's thread after each tick: never blocks."""

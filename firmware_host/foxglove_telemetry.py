@@ -198,6 +198,7 @@ class FoxgloveTelemetry:
         self._live: _Channels | None = None
         self._writer: Any = None
         self.server: Any = None
+        self._port: int | None = None
         if self.mcap_path is not None:
             context = self._sdk.Context()
             self._writer = open_mcap_file(self.mcap_path, context, attachments, {
@@ -212,6 +213,7 @@ class FoxgloveTelemetry:
                     self._writer.close()
                 raise
             self._live = _Channels(context)
+            self._port = int(self.server.port)
         self._epoch_ns = self._stamp_ns = 0
         self._first_s: float | None = None
         self._last_state: tuple[str, int] | None = None
@@ -227,7 +229,8 @@ class FoxgloveTelemetry:
 
     @property
     def live_port(self) -> int | None:
-        return None if self.server is None else int(self.server.port)
+        """The port the live server listens (or listened) on; None without one."""
+        return self._port
 
     @property
     def dropped(self) -> int:

@@ -13,6 +13,7 @@ import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 
@@ -265,3 +266,19 @@ def test_a_can_estop_overrides_a_remote_session() -> None:
             assert executive.machine.state is State.ESTOP
         finally:
             client.close()
+
+
+def test_demo_serves_on_loopback_and_says_where(capsys: pytest.CaptureFixture[str],
+                                                tmp_path: Path) -> None:
+    import json
+
+    from firmware_host.cli import main
+
+    assert main(["demo", "--lockstep", "--json", "--no-plot", "--duration", "0.3", "--out",
+                 str(tmp_path), "--foxglove", "0", "--allow-remote-jog"]) == 0
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)
+    port = summary["foxglove_port"]
+    assert isinstance(port, int) and port > 0
+    assert f"Foxglove live view on ws://127.0.0.1:{port}; remote jog ON" in captured.err
+    assert summary["remote_jog"]["allowed"] and summary["remote_jog"]["accepted"] == 0
