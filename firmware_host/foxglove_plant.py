@@ -20,7 +20,7 @@ from typing import Any
 from controller.config import ArmConfig
 from firmware_host import foxglove_channels as fc
 from firmware_host.arm_scene import scene_update, tip_transform
-from firmware_host.foxglove_telemetry import (
+from firmware_host.foxglove_sdk import (
     json_channel,
     open_mcap_file,
     proto_channel,

@@ -18,7 +18,7 @@ from typing import Any
 import can
 
 from drivers.errors import FrameError
-from firmware_host.foxglove_telemetry import require_foxglove
+from firmware_host.foxglove_sdk import require_foxglove
 
 FRAMES_TOPIC = "/can/frames"
 _FRAME_SCHEMA = {

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from firmware_host.errors import UserError
 from firmware_host.foxglove_channels import CYCLE_TOPIC
-from firmware_host.foxglove_telemetry import EXTRA_HINT
+from firmware_host.foxglove_sdk import EXTRA_HINT
 from firmware_host.state_machine import State
 from firmware_host.telemetry import COLUMNS, Record, TelemetrySink
 
