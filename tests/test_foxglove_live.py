@@ -117,8 +117,8 @@ def test_a_client_receives_every_channel_at_its_rate(allowed: LiveRun) -> None:
         assert "clientPublish" in client.server_info["capabilities"]
         client.subscribe(fc.CYCLE_TOPIC, 1)
         client.subscribe(fc.SCENE_TOPIC, 2)
-        client.drain(0.3)  # the subscriptions land before the cycles they should see
-        allowed.settle()
+        allowed.settle()  # everything recorded so far is written and sent ...
+        client.drain(0.3)  # ... and received, and the subscriptions have landed
         client.received.clear()
         allowed.step(500)  # 1 s of simulated time at 500 Hz
         allowed.settle()
