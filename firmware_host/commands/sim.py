@@ -53,7 +53,7 @@ def register(subparsers: Any) -> None:
                         + ", ".join(fault_kinds()) + ")")
     parser.add_argument("--status-interval", type=float, default=1.0, metavar="S",
                         help="seconds between status lines on stderr (0: none)")
-    add_telemetry_arguments(parser, jog=False)
+    add_telemetry_arguments(parser, jog=False, csv=False)
     parser.set_defaults(func=run_sim)
 
 

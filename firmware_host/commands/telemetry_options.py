@@ -31,12 +31,16 @@ LOOPBACK = "127.0.0.1"
 LOG_FORMATS = ("csv", "mcap", "both")
 
 
-def add_telemetry_arguments(parser: argparse.ArgumentParser, *, jog: bool = True) -> None:
+def add_telemetry_arguments(parser: argparse.ArgumentParser, *, jog: bool = True,
+                            csv: bool = True) -> None:
+    """The options; `jog=False` without remote jog, `csv=False` for a program with no CSV
+    (`wirearm sim`: only --mcap and --foxglove)."""
     group = parser.add_argument_group("telemetry and Foxglove (the foxglove extra)")
-    group.add_argument("--log-format", choices=LOG_FORMATS, default=None,
-                       help="csv (default), mcap, or both side by side")
+    if csv:
+        group.add_argument("--log-format", choices=LOG_FORMATS, default=None,
+                           help="csv (default), mcap, or both side by side")
     group.add_argument("--mcap", type=Path, metavar="PATH",
-                       help="MCAP log path (default: the CSV's with .mcap)")
+                       help="MCAP log path" + (" (default: the CSV's with .mcap)" if csv else ""))
     group.add_argument("--foxglove", metavar="[HOST:]PORT",
                        help="serve the live view over the Foxglove WebSocket protocol (host "
                        f"{LOOPBACK} unless given; port 0 picks a free one)")
@@ -168,12 +172,7 @@ def open_plant_telemetry(args: argparse.Namespace, arm: ArmConfig,
                          config_paths: Sequence[Path]) -> Iterator[Any]:
     """`wirearm sim`: the plant's truth as MCAP / live (`firmware_host.foxglove_plant`), or
     None when neither is asked for (the plant writes no CSV)."""
-    if args.log_format in ("csv", "both"):
-        raise UserError(f"--log-format {args.log_format}: wirearm sim writes no CSV; "
-                        "--mcap PATH records the plant's truth")
     want_mcap = args.mcap is not None
-    if args.log_format == "mcap" and not want_mcap:
-        raise UserError("--log-format mcap needs --mcap PATH here")
     address = parse_address(args.foxglove) if args.foxglove else None
     if not want_mcap and address is None:
         yield None
