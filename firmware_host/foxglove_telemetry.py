@@ -155,6 +155,8 @@ class FoxgloveTelemetry:
                 raise
             self._live = _Channels(context)
             self._port = int(self.server.port)
+            if listener is not None and hasattr(listener, "notify"):
+                listener.notify = self._warn_clients
         self._epoch_ns = self._stamp_ns = 0
         self._first_s: float | None = None
         self._last_state: tuple[str, int] | None = None
@@ -172,6 +174,12 @@ class FoxgloveTelemetry:
     def live_port(self) -> int | None:
         """The port the live server listens (or listened) on; None without one."""
         return self._port
+
+    def _warn_clients(self, message: str) -> None:
+        from foxglove import StatusLevel
+
+        if self.server is not None:
+            self.server.publish_status(message, StatusLevel.Warning, id="wirearm-remote-jog")
 
     @property
     def dropped(self) -> int:

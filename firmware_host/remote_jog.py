@@ -28,6 +28,7 @@ import logging
 import math
 import threading
 from collections import Counter
+from collections.abc import Callable
 from typing import Any, Protocol
 
 from drivers.jog import JogReading
@@ -196,9 +197,18 @@ class TeleopListener:
         self.remote = remote
         self.topic = topic
         self._channels: dict[tuple[int, int], tuple[str, str]] = {}
+        # Set once the server runs: tells a client that advertises the Teleop topic when
+        # remote jog is off (a status line in Foxglove's problems list).
+        self.notify: Callable[[str], None] | None = None
 
     def on_client_advertise(self, client: _Client, channel: _ClientChannel) -> None:
         self._channels[(client.id, channel.id)] = (channel.topic, channel.encoding)
+        if channel.topic == self.topic and not self.remote.allowed and self.notify is not None:
+            try:
+                self.notify("wirearm: remote jog is off; the controller refuses Teleop "
+                            "messages (start it with --allow-remote-jog)")
+            except Exception:
+                log.exception("could not tell the client that remote jog is off")
 
     def on_client_unadvertise(self, client: _Client, client_channel_id: int) -> None:
         topic, _ = self._channels.pop((client.id, client_channel_id), ("", ""))

@@ -172,6 +172,8 @@ def test_without_allow_remote_jog_a_twist_is_refused_and_counted(refused: LiveRu
         for _ in range(3):
             client.publish(3, twist(TWIST_RAD_S))
         _wait(lambda: refused.remote.rejected["not_allowed"] == 3)
+        client.read_until(lambda: bool(client.statuses))  # and the client is told why
+        assert "--allow-remote-jog" in client.statuses[0]["message"]
         after = refused.step(50)
         assert all(rate == 0.0 and target == before for _, target, rate in after)
         assert refused.remote.accepted == 0 and refused.remote.sessions == 0
