@@ -112,6 +112,8 @@ def open_telemetry(args: argparse.Namespace, csv_path: Path | None, *, arm: ArmC
                    metadata: Mapping[str, str] | None = None) -> Iterator[Telemetry]:
     """The sinks the options ask for, closed on exit (also on Ctrl-C or an error)."""
     want_csv, want_mcap = _formats(args)
+    if args.mcap is not None and not want_mcap:
+        raise UserError(f"--mcap {args.mcap} with --log-format csv: pick mcap or both")
     want_csv = want_csv and csv_path is not None
     address = parse_address(args.foxglove) if args.foxglove else None
     allow_jog = bool(getattr(args, "allow_remote_jog", False))
