@@ -23,8 +23,9 @@ from controller.control_config import ControlConfig
 from controller.experiment import ExperimentProgram
 from drivers import BusConfig, MotorDrive
 from firmware_host.executive import CycleReport, Executive
+from firmware_host.remote_jog import RemoteJog
 from firmware_host.state_machine import State
-from firmware_host.telemetry import TelemetryWriter
+from firmware_host.telemetry import TelemetrySink
 from sim.config import SimConfig
 from sim.faults import FaultSpec
 from sim.lockstep import LockstepBus
@@ -50,9 +51,10 @@ class LockstepLoop:
     def __init__(self, arm: ArmConfig, control: ControlConfig, bus_config: BusConfig,
                  sim_config: SimConfig, *, faults: Sequence[FaultSpec] | None = None,
                  operator_frames: OperatorFrames = (),
-                 telemetry: TelemetryWriter | None = None,
+                 telemetry: TelemetrySink | None = None,
                  drives: Sequence[MotorDrive] | None = None,
-                 experiment: ExperimentProgram | None = None) -> None:
+                 experiment: ExperimentProgram | None = None,
+                 remote_jog: RemoteJog | None = None) -> None:
         # The truth is read in-process here; on the bus its frames would only be counted
         # as unknown IDs by the controller (which has no kernel filter on a virtual bus).
         sim_config = dataclasses.replace(sim_config, truth_rate_hz=0.0)
@@ -65,7 +67,7 @@ class LockstepLoop:
             self.executive = Executive(
                 self.sim.controller_bus, arm, control, bus_config, telemetry=telemetry,
                 drives=drives, truth_tip_angle=lambda: self.plant.truth().tip.angle_rad,
-                experiment=experiment)
+                experiment=experiment, remote_jog=remote_jog)
         except Exception:
             self.close()
             raise
