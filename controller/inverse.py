@@ -32,7 +32,6 @@ from controller.inverse_types import TARGET_KINDS, InverseSolution, Target, targ
 from controller.kinematics import (
     FloatArray,
     TipPose,
-    pulley_reel_in_one_m,
     wire_length_change_from_half_sum,
 )
 from controller.statics import NO_LOAD, Evaluation, Geometry, StaticsModel, TipLoad
@@ -107,6 +106,8 @@ class InverseStatics:
         # What a control cycle needs: 1 urad of tip angle (or 1 um), 1e-7 N*m of joint torque.
         self.tracking_tolerance = 1e-6
         self.tracking_equilibrium_nm = 1e-7
+        self._wire_compliance_m_per_n = arm.wire_compliance_m_per_n
+        self._pulley_radius_m = arm.pulley_radius_m
 
     # -- actuation ------------------------------------------------------------------------
     def tensions_for_moment(self, moment_nm: float) -> tuple[float, float]:
@@ -261,25 +262,29 @@ class InverseStatics:
         if not (self._lower_margin < pose.lowest_rad and pose.highest_rad < self._upper_margin):
             return None
         moment = state.moment_nm
-        step = self._kernel.step(pose, moment, self.tensions_for_moment(moment),
-                                 self.tension_rates_for_moment(moment), target.value[0], load,
-                                 self.moment_limit_nm, self.moment_limit_nm, SENSITIVITY_FLOOR)
+        tensions = self.tensions_for_moment(moment)
+        step = self._kernel.step(pose, moment, tensions, self.tension_rates_for_moment(moment),
+                                 target.value[0], load, self.moment_limit_nm,
+                                 self.moment_limit_nm, SENSITIVITY_FLOOR)
         if step is None:
             return None
         if self._met(step.equilibrium_residual_nm, abs(step.target_error), moment,
                      step.moment_nm, self.tracking_tolerance):
-            return self._package_pose(target, pose, moment, step, True, iteration,
+            return self._package_pose(target, pose, moment, tensions, step, True, iteration,
                                       self._no_stops)
-        new_pose = step.pose
-        theta, clipped = self._within_stops(np.array(new_pose.angles), new_pose.lowest_rad,
-                                            new_pose.highest_rad)
-        stepped = self._kernel.pose(theta) if clipped else ScalarPose(theta, *new_pose[1:])
+        stepped = step.pose  # with its read-only theta: only a clip makes a new one
+        clipped = stepped.lowest_rad < self._lower_stop or stepped.highest_rad > self._upper_stop
+        if clipped:
+            theta, _ = self._within_stops(stepped.theta, stepped.lowest_rad,
+                                          stepped.highest_rad)
+            stepped = self._kernel.pose(theta)
         if last:
-            sides = (sides_at_bounds(theta, self.model.lower_rad, self.model.upper_rad)
+            sides = (sides_at_bounds(stepped.theta, self.model.lower_rad, self.model.upper_rad)
                      if clipped else self._no_stops)
-            return self._package_pose(target, stepped, step.moment_nm, step, False, iteration,
-                                      sides)
-        return _State(theta, step.moment_nm, stepped)
+            return self._package_pose(target, stepped, step.moment_nm,
+                                      self.tensions_for_moment(step.moment_nm), step, False,
+                                      iteration, sides)
+        return _State(stepped.theta, step.moment_nm, stepped)
 
     def _within_stops(self, theta: FloatArray, lowest_rad: float,
                       highest_rad: float) -> tuple[FloatArray, bool]:
@@ -364,38 +369,44 @@ class InverseStatics:
             sides = (self._no_stops if step.clear_of_stops
                      else sides_at_bounds(geometry.theta, self.model.lower_rad,
                                              self.model.upper_rad))
-        return self._solution(geometry.theta, moment_nm, sides, tip, error,
+        reachable = max(map(abs, error.tolist())) <= self._reach_tolerance(error.size)
+        return self._solution(geometry.theta, moment_nm, self.tensions_for_moment(moment_nm),
+                              sides, tip, error, reachable,
                               complex(sum(geometry.half_angle.tolist())), converged, iterations,
                               step.equilibrium_residual_nm, geometry)
 
     def _package_pose(self, target: Target, pose: ScalarPose, moment_nm: float,
-                      step: TrackingStep, converged: bool, iterations: int,
-                      sides: np.ndarray) -> InverseSolution:
-        """`_package` for the scalar path: the solution at (pose.theta, M)."""
-        assert pose.theta is not None
-        tip = TipPose(pose.tip.real, pose.tip.imag, pose.tip_angle_rad)
-        return self._solution(pose.theta, moment_nm, sides, tip, target_error(target, tip),
+                      tensions: tuple[float, float], step: TrackingStep, converged: bool,
+                      iterations: int, sides: np.ndarray) -> InverseSolution:
+        """`_package` for the scalar path: the solution at (pose.theta, M), whose tensions
+        are `tensions`; a tip-angle error is one float, so no array is measured here."""
+        tip_point = pose.tip
+        error_rad = pose.tip_angle_rad - target.value[0]
+        return self._solution(pose.theta, moment_nm, tensions, sides,
+                              TipPose(tip_point.real, tip_point.imag, pose.tip_angle_rad),
+                              np.array((error_rad,)), abs(error_rad) <= self._reach_tolerance(1),
                               pose.half_sum, converged, iterations,
                               step.equilibrium_residual_nm, pose)
 
-    def _solution(self, theta: FloatArray, moment_nm: float, sides: np.ndarray, tip: TipPose,
-                  error: FloatArray, half_sum: complex, converged: bool,
-                  iterations: int, residual_nm: float,
+    def _solution(self, theta: FloatArray, moment_nm: float, tensions: tuple[float, float],
+                  sides: np.ndarray, tip: TipPose, error: FloatArray, reachable: bool,
+                  half_sum: complex, converged: bool, iterations: int, residual_nm: float,
                   cache: Geometry | ScalarPose) -> InverseSolution:
-        """The solution at (theta, M); `half_sum` is sum exp(i theta/2), for the wire lengths."""
+        """The solution at (theta, M) with tensions (T1, T2) = `tensions_for_moment(M)`;
+        `half_sum` is sum exp(i theta/2), for the wire lengths."""
         # On floats, one array per output: on a pair, numpy arithmetic costs more than it does.
-        tension1, tension2 = self.tensions_for_moment(moment_nm)
-        length_change = wire_length_change_from_half_sum(half_sum, theta.size, self.arm)
-        change1, change2 = length_change
-        reel_in1 = pulley_reel_in_one_m(change1, tension1, self.arm)
-        reel_in2 = pulley_reel_in_one_m(change2, tension2, self.arm)
-        radius = self.arm.pulley_radius_m
+        tension1, tension2 = tensions
+        change1, change2 = wire_length_change_from_half_sum(half_sum, theta.size, self.arm)
+        # `pulley_reel_in_one_m` with the wire compliance read once (an ArmConfig property)
+        compliance = self._wire_compliance_m_per_n
+        reel_in1 = tension1 * compliance - change1
+        reel_in2 = tension2 * compliance - change2
+        radius = self._pulley_radius_m
         return InverseSolution(
-            moment_nm=moment_nm, tension_n=np.array((tension1, tension2)), theta_rad=theta,
-            stop_side=sides, tip=tip, target_error=error,
-            reachable=max(map(abs, error.tolist())) <= self._reach_tolerance(error.size),
+            moment_nm=moment_nm, tension_n=np.array(tensions), theta_rad=theta,
+            stop_side=sides, tip=tip, target_error=error, reachable=reachable,
             converged=converged, iterations=iterations, equilibrium_residual_nm=residual_nm,
-            wire_length_change_m=np.array(length_change),
+            wire_length_change_m=np.array((change1, change2)),
             pulley_reel_in_m=np.array((reel_in1, reel_in2)),
             pulley_angle_rad=np.array((reel_in1 / radius, reel_in2 / radius)), geometry=cache)
 

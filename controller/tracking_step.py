@@ -33,18 +33,20 @@ from __future__ import annotations
 import cmath
 from typing import NamedTuple
 
+import numpy as np
+
 from controller.kinematics import FloatArray
 from controller.statics import StaticsModel, TipLoad
 
 
 class ScalarPose(NamedTuple):
     """The trigonometry of one pose as Python numbers: theta (N,) is the read-only array it
-    came from (None until the caller makes it), angles its values; half the phasors
+    came from (or, for a stepped pose, was made of its angles), angles its values; half the phasors
     e^{i theta_j/2}; link the link vectors L e^{i a_j} as x + iy (m); the tip angle a_N
     (rad); tip p_N = sum of the links (m); half_sum the phasors' sum (the wire lengths');
     the lowest and highest joint angle (rad), to tell a pose clear of the stops cheaply."""
 
-    theta: FloatArray | None
+    theta: FloatArray
     angles: list[float]
     half: list[complex]
     link: list[complex]
@@ -60,8 +62,8 @@ _Row = tuple[float, float, float, float]
 
 
 class TrackingStep(NamedTuple):
-    """One step: the new pose (unclipped: stops are the caller's) and moment, and the
-    residuals measured before the step."""
+    """One step: the new pose (unclipped: stops are the caller's; its theta a new read-only
+    array) and moment, and the residuals measured before the step."""
 
     pose: ScalarPose
     moment_nm: float
@@ -102,6 +104,9 @@ class TrackingKernel:
             new_angles.append(angle)
             halves.append(half)
             links.append(length * direction)
+        if theta is None:  # a stepped pose: its angles as a read-only array, for the cache
+            theta = np.array(new_angles)
+            theta.flags.writeable = False
         return ScalarPose(theta, new_angles, halves, links,
                           self.model.base_angle_rad + sum(new_angles), sum(links), sum(halves),
                           min(new_angles), max(new_angles))
