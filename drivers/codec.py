@@ -173,6 +173,11 @@ def _values(layout: Layout, msg: can.Message) -> list[float]:
     return layout.compiled.unpack(msg.arbitration_id, msg.data)
 
 
+# The two streams the loop decodes for every frame, unpacked without the `_values` hop.
+_UNPACK_DRIVE_STATUS = DRIVE_STATUS.compiled.unpack
+_UNPACK_TENSION = TENSION.compiled.unpack
+
+
 class _EnumTable(Generic[E]):
     """Raw field value -> enum member by indexing a tuple: `kind(raw)` costs ~0.3 us (IntFlag
     more), and decoders call it for every frame. Values that are not a member are rejected
@@ -228,7 +233,8 @@ def encode_drive_status(frame_id: int, status: DriveStatus) -> can.Message:
 
 
 def decode_drive_status(msg: can.Message) -> DriveStatus:
-    position, velocity, state, faults, accepted_counter, counter = _values(DRIVE_STATUS, msg)
+    position, velocity, state, faults, accepted_counter, counter = _UNPACK_DRIVE_STATUS(
+        msg.arbitration_id, msg.data)
     return DriveStatus(position, velocity, _DRIVE_STATE(state), _DRIVE_FAULTS(faults),
                        int(accepted_counter), int(counter))
 
@@ -238,7 +244,7 @@ def encode_tension(frame_id: int, tension: Tension) -> can.Message:
 
 
 def decode_tension(msg: can.Message) -> Tension:
-    tension_n, flags, counter = _values(TENSION, msg)
+    tension_n, flags, counter = _UNPACK_TENSION(msg.arbitration_id, msg.data)
     return Tension(tension_n, _TENSION_FLAGS(flags), int(counter))
 
 

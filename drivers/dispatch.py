@@ -64,7 +64,7 @@ class BusReader:
     def drain(self, now: float) -> int:
         """Receive and dispatch all pending frames (up to `max_frames`); return the count."""
         count = 0
-        recv, dispatch = self._bus.recv, self.dispatch
+        recv, handlers = self._bus.recv, self._handlers
         while count < self._max_frames:
             try:
                 msg = recv(timeout=0)
@@ -74,7 +74,13 @@ class BusReader:
             if msg is None:
                 break
             count += 1
-            dispatch(msg, now)
+            # `dispatch`, with its usual case (no listener, a data frame of a known ID) inline
+            handle = handlers.get(msg.arbitration_id)
+            if (handle is None or self._listeners or msg.is_error_frame or msg.is_remote_frame
+                    or msg.is_extended_id or msg.is_fd):
+                self.dispatch(msg, now)
+            else:
+                handle(msg, now)
         self.frames_received += count
         self._poll_bus_state(now)
         return count

@@ -27,7 +27,7 @@ from drivers.codec import (
 )
 from drivers.config import BusConfig, FrameIds
 from drivers.health import Health, HealthState
-from drivers.receiver import FrameSupervisor, outside
+from drivers.receiver import COUNTER_OF, FrameSupervisor, outside
 
 
 @dataclass(frozen=True)
@@ -108,7 +108,7 @@ class WirearmDrive(MotorDrive):
         self._position_limit_rad = position_limit_rad
         self._velocity_limit_rad_s = velocity_limit_rad_s
         self._rx = FrameSupervisor(
-            name, status_id, decode_drive_status, lambda s: s.counter, self._implausible,
+            name, status_id, decode_drive_status, COUNTER_OF, self._implausible,
             stale_after_s=stale_after_s, max_counter_step=max_counter_step,
             log_interval_s=log_interval_s)
         self._tx_counter = COUNTER_MODULO - 1  # so the first command carries counter 0

@@ -18,7 +18,7 @@ from drivers.codec import (
 )
 from drivers.config import BusConfig, FrameIds
 from drivers.health import Health, HealthState, RejectionCounter
-from drivers.receiver import FrameSupervisor, V, log, outside
+from drivers.receiver import COUNTER_OF, FrameSupervisor, V, log, outside
 
 
 @dataclass(frozen=True)
@@ -58,13 +58,13 @@ class OperatorInput:
                                    log_interval_s=log_interval_s, rejections=self._rejections)
 
         self._jog = supervise(
-            "jog", jog_id, decode_jog, lambda j: j.counter,
+            "jog", jog_id, decode_jog, COUNTER_OF,
             lambda j: _beyond("jog rate", j.tip_angle_rate_rad_s, jog_rate_limit_rad_s),
             stale_after_s=jog_stale_after_s)
         # Targets, commands and e-stops are events, not streams: "stale" only resets their
         # counters (an operator who pauses for a second may restart from any counter).
         self._target = supervise(
-            "target", target_id, decode_target, lambda t: t.counter,
+            "target", target_id, decode_target, COUNTER_OF,
             lambda t: _beyond("target", t.tip_angle_rad, target_limit_rad),
             stale_after_s=1.0)
         # No counter supervision for e-stops: several nodes may send them, each with its own
@@ -72,7 +72,7 @@ class OperatorInput:
         self._estop = supervise("estop", estop_id, decode_estop, None,
                                 lambda e: None, stale_after_s=1.0)
         self._command = supervise("command", command_id, decode_controller_command,
-                                  lambda c: c.counter, lambda c: None, stale_after_s=1.0)
+                                  COUNTER_OF, lambda c: None, stale_after_s=1.0)
         self._pending_target_rad: float | None = None
         self._pending_command: ControllerCommandKind | None = None
         self.estop_requested = False

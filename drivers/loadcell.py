@@ -10,7 +10,7 @@ import can
 from drivers.codec import Tension, TensionFlag, decode_tension
 from drivers.config import BusConfig, FrameIds
 from drivers.health import Health, HealthState
-from drivers.receiver import FrameSupervisor
+from drivers.receiver import COUNTER_OF, FrameSupervisor
 
 
 @dataclass(frozen=True)
@@ -37,7 +37,7 @@ class LoadCell:
         self._min_n = tension_min_n
         self._max_n = tension_max_n
         self._rx = FrameSupervisor(
-            name, frame_id, decode_tension, lambda t: t.counter, self._implausible,
+            name, frame_id, decode_tension, COUNTER_OF, self._implausible,
             stale_after_s=stale_after_s, max_counter_step=max_counter_step,
             log_interval_s=log_interval_s)
 

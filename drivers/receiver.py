@@ -15,6 +15,7 @@ value): the next frame is then accepted at once, which one-shot events (targets,
 from __future__ import annotations
 
 import logging
+import operator
 from collections.abc import Callable
 from typing import Generic, TypeVar
 
@@ -27,6 +28,10 @@ from drivers.health import HealthState, RejectionCounter, RejectReason, freshnes
 V = TypeVar("V")
 
 log = logging.getLogger("drivers")
+
+# The rolling counter of a decoded frame value (its `counter` field), for `FrameSupervisor`:
+# a C-level getter instead of a lambda called for every frame.
+COUNTER_OF: Callable[[object], int] = operator.attrgetter("counter")
 
 
 class CounterCheck:
@@ -92,8 +97,14 @@ class FrameSupervisor(Generic[V]):
         if problem is not None:
             self.rejections.reject(RejectReason.OUT_OF_RANGE, now, msg, problem)
             return None
-        if self._counter_of is not None:
-            reason = self._check_counter(self._counter_of(value), now)
+        counter_of = self._counter_of
+        if counter_of is not None:
+            # Silence, not staleness, resets the counter: rejected repeats count as heard, so
+            # a frozen sender can never come back as a "first" frame (the stale test, inline).
+            heard_s, self._heard_s = self._heard_s, now
+            if heard_s is None or now - heard_s > self.stale_after_s:
+                self.counter.last = None
+            reason = self.counter.check(counter_of(value))
             if reason is not None:
                 self.rejections.reject(reason, now, msg)
                 return None
@@ -101,14 +112,6 @@ class FrameSupervisor(Generic[V]):
         self.last_valid_s = now
         self.accepted += 1
         return value
-
-    def _check_counter(self, counter: int, now: float) -> RejectReason | None:
-        # Silence, not staleness, resets the counter: rejected repeats count as heard, so a
-        # frozen sender can never come back as a "first" frame (the stale test, inline).
-        heard_s, self._heard_s = self._heard_s, now
-        if heard_s is None or now - heard_s > self.stale_after_s:
-            self.counter.reset()
-        return self.counter.check(counter)
 
     def freshness(self, now: float) -> HealthState:
         return freshness(self.last_valid_s, now, self.stale_after_s)

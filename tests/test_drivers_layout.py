@@ -70,6 +70,35 @@ def test_compiled_layout_matches_the_bit_by_bit_reference(layout, seed):
         assert unpack(layout, frame_id, expected) == dict(zip(names, values, strict=True))
 
 
+def random_layout(rng: random.Random) -> Layout:
+    """Signals of random widths, signs and scales packed at random gaps into 1..8 bytes: whole
+    and sub-byte fields (the struct decoder) as well as fields across bytes (the integer one)."""
+    protected = rng.random() < 0.5
+    payload_bits = 8 * rng.randint(1, 7 if protected else 8)
+    signals, bit = [], 0
+    while bit < payload_bits:
+        bit += rng.choice([0, 0, 1, 3, 8 - bit % 8])
+        length = rng.choice([1, 2, 4, 5, 8, 12, 16, 24, 32])
+        if bit + length > payload_bits:
+            break
+        signals.append(Signal(f"s{len(signals)}", bit, length, signed=rng.random() < 0.5,
+                              scale=rng.choice([1.0, 1e-3, 0.25])))
+        bit += length
+    if not signals:
+        signals.append(Signal("s0", 0, 1))
+    return Layout("Random", payload_bits // 8 + protected, tuple(signals), protected=protected)
+
+
+def test_the_compiled_decoder_matches_the_reference_on_random_layouts():
+    rng = random.Random(20261216)
+    for _ in range(300):
+        layout = random_layout(rng)
+        for _ in range(5):
+            raws = random_raws(layout, rng)
+            data = reference_bytes(layout, 0x321, raws)
+            assert unpack_values(layout, 0x321, data) == physical(layout, raws), layout
+
+
 def test_unscaled_signals_decode_to_ints_and_scaled_ones_to_floats():
     data = pack_values(HEARTBEAT, 0x070, (4, 0x1234, 100000))
     values = unpack_values(HEARTBEAT, 0x070, data)
