@@ -174,13 +174,15 @@ class WirearmDrive(MotorDrive):
                       self._rx.rejections.counts(), detail)
 
     def health_state(self, now: float) -> HealthState:
-        state = self._rx.freshness(now)
-        latest = self._rx.latest
+        rx = self._rx
+        received_s, latest = rx.last_valid_s, rx.latest
+        # `rx.freshness(now)`, inline: this runs for both drives every cycle
+        if received_s is None or latest is None or now - received_s > rx.stale_after_s:
+            return HealthState.STALE
         # `faults != 0`, not `bool(faults)`: int comparison instead of Flag.__bool__
-        if state is HealthState.FRESH and latest is not None and (
-                latest.state is DriveState.FAULT or latest.faults != 0):
+        if latest.state is DriveState.FAULT or latest.faults != 0:
             return HealthState.FAULTED
-        return state
+        return HealthState.FRESH
 
 
 def make_drives(config: BusConfig) -> list[MotorDrive]:

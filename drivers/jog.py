@@ -17,7 +17,7 @@ from drivers.codec import (
     decode_target,
 )
 from drivers.config import BusConfig, FrameIds
-from drivers.health import Health, HealthState, RejectionCounter
+from drivers.health import Health, RejectionCounter
 from drivers.receiver import COUNTER_OF, FrameSupervisor, V, log, outside
 
 
@@ -124,8 +124,10 @@ class OperatorInput:
     def jog(self, now: float) -> JogReading:
         # Asked every cycle while jog frames come at 50 Hz: the readings are immutable values,
         # so the released ones are constants and a held one is built once per frame.
-        latest = self._jog.latest
-        fresh = self._jog.freshness(now) is HealthState.FRESH
+        supervisor = self._jog
+        latest, received_s = supervisor.latest, supervisor.last_valid_s
+        # `freshness(now) is FRESH`, inline
+        fresh = received_s is not None and not now - received_s > supervisor.stale_after_s
         if latest is None or not fresh or not latest.deadman:
             return _RELEASED_FRESH if fresh else _RELEASED_STALE
         if self._held_reading_of is not latest:

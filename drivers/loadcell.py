@@ -88,8 +88,9 @@ class LoadCell:
 
     def health_state(self, now: float) -> HealthState:
         """`health(now).state` alone, without building the `Health` (the loop's fast path)."""
-        state = self._rx.freshness(now)
-        latest = self._rx.latest
-        if state is HealthState.FRESH and latest is not None and latest.flags != 0:
-            return HealthState.FAULTED
-        return state
+        rx = self._rx
+        received_s, latest = rx.last_valid_s, rx.latest
+        # `rx.freshness(now)`, inline: this runs for both cells every cycle
+        if received_s is None or latest is None or now - received_s > rx.stale_after_s:
+            return HealthState.STALE
+        return HealthState.FAULTED if latest.flags != 0 else HealthState.FRESH

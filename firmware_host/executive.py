@@ -166,6 +166,7 @@ class Executive:
         drive1, drive2 = self.drives
         cell1, cell2 = self.load_cells
         status1, status2 = drive1.status(), drive2.status()
+        last_output = None if self.last_report is None else self.last_report.output
         return DeviceSnapshot(
             load_cell_health=(cell1.health_state(now), cell2.health_state(now)),
             drive_health=(drive1.health_state(now), drive2.health_state(now)),
@@ -179,30 +180,30 @@ class Executive:
             pulley_angle_rad=(None if status1 is None else status1.position_rad,
                               None if status2 is None else status2.position_rad),
             pulley_command_rad=self.controller.last_command_rad,
-            desired_tension_n=self._last_desired_tension_n(),
+            desired_tension_n=None if last_output is None else last_output.desired_tension_n,
             jog_rate_rad_s=jog.tip_angle_rate_rad_s,
         )
 
-    def _last_desired_tension_n(self) -> tuple[float, float] | None:
-        report = self.last_report
-        if report is None or report.output is None:
-            return None
-        return report.output.desired_tension_n
-
     def _supervise(self, snapshot: DeviceSnapshot, now: float) -> None:
         """Apply requests, e-stop and watchdogs, then the state's own progress condition."""
-        pending, self._pending = self._pending, []  # swapped: a request from another thread
-        command = self.operator.take_command()  # lands in the next cycle, never lost
+        operator = self.operator
+        # Swapped: a request from another thread lands in this cycle or the next, never lost
+        # (and with none pending, as in almost every cycle, no new list).
+        pending: list[Event] = []
+        if self._pending:
+            pending, self._pending = self._pending, []
+        command = operator.take_command()
         if command is not None:
             pending.append(_COMMAND_EVENTS[command])
         # An e-stop pressed in this cycle's drain outranks a RESET in the same drain.
-        pressed_now = self.operator.estop_presses != self._estop_presses_seen
-        self._estop_presses_seen = self.operator.estop_presses
+        presses = operator.estop_presses
+        pressed_now = presses != self._estop_presses_seen
+        self._estop_presses_seen = presses
         for event in pending:
             if not (event is Event.RESET and pressed_now):
                 self._apply_request(event, now)
         machine = self.machine
-        if self.operator.estop_requested and machine.state is not State.ESTOP:
+        if operator.estop_requested and machine.state is not State.ESTOP:
             machine.fire(Event.ESTOP, now)
         if machine.state in (State.FAULT, State.ESTOP):
             self._supervise_safe_action(snapshot)

@@ -12,6 +12,7 @@ import contextlib
 import csv
 import queue
 import threading
+import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from types import TracebackType
@@ -28,6 +29,9 @@ COLUMNS: tuple[str, ...] = (
 )
 
 Record = tuple[float | int | str, ...]
+# Rows formatted per hold of the GIL: a batch written in one go would hold off the loop thread
+# for milliseconds (a missed deadline at 1 kHz), eight rows for well under 0.1 ms.
+ROWS_PER_SLICE = 8
 
 
 class TelemetryWriter:
@@ -75,7 +79,11 @@ class TelemetryWriter:
             try:
                 writer.writerow(COLUMNS)
                 while (batch := self._queue.get()) is not None:
-                    writer.writerows(batch)
+                    for start in range(0, len(batch), ROWS_PER_SLICE):
+                        writer.writerows(batch[start:start + ROWS_PER_SLICE])
+                        # writerows is one C call that holds the GIL throughout (~10 µs a
+                        # row here, 2.6 ms a batch): between slices the loop thread may run.
+                        time.sleep(0)
                     self.written += len(batch)
             except OSError as err:  # disk full, device gone: stop writing, keep counting
                 self.error = err

@@ -31,12 +31,15 @@ FOLLOWING_CYCLES = 10
 TENSION_ERROR_CYCLES = 25
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class DeviceSnapshot:
     """What the watchdog looks at in one cycle.
 
     Device health as its state only (`Health.state`): that is all a cycle decides on, and the
     full `Health` (counts, detail text) is for reports, asked of the drivers when needed.
+    Built once per cycle and read, never changed, by that cycle only: a slotted plain
+    dataclass, since a frozen one's `__init__` (one `object.__setattr__` per field) costs
+    three times as much.
     """
 
     load_cell_health: tuple[HealthState, HealthState]
@@ -87,31 +90,38 @@ class Watchdog:
         `drives_enabled`: the drives should by now report ENABLED (a drive that disabled
         itself, e.g. on its own watchdog or an e-stop from elsewhere, is a drive fault).
         """
-        # Plain loops over the 2-tuples rather than any()/generators: this runs every cycle.
+        # The pairs unrolled rather than loops, any() or generators: this runs every cycle.
         # The order of the tests is the severity order, and the stateful tests (following,
         # slack, tension tracking, jog) only count in cycles that reach them.
         if snapshot.bus_off:
             return FaultReason.BUS_OFF
-        for health, state in zip(snapshot.drive_health, snapshot.drive_states, strict=True):
-            if health is HealthState.FAULTED:
+        (health1, health2), (state1, state2) = snapshot.drive_health, snapshot.drive_states
+        faulted, stale, enabled = HealthState.FAULTED, HealthState.STALE, DriveState.ENABLED
+        for health, state in ((health1, state1), (health2, state2)):
+            if health is faulted:
                 return FaultReason.DRIVE_FAULT
-            if health is HealthState.STALE:
+            if health is stale:
                 return FaultReason.DRIVE_STALE
-            if drives_enabled and state is not DriveState.ENABLED:
+            if drives_enabled and state is not enabled:
                 return FaultReason.DRIVE_FAULT
         if drives_enabled and self._not_following(snapshot):
             return FaultReason.FOLLOWING_ERROR
-        for health in snapshot.load_cell_health:
-            if health is HealthState.FAULTED:
-                return FaultReason.LOADCELL_FAULT
-            if health is HealthState.STALE:
-                return FaultReason.LOADCELL_STALE
+        cell1, cell2 = snapshot.load_cell_health
+        if cell1 is faulted:
+            return FaultReason.LOADCELL_FAULT
+        if cell1 is stale:
+            return FaultReason.LOADCELL_STALE
+        if cell2 is faulted:
+            return FaultReason.LOADCELL_FAULT
+        if cell2 is stale:
+            return FaultReason.LOADCELL_STALE
         control = self.control
-        tensions = [t for t in snapshot.tension_n if t is not None]
-        for tension in tensions:
-            if tension > control.over_tension_fault_n:
-                return FaultReason.OVER_TENSION
-        if self._slack(tensions, tracking):
+        tension1, tension2 = snapshot.tension_n
+        over = control.over_tension_fault_n
+        if (tension1 is not None and tension1 > over) or (tension2 is not None
+                                                          and tension2 > over):
+            return FaultReason.OVER_TENSION
+        if self._slack(tension1, tension2, tracking):
             return FaultReason.SLACK_WIRE
         if self._tension_lost(snapshot, tracking):
             return FaultReason.TENSION_TRACKING
@@ -148,14 +158,12 @@ class Watchdog:
         self._tension_error_cycles = self._tension_error_cycles + 1 if off else 0
         return self._tension_error_cycles >= TENSION_ERROR_CYCLES
 
-    def _slack(self, tensions: list[float], tracking: bool) -> bool:
+    def _slack(self, tension1: float | None, tension2: float | None, tracking: bool) -> bool:
         slack = False
         if tracking:
             threshold = 0.5 * self.control.min_tension_n
-            for tension in tensions:
-                if tension < threshold:
-                    slack = True
-                    break
+            slack = ((tension1 is not None and tension1 < threshold)
+                     or (tension2 is not None and tension2 < threshold))
         self._slack_cycles = self._slack_cycles + 1 if slack else 0
         return self._slack_cycles >= SLACK_CYCLES
 
