@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import functools
 import math
-import struct
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from drivers.crc import frame_crc, frame_intact
-from drivers.errors import FrameEncodeError, FrameError
-from drivers.health import RejectReason
+from drivers.crc import frame_crc
+from drivers.errors import FrameEncodeError
+from drivers.layout_code import Pack, Unpack, compile_pack, compile_unpack
 
 
 @dataclass(frozen=True)
@@ -73,12 +72,13 @@ class CompiledLayout:
     """A layout turned once into what the loop's encode and decode run for every frame.
 
     The codec runs for every frame at the loop rate (on both ends of the bus), so the field
-    arithmetic is not done through `Signal` attributes and a dict per frame: `pack` works from
-    flat per-signal tuples (shift, mask, scale, range), `unpack` is straight-line code built
-    from the layout (`_compile_unpack`). Values are in signal order.
+    arithmetic is not done through `Signal` attributes and a dict per frame: `pack` and
+    `unpack` are straight-line code built from the layout (`drivers.layout_code`), and
+    `reference_pack` the same encode from flat per-signal tuples (shift, mask, scale, range).
+    Values are in signal order.
     """
 
-    __slots__ = ("_encode", "_payload_bytes", "_protected", "layout", "unpack")
+    __slots__ = ("_encode", "_payload_bytes", "_protected", "layout", "pack", "unpack")
 
     def __init__(self, layout: Layout) -> None:
         payload_bits = 8 * (layout.dlc - 1 if layout.protected else layout.dlc)
@@ -90,16 +90,19 @@ class CompiledLayout:
         self.layout = layout
         self._protected = layout.protected
         self._payload_bytes = payload_bits // 8
-        # unpack(frame_id, data): the physical values in signal order (raw ints for scale-1
-        # signals), after the DLC and CRC checks (FrameError)
-        self.unpack: Callable[[int, bytes | bytearray], list[float]] = _compile_unpack(layout)
         # (raw counts per unit, raw min, raw max, mask, shift) per signal
         self._encode = tuple(
             (sig.per_unit, sig.raw_min, sig.raw_max, (1 << sig.length) - 1, sig.start_bit)
             for sig in layout.signals)
+        # unpack(frame_id, data): the physical values in signal order (raw ints for scale-1
+        # signals), after the DLC and CRC checks (FrameError).
+        self.unpack: Unpack = compile_unpack(layout)
+        # pack(frame_id, values): `reference_pack`, written out for this layout.
+        self.pack: Pack = compile_pack(layout, self.reference_pack)
 
-    def pack(self, frame_id: int, values: Sequence[float]) -> bytes:
-        """Physical `values` (one per signal, in order) as the frame's bytes, CRC included."""
+    def reference_pack(self, frame_id: int, values: Sequence[float]) -> bytes:
+        """Physical `values` (one per signal, in order) as the frame's bytes, CRC included;
+        `FrameEncodeError` naming the first signal that does not fit."""
         if len(values) != len(self._encode):
             raise ValueError(f"{self.layout.name} has {len(self._encode)} signals, "
                              f"got {len(values)} values")
@@ -117,81 +120,6 @@ class CompiledLayout:
         if self._protected:
             return payload + bytes((frame_crc(frame_id, payload),))
         return payload
-
-
-def _containers(layout: Layout) -> tuple[str, str, list[str]] | None:
-    """A `struct` format splitting the frame into byte-aligned fields (each named `b<byte
-    offset>`), and per signal its value as an expression of them; None if a signal fits no
-    such field (it straddles bytes without being a whole 8/16/32/64-bit field)."""
-    fields: dict[int, tuple[int, str]] = {}  # byte offset -> (size in bytes, struct code)
-    expressions = []
-    for sig in layout.signals:
-        offset, bit = divmod(sig.start_bit, 8)
-        sign = 1 << (sig.length - 1) if sig.signed else 0
-        if bit == 0 and sig.length in (8, 16, 32, 64):  # a whole field: struct sign-extends
-            code = {8: "b", 16: "h", 32: "i", 64: "q"}[sig.length]
-            field = (sig.length // 8, code if sig.signed else code.upper())
-            expression = f"b{offset}"
-        elif bit + sig.length <= 8:  # inside one byte, which its neighbours may share
-            field = (1, "B")
-            shifted = f"b{offset} >> {bit}" if bit else f"b{offset}"
-            expression = f"{shifted} & {(1 << sig.length) - 1}"
-            if sign:
-                expression = f"(({expression}) ^ {sign}) - {sign}"
-        else:
-            return None
-        if fields.setdefault(offset, field) != field:
-            return None
-        expressions.append(f"({expression}) / {sig.per_unit!r}" if sig.scale != 1.0
-                           else expression)
-    covered = [offset + index for offset, (size, _) in fields.items() for index in range(size)]
-    if len(set(covered)) != len(covered):
-        return None
-    fmt, offset = "<", 0
-    while offset < layout.dlc:  # unread bytes (the CRC among them) are pad bytes
-        size, code = fields.get(offset, (1, "x"))
-        fmt, offset = fmt + code, offset + size
-    return fmt, ", ".join(f"b{offset}" for offset in sorted(fields)), expressions
-
-
-def _compile_unpack(layout: Layout) -> Callable[[int, bytes | bytearray], list[float]]:
-    """`CompiledLayout.unpack` for `layout` as straight-line code (the way `collections.
-    namedtuple` builds its class): every frame is decoded at the loop rate, and a loop over
-    per-signal tuples costs twice the arithmetic it does. Fields come from one `struct`
-    unpack where the layout allows it (all of ours do), else from the frame as one integer."""
-    containers = _containers(layout)
-    fields = None
-    lines = ["def unpack(frame_id, data):",
-             f"    if len(data) != {layout.dlc}:",
-             "        raise _dlc_error(data)"]
-    if layout.protected:
-        lines += ["    if not _frame_intact(frame_id, data):",
-                  "        raise _crc_error(frame_id, data)"]
-    if containers is not None:
-        fmt, names, expressions = containers
-        fields = struct.Struct(fmt)
-        lines.append(f"    {names}, = _fields.unpack(data)")
-    else:
-        expressions = []
-        for sig in layout.signals:
-            sign = 1 << (sig.length - 1) if sig.signed else 0
-            raw = f"(((word >> {sig.start_bit}) & {(1 << sig.length) - 1}) ^ {sign}) - {sign}"
-            expressions.append(f"({raw}) / {sig.per_unit!r}" if sig.scale != 1.0 else raw)
-        lines.append("    word = int.from_bytes(data, 'little')")
-    lines.append(f"    return [{', '.join(expressions)}]")
-    namespace: dict[str, object] = {
-        "_frame_intact": frame_intact,
-        "_fields": fields,
-        "_dlc_error": lambda data: FrameError(
-            RejectReason.WRONG_DLC, f"{layout.name} needs {layout.dlc} bytes, got {len(data)}"),
-        "_crc_error": lambda frame_id, data: FrameError(
-            RejectReason.BAD_CRC, f"{layout.name} crc 0x{data[-1]:02x}, expected "
-                                  f"0x{frame_crc(frame_id, data[:-1]):02x}"),
-    }
-    exec("\n".join(lines), namespace)  # source built above from the layout only
-    unpack = namespace["unpack"]
-    unpack.__qualname__ = f"CompiledLayout.unpack[{layout.name}]"  # type: ignore[attr-defined]
-    return unpack  # type: ignore[return-value]
 
 
 def _encode_error(sig: Signal, value: float) -> FrameEncodeError:

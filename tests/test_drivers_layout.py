@@ -97,6 +97,25 @@ def test_the_compiled_decoder_matches_the_reference_on_random_layouts():
             raws = random_raws(layout, rng)
             data = reference_bytes(layout, 0x321, raws)
             assert unpack_values(layout, 0x321, data) == physical(layout, raws), layout
+            assert pack_values(layout, 0x321, physical(layout, raws)) == data, layout
+
+
+def test_the_compiled_encoder_fails_as_the_reference_does():
+    rng = random.Random(20261217)
+    for _ in range(300):
+        layout = random_layout(rng)
+        values: list[float] = physical(layout, random_raws(layout, rng))
+        index = rng.randrange(len(values))
+        values[index] = rng.choice([math.nan, math.inf, 1e30, -1e30, values[index] + 0.3])
+        try:
+            expected: bytes | str = layout.compiled.reference_pack(0x321, values)
+        except FrameEncodeError as err:
+            expected = str(err)
+        try:
+            got: bytes | str = pack_values(layout, 0x321, values)
+        except FrameEncodeError as err:
+            got = str(err)
+        assert got == expected, layout
 
 
 def test_unscaled_signals_decode_to_ints_and_scaled_ones_to_floats():
