@@ -15,6 +15,10 @@ the deadline), missed deadlines per 10,000 (all, and those not inside a stall), 
 `--rt` applies `apply_realtime_settings` (SCHED_FIFO 80 + mlockall + a zero wake-up latency
 request + frozen GC, controller on CPU 1; the plant SCHED_FIFO 70 on CPU 0). The profile at
 1 kHz times each part of the cycle.
+
+Costs are also printed in this run's machine-speed unit u (`benchmarks.machine_speed`, measured
+before and after the runs): a cost of 40u is 40 times a fixed scalar-Python + small-numpy
+workload, a figure that holds on a machine of any speed.
 """
 
 from __future__ import annotations
@@ -31,10 +35,12 @@ import numpy as np
 
 from benchmarks.bench_statics import _header
 from benchmarks.loop_harness import RELAXED_STALE_S, STALL_S, LoopRun, run_bare, run_executive
+from benchmarks.machine_speed import in_units, speed_unit_us
 
 TARGET_RATE_HZ = 1000.0
 TARGET_UPDATE_P99_US = 150.0
 TARGET_MISSED_PER_10K = 1.0
+TARGET_MISSED_VS_BARE = 1.25  # issue 13: the executive misses at most this many times the bare loop
 
 
 def _us(samples: Sequence[float], q: float) -> float:
@@ -82,6 +88,22 @@ HEADER = (f"{'rate':>5} {'loop':<20} {'cycles':>6} {'compute µs':>13}  {'update
           f"{'ctrl':>5} {'plant':>5}")
 
 
+def units_table(runs: list[LoopRun], unit_us: float) -> list[str]:
+    """The executive's costs as multiples of this run's machine-speed unit (`u`), next to µs:
+    figures that carry over to a machine of another speed."""
+    lines = [f"  in machine units (u = {unit_us:.2f} µs, benchmarks/machine_speed.py):",
+             f"  {'rate':>5} {'loop':<20} {'cycle med':>15} {'cycle p99':>15} "
+             f"{'update med':>15} {'update p99':>15}"]
+    for run in runs:
+        if not run.update:
+            continue
+        cells = [f"{_us(samples, q):7.1f} {in_units(_us(samples, q), unit_us):>7}"
+                 for samples, q in ((run.compute, 50), (run.compute, 99), (run.update, 50),
+                                    (run.update, 99))]
+        lines.append(f"  {run.rate_hz:>5.0f} {run.name:<20} {' '.join(cells)}")
+    return lines
+
+
 def plant_note(run: LoopRun) -> str:
     plant = run.plant
     if not plant:
@@ -104,7 +126,15 @@ def verdict(runs: list[LoopRun]) -> list[str]:
     p99 = _us(run.update, 99)
     update_ok = p99 <= TARGET_UPDATE_P99_US
     missed_ok = every <= TARGET_MISSED_PER_10K
-    return [
+    bare = [r for r in runs if r.name == "bare timer" and r.rate_hz == TARGET_RATE_HZ]
+    relative = []
+    if bare:
+        bare_every = missed_per_10k(bare[0])[0]
+        ratio = every / bare_every if bare_every > 0 else float("inf") if every > 0 else 1.0
+        relative = [f"  target at 1 kHz, misses within {TARGET_MISSED_VS_BARE:g}x of the bare "
+                    f"timer loop's in this run: {every:.1f} vs {bare_every:.1f} per 10,000, "
+                    f"{ratio:.2f}x, {'met' if ratio <= TARGET_MISSED_VS_BARE else 'NOT met'}"]
+    return [*relative,
         f"  target at 1 kHz, controller update p99 <= {TARGET_UPDATE_P99_US:g} µs: "
         f"{p99:.1f} µs, {'met' if update_ok else 'NOT met'}",
         f"  target at 1 kHz, <= {TARGET_MISSED_PER_10K:g} missed deadline per 10,000: "
@@ -113,13 +143,15 @@ def verdict(runs: list[LoopRun]) -> list[str]:
     ]
 
 
-def profile_table(run: LoopRun) -> list[str]:
-    """Each timed part of the cycle: median, p99, mean and share of the mean cycle."""
+def profile_table(run: LoopRun, unit_us: float) -> list[str]:
+    """Each timed part of the cycle: median, p99, mean and share of the mean cycle; the median
+    and mean also in machine units."""
     cycle_mean = float(np.mean(run.compute)) * 1e6 if run.compute else float("nan")
     lines = [f"  profile at {run.rate_hz:.0f} Hz, {len(run.starts)} RUN cycles "
-             f"(cycle compute mean {cycle_mean:.1f} µs; nested parts indented)",
+             f"(cycle compute mean {cycle_mean:.1f} µs = {in_units(cycle_mean, unit_us)}; "
+             f"nested parts indented; u = {unit_us:.2f} µs)",
              f"  {'part of Executive.cycle':<36} {'med µs':>8} {'p99 µs':>8} {'mean µs':>8} "
-             f"{'share':>6}"]
+             f"{'share':>6} {'med u':>7} {'mean u':>7}"]
     nested = {"inverse statics update", "controller.update"}
     top_level = 0.0
     for label, samples in [*run.sections.items(), ("controller.update", run.update)]:
@@ -130,9 +162,11 @@ def profile_table(run: LoopRun) -> list[str]:
             top_level += mean
         name = f"    {label}" if label in nested else label
         lines.append(f"  {name:<36} {_us(samples, 50):8.1f} {_us(samples, 99):8.1f} "
-                     f"{mean:8.1f} {mean / cycle_mean:6.1%}")
+                     f"{mean:8.1f} {mean / cycle_mean:6.1%} "
+                     f"{in_units(_us(samples, 50), unit_us):>7} {in_units(mean, unit_us):>7}")
+    rest = cycle_mean - top_level
     lines.append(f"  {'rest (reports, tensions, glue)':<36} {'':>8} {'':>8} "
-                 f"{cycle_mean - top_level:8.1f} {(cycle_mean - top_level) / cycle_mean:6.1%}")
+                 f"{rest:8.1f} {rest / cycle_mean:6.1%} {'':>7} {in_units(rest, unit_us):>7}")
     return lines
 
 
@@ -169,6 +203,7 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"(2 cores: above ~0.3 the machine is not idle)")
     print(f"  relaxed for this machine's stalls: freshness/watchdog windows {RELAXED_STALE_S} s,"
           " no overrun-streak fault (benchmarks/loop_harness.py relaxed_configs)")
+    unit_start_us = speed_unit_us()
     busy0 = _machine_busy()
     runs: list[LoopRun] = []
     for rate in rates:
@@ -182,6 +217,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         profile.append(run_executive(TARGET_RATE_HZ, args.profile_seconds, args.rt,
                                      telemetry=False))
     busy1 = _machine_busy()
+    unit_end_us = speed_unit_us()
+    unit_us = 0.5 * (unit_start_us + unit_end_us)
+    print(f"  machine speed unit u: {unit_start_us:.2f} µs before the runs, {unit_end_us:.2f} µs"
+          f" after; costs in u use their mean {unit_us:.2f} µs")
     print()
     print(HEADER)
     for run in runs + profile[1:]:
@@ -200,11 +239,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         share = (busy1[0] - busy0[0]) / (busy1[1] - busy0[1])
         print(f"  whole machine busy {share:.0%} of 2 cores during the run (ours included)")
     print()
+    for line in units_table(runs + profile[1:], unit_us):
+        print(line)
+    print()
     for line in verdict(runs):
         print(line)
     if profile:
         print()
-        for line in profile_table(profile[0]):
+        for line in profile_table(profile[0], unit_us):
             print(line)
     if profiler is not None:
         text = io.StringIO()

@@ -28,7 +28,13 @@ from controller.forward import (
     sides_at_bounds,
     solve_equilibrium,
 )
-from controller.inverse_types import TARGET_KINDS, InverseSolution, Target, target_error
+from controller.inverse_types import (
+    TARGET_KINDS,
+    InverseSolution,
+    Target,
+    solution_of,
+    target_error,
+)
 from controller.kinematics import (
     FloatArray,
     TipPose,
@@ -402,7 +408,7 @@ class InverseStatics:
         reel_in1 = tension1 * compliance - change1
         reel_in2 = tension2 * compliance - change2
         radius = self._pulley_radius_m
-        return InverseSolution(
+        return solution_of(
             moment_nm=moment_nm, tension_n=np.array(tensions), theta_rad=theta,
             stop_side=sides, tip=tip, target_error=error, reachable=reachable,
             converged=converged, iterations=iterations, equilibrium_residual_nm=residual_nm,

@@ -163,8 +163,10 @@ class TrackingKernel:
             gradient = stiffness * angle + wire.real + lever.imag - couple
             rate_term = (rate * half).real
             diagonal = stiffness - 0.5 * wire.imag  # d/dtheta Re(c e^{i theta/2})
-            if gradient > residual or -gradient > residual:
-                residual = abs(gradient)
+            if gradient > residual:
+                residual = gradient
+            elif -gradient > residual:
+                residual = -gradient
             # Row i of (S + C) z = U^-1 r, less its coupling -D_{i+1} to the row eliminated
             # before it (none at the tip, where next_d is 0).
             factor = next_d * inverse_pivot

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from controller.config import ArmConfig
-from controller.inverse import InverseStatics, Target
+from controller.inverse import InverseSolution, InverseStatics, Target
 from controller.kinematics import tip_pose, wire_length_change_m
 from controller.statics import StaticsModel, TipLoad
 from controller.tracking_step import TrackingKernel
@@ -133,3 +133,20 @@ def test_a_step_clipped_at_a_stop_marks_the_clipped_joints(arm: ArmConfig,
     assert np.array_equal(stepped.stop_side != 0, on_stop)
     assert np.array_equal(np.sign(stepped.stop_side[on_stop]),
                           np.sign(stepped.theta_rad[on_stop]))
+
+
+def test_the_per_cycle_solution_is_the_frozen_dataclass_its_fields_make(arm: ArmConfig) -> None:
+    inverse = InverseStatics(arm)
+    start = inverse.solve(Target.tip_angle(0.3))
+    stepped = inverse.update(start, Target.tip_angle(0.3005))  # built by solution_of
+    fields = {field.name: getattr(stepped, field.name)
+              for field in dataclasses.fields(InverseSolution)}
+    rebuilt = InverseSolution(**fields)
+    for name, value in fields.items():
+        assert getattr(rebuilt, name) is value
+    assert type(stepped) is InverseSolution and vars(stepped) == vars(rebuilt)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        stepped.moment_nm = 0.0  # type: ignore[misc]
+    moved = dataclasses.replace(stepped, moment_nm=0.25)
+    assert moved.moment_nm == 0.25 and moved.theta_rad is stepped.theta_rad
+    assert "moment_nm=" in repr(stepped)
