@@ -12,7 +12,7 @@ from __future__ import annotations
 import enum
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 import can
 
@@ -232,20 +232,36 @@ def encode_drive_status(frame_id: int, status: DriveStatus) -> can.Message:
         status.accepted_counter, status.counter))
 
 
+def drive_status_fields(msg: can.Message) -> list[Any]:
+    """`decode_drive_status` as the list of its fields in order, without the `DriveStatus`:
+    what a drive driver keeps of every status frame (building the frozen value costs more
+    than the decode). Checked and converted alike: state and faults as their enum members."""
+    fields: list[Any] = _UNPACK_DRIVE_STATUS(msg.arbitration_id, msg.data)
+    fields[2] = _DRIVE_STATE(fields[2])
+    fields[3] = _DRIVE_FAULTS(fields[3])
+    return fields
+
+
 def decode_drive_status(msg: can.Message) -> DriveStatus:
-    position, velocity, state, faults, accepted_counter, counter = _UNPACK_DRIVE_STATUS(
-        msg.arbitration_id, msg.data)
-    return DriveStatus(position, velocity, _DRIVE_STATE(state), _DRIVE_FAULTS(faults),
-                       int(accepted_counter), int(counter))
+    position, velocity, state, faults, accepted_counter, counter = drive_status_fields(msg)
+    return DriveStatus(position, velocity, state, faults, accepted_counter, counter)
 
 
 def encode_tension(frame_id: int, tension: Tension) -> can.Message:
     return _message(TENSION, frame_id, (tension.tension_n, int(tension.flags), tension.counter))
 
 
+def tension_fields(msg: can.Message) -> list[Any]:
+    """`decode_tension` as the list of its fields in order (flags a `TensionFlag`), without the
+    `Tension`: what a load-cell driver keeps of every frame."""
+    fields: list[Any] = _UNPACK_TENSION(msg.arbitration_id, msg.data)
+    fields[1] = _TENSION_FLAGS(fields[1])
+    return fields
+
+
 def decode_tension(msg: can.Message) -> Tension:
-    tension_n, flags, counter = _UNPACK_TENSION(msg.arbitration_id, msg.data)
-    return Tension(tension_n, _TENSION_FLAGS(flags), int(counter))
+    tension_n, flags, counter = tension_fields(msg)
+    return Tension(tension_n, flags, counter)
 
 
 def encode_jog(frame_id: int, jog: Jog) -> can.Message:

@@ -10,8 +10,10 @@ same shape: their extra traffic goes out through `poll`, their readiness through
 from __future__ import annotations
 
 import abc
+import operator
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import can
 
@@ -20,14 +22,13 @@ from drivers.codec import (
     DriveControl,
     DriveFault,
     DriveState,
-    DriveStatus,
-    decode_drive_status,
+    drive_status_fields,
     encode_drive_command_fields,
     next_counter,
 )
 from drivers.config import BusConfig, FrameIds
 from drivers.health import Health, HealthState
-from drivers.receiver import COUNTER_OF, FrameSupervisor, outside
+from drivers.receiver import FrameSupervisor, outside
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,12 @@ class DriveReading:
     faults: DriveFault
     received_s: float
     command_lag: int  # commands sent since the one the drive last accepted (0 = up to date)
+
+
+# A status frame is kept as `codec.drive_status_fields` gives it (DriveStatus's fields in
+# order): a `DriveStatus` per frame would cost more than the frame's decode and supervision.
+_POSITION, _VELOCITY, _STATE, _FAULTS, _ACCEPTED_COUNTER, _COUNTER = range(6)
+_COUNTER_OF = operator.itemgetter(_COUNTER)
 
 
 class MotorDrive(abc.ABC):
@@ -108,7 +115,7 @@ class WirearmDrive(MotorDrive):
         self._position_limit_rad = position_limit_rad
         self._velocity_limit_rad_s = velocity_limit_rad_s
         self._rx = FrameSupervisor(
-            name, status_id, decode_drive_status, COUNTER_OF, self._implausible,
+            name, status_id, drive_status_fields, _COUNTER_OF, self._implausible,
             stale_after_s=stale_after_s, max_counter_step=max_counter_step,
             log_interval_s=log_interval_s)
         self._tx_counter = COUNTER_MODULO - 1  # so the first command carries counter 0
@@ -124,11 +131,12 @@ class WirearmDrive(MotorDrive):
                    max_counter_step=config.timing.max_counter_step,
                    log_interval_s=config.timing.log_interval_s)
 
-    def _implausible(self, status: DriveStatus) -> str | None:
-        if outside(status.position_rad, self._position_limit_rad):
-            return f"position {status.position_rad:g} rad beyond {self._position_limit_rad:g}"
-        if outside(status.velocity_rad_s, self._velocity_limit_rad_s):
-            return f"velocity {status.velocity_rad_s:g} rad/s beyond {self._velocity_limit_rad_s:g}"
+    def _implausible(self, fields: list[Any]) -> str | None:
+        position_rad, velocity_rad_s = fields[_POSITION], fields[_VELOCITY]
+        if outside(position_rad, self._position_limit_rad):
+            return f"position {position_rad:g} rad beyond {self._position_limit_rad:g}"
+        if outside(velocity_rad_s, self._velocity_limit_rad_s):
+            return f"velocity {velocity_rad_s:g} rad/s beyond {self._velocity_limit_rad_s:g}"
         return None
 
     def receive_ids(self) -> Sequence[int]:
@@ -160,16 +168,16 @@ class WirearmDrive(MotorDrive):
         latest, received_s = self._rx.latest, self._rx.last_valid_s
         if latest is None or received_s is None:
             return None
-        lag = (self._tx_counter - latest.accepted_counter) % COUNTER_MODULO
-        return DriveReading(latest.position_rad, latest.velocity_rad_s, latest.state,
-                            latest.faults, received_s, lag)
+        lag = (self._tx_counter - latest[_ACCEPTED_COUNTER]) % COUNTER_MODULO
+        return DriveReading(latest[_POSITION], latest[_VELOCITY], latest[_STATE],
+                            latest[_FAULTS], received_s, lag)
 
     def health(self, now: float) -> Health:
         state = self.health_state(now)
         detail = ""
         latest = self._rx.latest
         if state is HealthState.FAULTED and latest is not None:
-            detail = f"drive state {latest.state.name}, faults {latest.faults!r}"
+            detail = f"drive state {latest[_STATE].name}, faults {latest[_FAULTS]!r}"
         return Health(state, self._rx.last_valid_s, self._rx.accepted,
                       self._rx.rejections.counts(), detail)
 
@@ -180,7 +188,7 @@ class WirearmDrive(MotorDrive):
         if received_s is None or latest is None or now - received_s > rx.stale_after_s:
             return HealthState.STALE
         # `faults != 0`, not `bool(faults)`: int comparison instead of Flag.__bool__
-        if latest.state is DriveState.FAULT or latest.faults != 0:
+        if latest[_STATE] is DriveState.FAULT or latest[_FAULTS] != 0:
             return HealthState.FAULTED
         return HealthState.FRESH
 

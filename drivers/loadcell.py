@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import can
 
-from drivers.codec import Tension, TensionFlag, decode_tension
+from drivers.codec import TensionFlag, tension_fields
 from drivers.config import BusConfig, FrameIds
 from drivers.health import Health, HealthState
-from drivers.receiver import COUNTER_OF, FrameSupervisor
+from drivers.receiver import FrameSupervisor
 
 
 @dataclass(frozen=True)
@@ -23,6 +25,10 @@ class TensionReading:
 
 _SATURATED = int(TensionFlag.SATURATED)
 _SENSOR_FAULT = int(TensionFlag.SENSOR_FAULT)
+# A frame is kept as `codec.tension_fields` gives it, [tension_n, flags, counter]: a `Tension`
+# per frame would cost more than the frame's whole decode and supervision.
+_TENSION_N, _FLAGS, _COUNTER = 0, 1, 2
+_COUNTER_OF = operator.itemgetter(_COUNTER)
 
 
 class LoadCell:
@@ -37,7 +43,7 @@ class LoadCell:
         self._min_n = tension_min_n
         self._max_n = tension_max_n
         self._rx = FrameSupervisor(
-            name, frame_id, decode_tension, COUNTER_OF, self._implausible,
+            name, frame_id, tension_fields, _COUNTER_OF, self._implausible,
             stale_after_s=stale_after_s, max_counter_step=max_counter_step,
             log_interval_s=log_interval_s)
 
@@ -50,9 +56,10 @@ class LoadCell:
                    max_counter_step=config.timing.max_counter_step,
                    log_interval_s=config.timing.log_interval_s)
 
-    def _implausible(self, tension: Tension) -> str | None:
-        if not self._min_n <= tension.tension_n <= self._max_n:
-            return f"{tension.tension_n:g} N outside [{self._min_n:g}, {self._max_n:g}] N"
+    def _implausible(self, fields: list[Any]) -> str | None:
+        tension_n = fields[_TENSION_N]
+        if not self._min_n <= tension_n <= self._max_n:
+            return f"{tension_n:g} N outside [{self._min_n:g}, {self._max_n:g}] N"
         return None
 
     def receive_ids(self) -> Sequence[int]:
@@ -66,15 +73,15 @@ class LoadCell:
         latest, received_s = self._rx.latest, self._rx.last_valid_s
         if latest is None or received_s is None:
             return None
-        flags = int(latest.flags)  # plain int masks: an IntFlag `&` costs ~0.5 us a test
-        return TensionReading(latest.tension_n, received_s, bool(flags & _SATURATED),
+        flags = int(latest[_FLAGS])  # plain int masks: an IntFlag `&` costs ~0.5 us a test
+        return TensionReading(latest[_TENSION_N], received_s, bool(flags & _SATURATED),
                               bool(flags & _SENSOR_FAULT))
 
     def tension_n(self) -> float | None:
         """Just the latest valid tension (N), or None before the first (the loop's fast path:
         no `TensionReading` built). Check `health` for its age."""
         latest = self._rx.latest
-        return None if latest is None else latest.tension_n
+        return None if latest is None else latest[_TENSION_N]
 
     def health(self, now: float) -> Health:
         """FAULTED while the latest frame reports saturation or a sensor fault."""
@@ -82,7 +89,7 @@ class LoadCell:
         latest = self._rx.latest
         detail = ""
         if state is HealthState.FAULTED and latest is not None:
-            detail = f"flags {latest.flags!r}"
+            detail = f"flags {latest[_FLAGS]!r}"
         return Health(state, self._rx.last_valid_s, self._rx.accepted,
                       self._rx.rejections.counts(), detail)
 
@@ -93,4 +100,4 @@ class LoadCell:
         # `rx.freshness(now)`, inline: this runs for both cells every cycle
         if received_s is None or latest is None or now - received_s > rx.stale_after_s:
             return HealthState.STALE
-        return HealthState.FAULTED if latest.flags != 0 else HealthState.FRESH
+        return HealthState.FAULTED if latest[_FLAGS] != 0 else HealthState.FRESH
