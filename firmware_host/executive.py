@@ -135,7 +135,8 @@ class Executive:
             log.exception("cycle %d failed; going to FAULT", self.cycle_count)
             self.machine.fire(Event.FAULT, now, FaultReason.CONTROL_ERROR)
             frames = self._safe_frames(now)
-        frames.extend(self._heartbeat(now))
+        if not now < self._next_heartbeat_s:  # due at 10 Hz: most cycles skip the call
+            frames.extend(self._heartbeat(now))
         self.writer.send_all(frames, now)
         tension_n, pulley_angle_rad = self._report_readings(snapshot)
         report = CycleReport(now, self.machine.state, self.machine.fault_reason, output,
