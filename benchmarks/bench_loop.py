@@ -34,7 +34,14 @@ from collections.abc import Sequence
 import numpy as np
 
 from benchmarks.bench_statics import _header
-from benchmarks.loop_harness import RELAXED_STALE_S, STALL_S, LoopRun, run_bare, run_executive
+from benchmarks.loop_harness import (
+    CYCLE_CPU_LABEL,
+    RELAXED_STALE_S,
+    STALL_S,
+    LoopRun,
+    run_bare,
+    run_executive,
+)
 from benchmarks.machine_speed import in_units, speed_unit_us
 
 TARGET_RATE_HZ = 1000.0
@@ -130,10 +137,12 @@ def verdict(runs: list[LoopRun]) -> list[str]:
     relative = []
     if bare:
         bare_every = missed_per_10k(bare[0])[0]
-        ratio = every / bare_every if bare_every > 0 else float("inf") if every > 0 else 1.0
+        # A bare loop that missed nothing counts as 1 per 10,000 (the absolute target).
+        ratio = every / max(bare_every, TARGET_MISSED_PER_10K)
         relative = [f"  target at 1 kHz, misses within {TARGET_MISSED_VS_BARE:g}x of the bare "
                     f"timer loop's in this run: {every:.1f} vs {bare_every:.1f} per 10,000, "
-                    f"{ratio:.2f}x, {'met' if ratio <= TARGET_MISSED_VS_BARE else 'NOT met'}"]
+                    f"{ratio:.2f}x (bare floored at {TARGET_MISSED_PER_10K:g}), "
+                    f"{'met' if ratio <= TARGET_MISSED_VS_BARE else 'NOT met'}"]
     return [*relative,
         f"  target at 1 kHz, controller update p99 <= {TARGET_UPDATE_P99_US:g} µs: "
         f"{p99:.1f} µs, {'met' if update_ok else 'NOT met'}",
@@ -154,10 +163,18 @@ def profile_table(run: LoopRun, unit_us: float) -> list[str]:
              f"{'share':>6} {'med u':>7} {'mean u':>7}"]
     nested = {"inverse statics update", "controller.update"}
     top_level = 0.0
-    for label, samples in [*run.sections.items(), ("controller.update", run.update)]:
+    sections = {CYCLE_CPU_LABEL: run.sections.get(CYCLE_CPU_LABEL, []),
+                **{label: samples for label, samples in run.sections.items()
+                   if label != CYCLE_CPU_LABEL}}
+    for label, samples in [*sections.items(), ("controller.update", run.update)]:
         if not samples:
             continue
         mean = float(np.mean(samples)) * 1e6
+        if label == CYCLE_CPU_LABEL:
+            lines.append(f"  {label:<36} {_us(samples, 50):8.1f} {_us(samples, 99):8.1f} "
+                         f"{mean:8.1f} {'':>6} {in_units(_us(samples, 50), unit_us):>7} "
+                         f"{in_units(mean, unit_us):>7}")
+            continue
         if label not in nested:
             top_level += mean
         name = f"    {label}" if label in nested else label

@@ -37,7 +37,12 @@ from drivers import BusConfig, load_bus_config
 from drivers.config import FrameIds
 from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_frames
 from firmware_host.executive import CycleReport, Executive
-from firmware_host.realtime import apply_realtime_settings, release_realtime_settings, run_loop
+from firmware_host.realtime import (
+    apply_helper_thread_settings,
+    apply_realtime_settings,
+    release_realtime_settings,
+    run_loop,
+)
 from firmware_host.state_machine import Event, State
 from firmware_host.telemetry import TelemetryWriter
 from firmware_host.timing import DeadlineSchedule, RealClock
@@ -50,6 +55,7 @@ CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 SETTLE_S = 0.5          # in RUN this long before the window opens
 WARMUP_LIMIT_S = 15.0   # no RUN by then: the run is reported as failed
 STALL_S = 0.020         # a gap between two cycle starts longer than this is a machine stall
+CYCLE_CPU_LABEL = "Executive.cycle, CPU time"  # the profile run's section of the whole cycle
 RELAXED_STALE_S = 0.5   # freshness and watchdog windows that outlast a 200 ms stall
 CONTROLLER_CPU, PLANT_CPU, PLANT_PRIORITY = 1, 0, 70
 # Jog up and down for as long as the run lasts, the deadman released during pretension.
@@ -95,10 +101,11 @@ class SectionTimer:
     def __init__(self) -> None:
         self.samples: dict[str, list[float]] = {}
 
-    def wrap(self, owner: object, attribute: str, label: str) -> None:
+    def wrap(self, owner: object, attribute: str, label: str,
+             clock: Callable[[], float] = time.perf_counter) -> None:
         inner: Callable[..., Any] = getattr(owner, attribute)
         samples = self.samples.setdefault(label, [])
-        perf = time.perf_counter
+        perf = clock
 
         def timed(*args: Any, **kwargs: Any) -> Any:
             start = perf()
@@ -329,6 +336,9 @@ def _run_controller(configs: Configs, bus: IpcBus, telemetry: TelemetryWriter | 
     timer = SectionTimer()
     timer.wrap(executive.controller, "update", "controller.update")
     if sections:
+        # The cycle's own CPU time (this thread's), which a shared machine's other processes
+        # do not inflate: they only delay the cycle, which the wall-clock compute shows.
+        timer.wrap(executive, "cycle", CYCLE_CPU_LABEL, clock=time.thread_time)
         for owner, attribute, label in (
                 (executive.reader, "drain", "drain + decode (BusReader.drain)"),
                 (executive, "_snapshot", "health snapshot"),
@@ -346,6 +356,9 @@ def _run_controller(configs: Configs, bus: IpcBus, telemetry: TelemetryWriter | 
     realtime = None
     if rt:  # as `wirearm run --rt`: after the telemetry thread exists, so it stays normal
         realtime = apply_realtime_settings(cpu=CONTROLLER_CPU)
+        if telemetry is not None:  # the writer shares the loop's GIL: see the function
+            apply_helper_thread_settings(realtime, telemetry.thread_id, CONTROLLER_CPU,
+                                         name="telemetry thread")
         run.realtime = realtime.lines() + run.realtime
     try:
         timing = run_loop(executive, RealClock(), configs.control.period_s, stop=window.stop,

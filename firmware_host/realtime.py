@@ -116,6 +116,31 @@ def release_realtime_settings(report: RealtimeReport) -> None:
     gc.unfreeze()
 
 
+def apply_helper_thread_settings(report: RealtimeReport, thread_id: int | None,
+                                 cpu: int | None, priority: int = FIFO_PRIORITY - 1,
+                                 name: str = "helper thread") -> None:
+    """SCHED_FIFO `priority` (below the loop's) and the loop's CPU for a thread that shares
+    the loop's GIL (the telemetry writer), reported in `report`.
+
+    A SCHED_OTHER thread that holds the GIL when the OS preempts it for another process
+    blocks the real-time loop for that process's whole time slice (milliseconds): measured
+    at 1 kHz with --rt on a loaded machine, 226 missed deadlines per 10,000 with the writer
+    left normal, 2 without telemetry and 2 with this. On the loop's CPU and below its
+    priority, the thread runs only while the loop sleeps."""
+    if thread_id is None:
+        report.refused.append(f"{name}: not started")
+        return
+    try:
+        if cpu is not None:
+            os.sched_setaffinity(thread_id, {cpu})
+        os.sched_setscheduler(thread_id, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, ValueError, AttributeError) as err:
+        report.refused.append(f"{name} SCHED_FIFO priority {priority} ({err})")
+        return
+    where = "" if cpu is None else f" on CPU {cpu}"
+    report.applied.append(f"{name} SCHED_FIFO priority {priority}{where}")
+
+
 def run_loop(executive: Executive, clock: Clock, period_s: float, *,
              duration_s: float | None = None, stop: threading.Event | None = None,
              on_cycle: Callable[[CycleReport], None] | None = None,

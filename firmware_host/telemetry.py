@@ -57,6 +57,11 @@ class TelemetryWriter:
         self._thread = threading.Thread(target=self._run, name="telemetry", daemon=True)
         self._thread.start()
 
+    @property
+    def thread_id(self) -> int | None:
+        """The writer thread's native id (for `realtime.apply_helper_thread_settings`)."""
+        return self._thread.native_id
+
     def record(self, values: Record) -> None:
         """Called from the loop: never blocks."""
         self._batch.append(values)

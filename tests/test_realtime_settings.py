@@ -9,6 +9,7 @@ import pytest
 from firmware_host.cli import main
 from firmware_host.realtime import (
     RealtimeReport,
+    apply_helper_thread_settings,
     release_realtime_settings,
     request_zero_wakeup_latency,
 )
@@ -51,3 +52,13 @@ def test_cpu_pinning_mistakes_are_one_line_and_non_zero(capsys: pytest.CaptureFi
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err
+
+
+def test_helper_thread_settings_are_reported_applied_or_refused() -> None:
+    report = RealtimeReport()
+    apply_helper_thread_settings(report, None, 0, name="telemetry thread")
+    assert report.refused == ["telemetry thread: not started"] and not report.applied
+    report = RealtimeReport()
+    apply_helper_thread_settings(report, 2**31 - 1, None, name="telemetry thread")  # no such
+    assert len(report.refused) == 1 and report.refused[0].startswith(
+        "telemetry thread SCHED_FIFO priority 79 (") and not report.applied
