@@ -175,11 +175,16 @@ def profile_table(run: LoopRun, unit_us: float) -> list[str]:
                          f"{mean:8.1f} {'':>6} {in_units(_us(samples, 50), unit_us):>7} "
                          f"{in_units(mean, unit_us):>7}")
             continue
+        # A part that runs in some cycles only (the 10 Hz heartbeat): its times are of the
+        # cycles that ran it, its share is of all cycles.
+        per_cycle = float(np.sum(samples)) * 1e6 / max(len(run.starts), len(samples))
         if label not in nested:
-            top_level += mean
+            top_level += per_cycle
         name = f"    {label}" if label in nested else label
+        if len(samples) < len(run.starts):
+            name = f"{name} ({len(samples)} cycles)"
         lines.append(f"  {name:<36} {_us(samples, 50):8.1f} {_us(samples, 99):8.1f} "
-                     f"{mean:8.1f} {mean / cycle_mean:6.1%} "
+                     f"{mean:8.1f} {per_cycle / cycle_mean:6.1%} "
                      f"{in_units(_us(samples, 50), unit_us):>7} {in_units(mean, unit_us):>7}")
     rest = cycle_mean - top_level
     lines.append(f"  {'rest (reports, tensions, glue)':<36} {'':>8} {'':>8} "
