@@ -173,8 +173,9 @@ def _values(layout: Layout, msg: can.Message) -> list[float]:
     return layout.compiled.unpack(msg.arbitration_id, msg.data)
 
 
-# The two streams the loop decodes for every frame, unpacked without the `_values` hop.
+# The streams the loop decodes and encodes for every frame, without the `_values` hop.
 _UNPACK_DRIVE_STATUS = DRIVE_STATUS.compiled.unpack
+_PACK_DRIVE_COMMAND = DRIVE_COMMAND.compiled.pack
 _UNPACK_TENSION = TENSION.compiled.unpack
 
 
@@ -218,7 +219,10 @@ def encode_drive_command_fields(frame_id: int, position_rad: float, velocity_rad
                                 control: DriveControl, counter: int) -> can.Message:
     """`encode_drive_command` without the `DriveCommand`: the drivers send two of these every
     cycle, and building the frozen value first costs more than the rest of the encode."""
-    return _message(DRIVE_COMMAND, frame_id, (position_rad, velocity_rad_s, int(control), counter))
+    if not 0 <= frame_id <= 0x7FF:  # `_message`, with the layout's packer bound once
+        raise FrameEncodeError(f"frame id 0x{frame_id:x} is not an 11-bit standard id")
+    data = _PACK_DRIVE_COMMAND(frame_id, (position_rad, velocity_rad_s, int(control), counter))
+    return can.Message(arbitration_id=frame_id, is_extended_id=False, data=data)
 
 
 def decode_drive_command(msg: can.Message) -> DriveCommand:

@@ -24,7 +24,6 @@ from drivers.codec import (
     DriveState,
     drive_status_fields,
     encode_drive_command_fields,
-    next_counter,
 )
 from drivers.config import BusConfig, FrameIds
 from drivers.health import Health, HealthState
@@ -41,6 +40,22 @@ class DriveReading:
     faults: DriveFault
     received_s: float
     command_lag: int  # commands sent since the one the drive last accepted (0 = up to date)
+
+
+_new_instance = object.__new__
+_store = object.__setattr__
+
+
+def reading_of(position_rad: float, velocity_rad_s: float, state: DriveState,
+               faults: DriveFault, received_s: float, command_lag: int) -> DriveReading:
+    """`DriveReading(...)`, stored in one step: `status()` is asked for every drive every
+    cycle, and a frozen dataclass's `__init__` pays one `object.__setattr__` call per field
+    (1.6 µs here for six). The instance is the same: frozen, equal, replaceable."""
+    reading = _new_instance(DriveReading)
+    _store(reading, "__dict__", {
+        "position_rad": position_rad, "velocity_rad_s": velocity_rad_s, "state": state,
+        "faults": faults, "received_s": received_s, "command_lag": command_lag})
+    return reading
 
 
 # A status frame is kept as `codec.drive_status_fields` gives it (DriveStatus's fields in
@@ -153,7 +168,7 @@ class WirearmDrive(MotorDrive):
             control = DriveControl.FAULT_RESET
         else:
             control = DriveControl.ENABLE if enable else DriveControl.DISABLE
-        counter = next_counter(self._tx_counter)
+        counter = (self._tx_counter + 1) % COUNTER_MODULO  # next_counter, inline
         frame = encode_drive_command_fields(self.command_id, position_rad, velocity_rad_s,
                                             control, counter)
         # Only advance after a successful encode: a rejected setpoint must not leave a gap.
@@ -169,8 +184,8 @@ class WirearmDrive(MotorDrive):
         if latest is None or received_s is None:
             return None
         lag = (self._tx_counter - latest[_ACCEPTED_COUNTER]) % COUNTER_MODULO
-        return DriveReading(latest[_POSITION], latest[_VELOCITY], latest[_STATE],
-                            latest[_FAULTS], received_s, lag)
+        return reading_of(latest[_POSITION], latest[_VELOCITY], latest[_STATE],
+                          latest[_FAULTS], received_s, lag)
 
     def health(self, now: float) -> Health:
         state = self.health_state(now)

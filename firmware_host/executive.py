@@ -211,8 +211,8 @@ class Executive:
         elif machine.state in _SUPERVISED_STATES:
             enabled_by_now = self.enables.enabled_longer_than(self.control.drive_enable_grace_s,
                                                               now)
-            reason = self.watchdog.check(snapshot, tracking=machine.state in _TRACKING_STATES,
-                                         drives_enabled=enabled_by_now)
+            reason = self.watchdog.check(snapshot, machine.state in _TRACKING_STATES,
+                                         enabled_by_now)  # tracking, drives_enabled
             if reason is not FaultReason.NONE:
                 machine.fire(Event.FAULT, now, reason)
                 log.error("FAULT: %s", reason.name)

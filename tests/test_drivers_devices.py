@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import can
 import pytest
 
@@ -18,7 +20,7 @@ from drivers.codec import (
     TensionFlag,
 )
 from drivers.config import BusConfig, FrameIds
-from drivers.drive import WirearmDrive, make_drives
+from drivers.drive import DriveReading, WirearmDrive, make_drives
 from drivers.health import HealthState, RejectionCounter, RejectReason
 from drivers.jog import OperatorInput
 from drivers.loadcell import LoadCell
@@ -94,6 +96,19 @@ def test_drive_reports_how_far_behind_its_accepted_counter_is():
     drive.handle(status(0, accepted=2), 0.0)
     reading = drive.status()
     assert reading is not None and reading.command_lag == 2
+
+
+def test_drive_status_is_the_frozen_reading_its_fields_make():
+    drive = WirearmDrive.from_config(CONFIG, 0)
+    drive.command_frames(0.0, 0.0, True, now=0.0)
+    assert drive.handle(status(3, position=-0.25, velocity=1.5, faults=DriveFault.OVERCURRENT,
+                               state=DriveState.FAULT), now=0.5)
+    reading = drive.status()
+    assert reading == DriveReading(-0.25, 1.5, DriveState.FAULT, DriveFault.OVERCURRENT, 0.5, 0)
+    assert type(reading) is DriveReading and reading.state is DriveState.FAULT
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        reading.position_rad = 0.0  # type: ignore[misc]
+    assert dataclasses.replace(reading, command_lag=2).command_lag == 2
 
 
 def test_counter_repeat_and_jump_are_rejected_and_counted():
