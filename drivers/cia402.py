@@ -62,7 +62,7 @@ from drivers.cia402_states import (
 )
 from drivers.codec import DriveFault, DriveState
 from drivers.config import BusConfig
-from drivers.drive import DriveReading, MotorDrive
+from drivers.drive import DriveReading, MotorDrive, reading_of
 from drivers.errors import FrameError
 from drivers.health import Health, HealthState, RejectionCounter, RejectReason
 from drivers.receiver import FrameSupervisor, outside
@@ -320,8 +320,8 @@ class Cia402Drive(MotorDrive):
         faults = DriveFault.NONE if self.emcy is None else drive_fault_of_emcy(
             self.emcy.error_code)
         # No command counter in CiA 402: a synchronous RPDO is applied at the SYNC after it.
-        return DriveReading(latest.position_rad, self._velocity_rad_s, state, faults,
-                            received_s, 0)
+        return reading_of(latest.position_rad, self._velocity_rad_s, state, faults,
+                          received_s, 0)
 
     def health(self, now: float) -> Health:
         state, detail = self._health_state(now)

@@ -33,7 +33,7 @@ import can
 
 from drivers.codec import DriveFault, DriveState
 from drivers.config import BusConfig
-from drivers.drive import DriveReading, MotorDrive
+from drivers.drive import DriveReading, MotorDrive, reading_of
 from drivers.errors import FrameError
 from drivers.health import Health, HealthState, RejectionCounter
 from drivers.odrive_codec import (
@@ -247,8 +247,8 @@ class OdriveDrive(MotorDrive):
         latest, received_s = self._encoder.latest, self._encoder.last_valid_s
         if latest is None or received_s is None:
             return None
-        return DriveReading(latest.position_rad, latest.velocity_rad_s, self._drive_state(),
-                            drive_fault_of_axis_error(self.axis_error), received_s, 0)
+        return reading_of(latest.position_rad, latest.velocity_rad_s, self._drive_state(),
+                          drive_fault_of_axis_error(self.axis_error), received_s, 0)
 
     def health(self, now: float) -> Health:
         state, detail = self._health_state(now)
