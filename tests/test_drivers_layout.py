@@ -75,7 +75,8 @@ def random_layout(rng: random.Random) -> Layout:
     and sub-byte fields (the struct decoder) as well as fields across bytes (the integer one)."""
     protected = rng.random() < 0.5
     payload_bits = 8 * rng.randint(1, 7 if protected else 8)
-    signals, bit = [], 0
+    signals: list[Signal] = []
+    bit = 0
     while bit < payload_bits:
         bit += rng.choice([0, 0, 1, 3, 8 - bit % 8])
         length = rng.choice([1, 2, 4, 5, 8, 12, 16, 24, 32])
