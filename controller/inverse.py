@@ -35,11 +35,7 @@ from controller.inverse_types import (
     solution_of,
     target_error,
 )
-from controller.kinematics import (
-    FloatArray,
-    TipPose,
-    wire_length_change_from_half_sum,
-)
+from controller.kinematics import FloatArray, TipPose, wire_length_change_from_half_sum
 from controller.statics import NO_LOAD, Evaluation, Geometry, StaticsModel, TipLoad
 from controller.tracking_step import ScalarPose, TrackingKernel, TrackingStep
 
