@@ -12,7 +12,7 @@ from __future__ import annotations
 import enum
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 import can
 
@@ -173,6 +173,12 @@ def _values(layout: Layout, msg: can.Message) -> list[float]:
     return layout.compiled.unpack(msg.arbitration_id, msg.data)
 
 
+# The streams the loop decodes and encodes for every frame, without the `_values` hop.
+_UNPACK_DRIVE_STATUS = DRIVE_STATUS.compiled.unpack
+_PACK_DRIVE_COMMAND = DRIVE_COMMAND.compiled.pack
+_UNPACK_TENSION = TENSION.compiled.unpack
+
+
 class _EnumTable(Generic[E]):
     """Raw field value -> enum member by indexing a tuple: `kind(raw)` costs ~0.3 us (IntFlag
     more), and decoders call it for every frame. Values that are not a member are rejected
@@ -213,7 +219,10 @@ def encode_drive_command_fields(frame_id: int, position_rad: float, velocity_rad
                                 control: DriveControl, counter: int) -> can.Message:
     """`encode_drive_command` without the `DriveCommand`: the drivers send two of these every
     cycle, and building the frozen value first costs more than the rest of the encode."""
-    return _message(DRIVE_COMMAND, frame_id, (position_rad, velocity_rad_s, int(control), counter))
+    if not 0 <= frame_id <= 0x7FF:  # `_message`, with the layout's packer bound once
+        raise FrameEncodeError(f"frame id 0x{frame_id:x} is not an 11-bit standard id")
+    data = _PACK_DRIVE_COMMAND(frame_id, (position_rad, velocity_rad_s, int(control), counter))
+    return can.Message(arbitration_id=frame_id, is_extended_id=False, data=data)
 
 
 def decode_drive_command(msg: can.Message) -> DriveCommand:
@@ -227,19 +236,36 @@ def encode_drive_status(frame_id: int, status: DriveStatus) -> can.Message:
         status.accepted_counter, status.counter))
 
 
+def drive_status_fields(msg: can.Message) -> list[Any]:
+    """`decode_drive_status` as the list of its fields in order, without the `DriveStatus`:
+    what a drive driver keeps of every status frame (building the frozen value costs more
+    than the decode). Checked and converted alike: state and faults as their enum members."""
+    fields: list[Any] = _UNPACK_DRIVE_STATUS(msg.arbitration_id, msg.data)
+    fields[2] = _DRIVE_STATE(fields[2])
+    fields[3] = _DRIVE_FAULTS(fields[3])
+    return fields
+
+
 def decode_drive_status(msg: can.Message) -> DriveStatus:
-    position, velocity, state, faults, accepted_counter, counter = _values(DRIVE_STATUS, msg)
-    return DriveStatus(position, velocity, _DRIVE_STATE(state), _DRIVE_FAULTS(faults),
-                       int(accepted_counter), int(counter))
+    position, velocity, state, faults, accepted_counter, counter = drive_status_fields(msg)
+    return DriveStatus(position, velocity, state, faults, accepted_counter, counter)
 
 
 def encode_tension(frame_id: int, tension: Tension) -> can.Message:
     return _message(TENSION, frame_id, (tension.tension_n, int(tension.flags), tension.counter))
 
 
+def tension_fields(msg: can.Message) -> list[Any]:
+    """`decode_tension` as the list of its fields in order (flags a `TensionFlag`), without the
+    `Tension`: what a load-cell driver keeps of every frame."""
+    fields: list[Any] = _UNPACK_TENSION(msg.arbitration_id, msg.data)
+    fields[1] = _TENSION_FLAGS(fields[1])
+    return fields
+
+
 def decode_tension(msg: can.Message) -> Tension:
-    tension_n, flags, counter = _values(TENSION, msg)
-    return Tension(tension_n, _TENSION_FLAGS(flags), int(counter))
+    tension_n, flags, counter = tension_fields(msg)
+    return Tension(tension_n, flags, counter)
 
 
 def encode_jog(frame_id: int, jog: Jog) -> can.Message:

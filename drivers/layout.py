@@ -13,8 +13,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from drivers.crc import frame_crc
-from drivers.errors import FrameEncodeError, FrameError
-from drivers.health import RejectReason
+from drivers.errors import FrameEncodeError
+from drivers.layout_code import Pack, Unpack, compile_pack, compile_unpack
 
 
 @dataclass(frozen=True)
@@ -69,14 +69,16 @@ CRC_SIGNAL_NAME = "crc"
 
 
 class CompiledLayout:
-    """A layout turned into flat per-signal tuples once, for the loop's encode and decode.
+    """A layout turned once into what the loop's encode and decode run for every frame.
 
     The codec runs for every frame at the loop rate (on both ends of the bus), so the field
-    arithmetic is done here from precomputed shift, mask, sign bit, scale and range instead of
-    through `Signal` attributes and a dict per frame. Values are in signal order.
+    arithmetic is not done through `Signal` attributes and a dict per frame: `pack` and
+    `unpack` are straight-line code built from the layout (`drivers.layout_code`), and
+    `reference_pack` the same encode from flat per-signal tuples (shift, mask, scale, range).
+    Values are in signal order.
     """
 
-    __slots__ = ("_decode", "_encode", "_payload_bytes", "layout")
+    __slots__ = ("_encode", "_payload_bytes", "_protected", "layout", "pack", "unpack")
 
     def __init__(self, layout: Layout) -> None:
         payload_bits = 8 * (layout.dlc - 1 if layout.protected else layout.dlc)
@@ -86,18 +88,21 @@ class CompiledLayout:
                                  f"{sig.start_bit + sig.length - 1} outside the "
                                  f"{payload_bits}-bit payload")
         self.layout = layout
+        self._protected = layout.protected
         self._payload_bytes = payload_bits // 8
-        # (shift, mask, sign bit or 0, raw counts per unit, scaled?) per signal
-        self._decode = tuple(
-            (sig.start_bit, (1 << sig.length) - 1, (1 << (sig.length - 1)) if sig.signed else 0,
-             sig.per_unit, sig.scale != 1.0) for sig in layout.signals)
         # (raw counts per unit, raw min, raw max, mask, shift) per signal
         self._encode = tuple(
             (sig.per_unit, sig.raw_min, sig.raw_max, (1 << sig.length) - 1, sig.start_bit)
             for sig in layout.signals)
+        # unpack(frame_id, data): the physical values in signal order (raw ints for scale-1
+        # signals), after the DLC and CRC checks (FrameError).
+        self.unpack: Unpack = compile_unpack(layout)
+        # pack(frame_id, values): `reference_pack`, written out for this layout.
+        self.pack: Pack = compile_pack(layout, self.reference_pack)
 
-    def pack(self, frame_id: int, values: Sequence[float]) -> bytes:
-        """Physical `values` (one per signal, in order) as the frame's bytes, CRC included."""
+    def reference_pack(self, frame_id: int, values: Sequence[float]) -> bytes:
+        """Physical `values` (one per signal, in order) as the frame's bytes, CRC included;
+        `FrameEncodeError` naming the first signal that does not fit."""
         if len(values) != len(self._encode):
             raise ValueError(f"{self.layout.name} has {len(self._encode)} signals, "
                              f"got {len(values)} values")
@@ -112,30 +117,9 @@ class CompiledLayout:
                 raise _encode_error(self.layout.signals[index], value)
             word |= (raw & mask) << shift
         payload = word.to_bytes(self._payload_bytes, "little")
-        if self.layout.protected:
+        if self._protected:
             return payload + bytes((frame_crc(frame_id, payload),))
         return payload
-
-    def unpack(self, frame_id: int, data: bytes | bytearray) -> list[float]:
-        """The physical values in signal order (raw ints for scale-1 signals), after the DLC
-        and CRC checks."""
-        layout = self.layout
-        if len(data) != layout.dlc:
-            raise FrameError(RejectReason.WRONG_DLC,
-                             f"{layout.name} needs {layout.dlc} bytes, got {len(data)}")
-        if layout.protected:
-            expected = frame_crc(frame_id, data[:-1])
-            if data[-1] != expected:
-                raise FrameError(RejectReason.BAD_CRC,
-                                 f"{layout.name} crc 0x{data[-1]:02x}, expected 0x{expected:02x}")
-        word = int.from_bytes(data, "little")
-        values: list[float] = []
-        for shift, mask, sign, per_unit, scaled in self._decode:
-            raw = (word >> shift) & mask
-            if raw & sign:
-                raw -= sign << 1
-            values.append(raw / per_unit if scaled else raw)
-        return values
 
 
 def _encode_error(sig: Signal, value: float) -> FrameEncodeError:

@@ -12,6 +12,7 @@ import contextlib
 import csv
 import queue
 import threading
+import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from types import TracebackType
@@ -29,6 +30,9 @@ COLUMNS: tuple[str, ...] = (
 )
 
 Record = tuple[float | int | str, ...]
+# Rows formatted per hold of the GIL: a batch written in one go would hold off the loop thread
+# for milliseconds (a missed deadline at 1 kHz), eight rows for well under 0.1 ms.
+ROWS_PER_SLICE = 8
 
 
 class TelemetrySink(Protocol):
@@ -65,6 +69,11 @@ class TelemetryWriter:
         self._thread = threading.Thread(target=self._run, name="telemetry", daemon=True)
         self._thread.start()
 
+    @property
+    def thread_id(self) -> int | None:
+        """The writer thread's native id (for `realtime.apply_helper_thread_settings`)."""
+        return self._thread.native_id
+
     def record(self, values: Record) -> None:
         """Called from the loop: never blocks."""
         self._batch.append(values)
@@ -87,7 +96,11 @@ class TelemetryWriter:
             try:
                 writer.writerow(COLUMNS)
                 while (batch := self._queue.get()) is not None:
-                    writer.writerows(batch)
+                    for start in range(0, len(batch), ROWS_PER_SLICE):
+                        writer.writerows(batch[start:start + ROWS_PER_SLICE])
+                        # writerows is one C call that holds the GIL throughout (~10 µs a
+                        # row here, 2.6 ms a batch): between slices the loop thread may run.
+                        time.sleep(0)
                     self.written += len(batch)
             except OSError as err:  # disk full, device gone: stop writing, keep counting
                 self.error = err
