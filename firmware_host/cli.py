@@ -18,6 +18,7 @@ from firmware_host.errors import UserError
 COMMAND_MODULES: tuple[str, ...] = (
     "firmware_host.commands.demo",
     "firmware_host.commands.run",
+    "firmware_host.commands.check",
     "firmware_host.commands.jog",
     "firmware_host.commands.model",
     "firmware_host.commands.monitor",
