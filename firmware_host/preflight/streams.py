@@ -15,6 +15,9 @@ from firmware_host.preflight.traffic import Traffic, counter_steps, fmt_period
 MIN_INTERVALS = 3  # fewer intervals than this say nothing about a period
 INTERLEAVED_FRACTION = 0.3  # this share of bad counter steps: two senders, not a lossy link
 LOSS_WARNING_FRACTION = 0.01
+# A stream silent this long before the window ends has stopped (shorter silences are within
+# what a loaded host's scheduling stalls can do to the end of the window itself).
+STOPPED_MIN_S = 0.3
 
 
 def period_findings(traffic: Traffic, frame_id: int, device: str, what: str,
@@ -42,7 +45,7 @@ def period_findings(traffic: Traffic, frame_id: int, device: str, what: str,
             "look for a loaded bus (bus load line), error frames or a device that pauses; "
             "listen longer (--listen) to see how often"))
     silent_s = traffic.gap_to_end_s(frame_id)
-    if silent_s > max(window_s, 2 * period_s) and silent_s > gap_s:
+    if silent_s > max(window_s, 2 * period_s, STOPPED_MIN_S) and silent_s > gap_s:
         findings.append(error(
             "stopped", device,
             f"{what} stopped {silent_s:.3f} s before the end of the window",
