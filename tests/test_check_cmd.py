@@ -63,16 +63,22 @@ def run_check(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, dict
     return code, json.loads(out[-1]) if out else {}
 
 
-def test_check_reports_the_running_plant_ready(plant_on, tmp_path, capsys):
-    channel, _ = plant_on
+@pytest.mark.parametrize("probe", [(), ("--probe",)])
+def test_check_reports_the_running_plant_ready(plant_on, tmp_path, capsys, probe):
+    channel, plant = plant_on
     code, report = run_check(capsys, "--bus-config", str(bus_yaml(tmp_path, channel)),
-                             "--listen", "1.0")
+                             "--listen", "1.0", *probe)
     findings = report["findings"]
     assert isinstance(findings, list)
     errors = [f for f in findings if f["severity"] == "error"]
     assert (code, report["verdict"], errors) == (0, "ready", [])
     present = {f["device"] for f in findings if f["code"] == "device-present"}
     assert present == {"drive1", "drive2", "loadcell1", "loadcell2"}
+    if probe:  # the DISABLE commands reached both drives and were answered
+        assert report["probed"] is True
+        assert all(d.commands_accepted >= 1 for d in plant.drives)
+        answered = {f["device"] for f in findings if f["code"] == "reply-latency"}
+        assert answered == {"drive1", "drive2"}
 
 
 @pytest.mark.parametrize("plant_on", [("motor-fault@0:device=2",)], indirect=True)

@@ -18,7 +18,12 @@ from controller.config import load_arm_config
 from controller.control_config import load_control_config
 from drivers.config import BusConfig, DriveConfig, load_bus_config
 from firmware_host.preflight import Report, RigConfigs, Severity, Verdict, build_report
-from firmware_host.preflight.listen import probe_cia402
+from firmware_host.preflight.listen import (
+    PROBE_COMMAND_PERIOD_S,
+    PROBE_COMMANDS,
+    disable_command,
+    probe_cia402,
+)
 from sim.config import SimConfig, load_sim_config
 from sim.faults import FaultKind, parse_fault
 from sim.plant import Plant
@@ -62,18 +67,42 @@ def record(plant: Plant, start_s: float = LISTEN_FROM_S,
     return heard
 
 
+def record_probed(plant: Plant, command_ids: dict[int, int],
+                  ) -> tuple[list[tuple[float, can.Message]], dict[int, list[tuple[float, int]]]]:
+    """`record`, with the probe's DISABLE commands handed to the plant every 20 ms."""
+    heard: list[tuple[float, can.Message]] = []
+    sent: dict[int, list[tuple[float, int]]] = {index: [] for index in command_ids}
+    start_s = LISTEN_FROM_S
+    for k in range(1, PROBE_COMMANDS + 1):
+        at_s = round(LISTEN_FROM_S + k * PROBE_COMMAND_PERIOD_S, 9)
+        heard.extend(record(plant, start_s, at_s))
+        for index, command_id in command_ids.items():
+            plant.handle(disable_command(command_id, k), at_s)
+            sent[index].append((at_s, k))
+        start_s = at_s
+    heard.extend(record(plant, start_s, LISTEN_TO_S))
+    return heard, sent
+
+
 def check(plant_bus: BusConfig, check_bus: BusConfig | None = None, *faults: str,
           probe: bool = False, sim: SimConfig | None = None) -> Report:
     """Record an idle plant built on `plant_bus` and judge it against `check_bus`."""
     plant = Plant(sim or sim_config(), plant_bus, faults=[parse_fault(f) for f in faults])
-    heard = record(plant)
+    wanted = check_bus or plant_bus
+    ours = {i: rig(wanted).ids.drive_command[i] for i, d in enumerate(wanted.drives)
+            if d.protocol == "wirearm"}
+    sent = None
+    if probe and ours:
+        heard, sent = record_probed(plant, ours)
+    else:
+        heard = record(plant)
     probes = None
     if probe:
         cia402 = [d.node_id for d in (check_bus or plant_bus).drives if d.protocol == "cia402"]
         with StartupBus(plant) as bus:
             probes, _ = probe_cia402(bus, cia402, timeout_s=0.02, clock=lambda: plant.time_s)
-    return build_report(heard, LISTEN_FROM_S, LISTEN_TO_S, rig(check_bus or plant_bus),
-                        probes=probes, interface="virtual", channel="test")
+    return build_report(heard, LISTEN_FROM_S, LISTEN_TO_S, rig(wanted), probes=probes,
+                        commands_sent=sent, interface="virtual", channel="test")
 
 
 def errors(report: Report) -> dict[str, set[str]]:
@@ -89,11 +118,12 @@ def message(report: Report, device: str, code: str) -> str:
 
 
 # -- all good --
-@pytest.mark.parametrize(("protocol", "nodes"), [("wirearm", (1, 2)), ("odrive", (10, 11)),
-                                                 ("cia402", (1, 2))])
-def test_an_idle_plant_is_ready(protocol, nodes):
+@pytest.mark.parametrize(("protocol", "nodes", "probe"), [
+    ("wirearm", (1, 2), False), ("wirearm", (1, 2), True), ("odrive", (10, 11), False),
+    ("cia402", (1, 2), True)])
+def test_an_idle_plant_is_ready(protocol, nodes, probe):
     bus = drives(protocol, nodes)
-    report = check(bus, probe=protocol == "cia402")
+    report = check(bus, probe=probe)
     assert errors(report) == {}
     assert report.verdict is Verdict.READY and report.to_json()["exit_code"] == 0
     present = {f.device for f in report.findings if f.code == "device-present"}
@@ -135,6 +165,22 @@ INVISIBLE_WHEN_IDLE = {"wire-break", "stuck-motor", "delay-frames"}
 def test_every_fault_kind_is_classified():
     kinds = {kind.value for kind in FaultKind}
     assert kinds == set(VISIBLE) | INVISIBLE_WHEN_IDLE | {"drop-frames"}
+
+
+def test_the_probe_times_the_drives_answer_to_a_command():
+    report = check(BUS, probe=True)
+    assert "median 1.0 ms" in message(report, "drive1", "reply-latency")
+    # A constant delay is invisible to a listener, not to a round trip.
+    delayed = check(BUS, None, "delay-frames@0:delay=0.03", probe=True)
+    assert errors(delayed) == {"drive1": {"reply-latency"}, "drive2": {"reply-latency"}}
+
+
+def test_a_drive_that_does_not_take_our_commands():
+    plant_bus = dataclasses.replace(BUS, ids=dataclasses.replace(BUS.ids,
+                                                                 drive_command_base=0x028))
+    report = check(plant_bus, BUS, probe=True)
+    assert errors(report) == {"drive1": {"commands-not-accepted"},
+                              "drive2": {"commands-not-accepted"}}
 
 
 @pytest.mark.parametrize("fault", sorted(VISIBLE))

@@ -4,7 +4,8 @@
                   [--bus-config YAML] [--control-config YAML] [--config YAML]
 
 Listens for `--listen` seconds (and with `--probe` reads identity and state of each CiA 402
-drive by SDO: reads only, nothing that moves or enables), then prints one line per finding and
+drive by SDO, reads only, and sends DISABLE commands to drives of our protocol to time their
+answer: nothing that enables or moves), then prints one line per finding and
 a verdict. Exit code: 0 ready, 1 not ready, 2 could not look (no interface, interface down, the
 bus would not open, a bad config). The JSON keys are documented in docs/hardware.md.
 """
@@ -17,13 +18,17 @@ import math
 import time
 from typing import Any
 
+import can
+
 from drivers import BusOpenError, open_bus
 from firmware_host.commands.common import add_bus_arguments, add_config_arguments, load_loop_configs
 from firmware_host.errors import UserError
 from firmware_host.preflight import Report, RigConfigs, build_report
 from firmware_host.preflight.findings import error
 from firmware_host.preflight.interface import LinkState, read_link_state
-from firmware_host.preflight.listen import listen, probe_cia402
+from firmware_host.preflight.listen import listen, probe_cia402, probe_wirearm
+from firmware_host.preflight.sdo import NodeProbe
+from firmware_host.preflight.traffic import Heard
 
 DEFAULT_LISTEN_S = 2.0
 
@@ -38,7 +43,8 @@ def register(subparsers: Any) -> None:
                         help=f"listening window in seconds (default {DEFAULT_LISTEN_S:g})")
     parser.add_argument("--probe", action="store_true",
                         help="also read each CiA 402 drive's identity and state by SDO "
-                        "(reads only: no NMT, no PDO, no motion)")
+                        "(reads only: no NMT, no PDO) and send DISABLE commands to drives of "
+                        "our protocol (no enable, no motion)")
     parser.add_argument("--json", action="store_true",
                         help="print the report as one JSON object (docs/hardware.md)")
     parser.set_defaults(func=run)
@@ -73,14 +79,32 @@ def check_bus(rig: RigConfigs, *, listen_s: float, probe: bool) -> Report:
     try:
         start = time.time()
         heard = listen(bus, listen_s)
-        probes = None
+        probes, sent = None, None
         if probe:
-            cia402 = [d.node_id for d in rig.bus.drives if d.protocol == "cia402"]
-            timeout = max((d.sdo_timeout_s for d in rig.bus.drives), default=0.3)
-            probes, more = probe_cia402(bus, cia402, timeout)
-            heard.extend(more)
+            probes, sent = _probe(bus, rig, heard)
         end = time.time()
     finally:
         bus.shutdown()
-    return build_report(heard, start, end, rig, probes=probes, link=link,
+    return build_report(heard, start, end, rig, probes=probes, commands_sent=sent, link=link,
                         interface=interface.interface, channel=interface.channel)
+
+
+def _probe(bus: can.BusABC, rig: RigConfigs, heard: list[Heard],
+           ) -> tuple[dict[int, NodeProbe], dict[int, list[tuple[float, int]]] | None]:
+    """SDO reads of the CiA 402 drives; DISABLE commands to our protocol's drives, unless
+    another controller was heard (it commands them: ours would fight its commands)."""
+    drives = rig.bus.drives
+    cia402 = [d.node_id for d in drives if d.protocol == "cia402"]
+    timeout = max((d.sdo_timeout_s for d in drives), default=0.3)
+    probes, more = probe_cia402(bus, cia402, timeout)
+    heard.extend(more)
+    ids = rig.ids
+    others = {ids.heartbeat, *ids.drive_command}
+    if any(msg.arbitration_id in others for _, msg in heard):
+        return probes, None
+    ours = {i: ids.drive_command[i] for i, d in enumerate(drives) if d.protocol == "wirearm"}
+    if not ours:
+        return probes, None
+    sent, more = probe_wirearm(bus, ours)
+    heard.extend(more)
+    return probes, sent

@@ -10,6 +10,7 @@ maps its PDOs: the probe's SDO reads (`sdo.py`) fill in the rest.
 
 from __future__ import annotations
 
+import statistics
 import struct
 
 from drivers import codec
@@ -49,8 +50,11 @@ RESET_ADVICE = ("find and remove the cause, then RESET (pendant `r`, or `wirearm
                 "--sequence reset`): `wirearm run` clears drive faults on RESET")
 
 
-def check_drives(traffic: Traffic, rig: RigConfigs,
-                 probes: dict[int, NodeProbe] | None) -> DeviceResult:
+def check_drives(traffic: Traffic, rig: RigConfigs, probes: dict[int, NodeProbe] | None,
+                 commands_sent: dict[int, list[tuple[float, int]]] | None = None,
+                 ) -> DeviceResult:
+    """`probes`: SDO answers per CiA 402 node id; `commands_sent`: the probe's DISABLE
+    commands per drive index, (time, counter), for drives of our protocol."""
     result = DeviceResult()
     for index, drive in enumerate(rig.bus.drives):
         if drive.protocol == "odrive":
@@ -59,7 +63,8 @@ def check_drives(traffic: Traffic, rig: RigConfigs,
             probe = None if probes is None else probes.get(drive.node_id)
             result.extend(_cia402(traffic, rig, index, drive, probe, probes is not None))
         else:
-            result.extend(_wirearm(traffic, rig, index, drive))
+            sent = None if commands_sent is None else commands_sent.get(index)
+            result.extend(_wirearm(traffic, rig, index, drive, sent))
     return result
 
 
@@ -90,7 +95,8 @@ def position_findings(device: str, position_rad: float, velocity_rad_s: float | 
     return findings
 
 
-def _wirearm(traffic: Traffic, rig: RigConfigs, index: int, drive: DriveConfig) -> DeviceResult:
+def _wirearm(traffic: Traffic, rig: RigConfigs, index: int, drive: DriveConfig,
+             sent: list[tuple[float, int]] | None) -> DeviceResult:
     result = DeviceResult()
     device, ids = drive_name(index), rig.ids
     status_id = ids.drive_status[index]
@@ -101,10 +107,12 @@ def _wirearm(traffic: Traffic, rig: RigConfigs, index: int, drive: DriveConfig) 
         result.node(traffic, status_id, f"DriveStatus{index + 1}", device, "wirearm")
         result.findings.append(error(
             "device-missing", device,
-            f"{label}: no DriveStatus on 0x{status_id:03X} in {traffic.duration_s:.1f} s",
+            f"{label}: no DriveStatus on 0x{status_id:03X} in {traffic.duration_s:.1f} s"
+            + (f", not even in reply to {len(sent)} DISABLE commands" if sent else ""),
             f"power, CAN_H/CAN_L/GND wiring, bitrate, and the drive's node id against "
-            f"drives[{index}].node_id = {drive.node_id}; a drive that only answers commands "
-            "stays silent until `wirearm run` commands it"))
+            f"drives[{index}].node_id = {drive.node_id}"
+            + ("" if sent else "; a drive that only answers commands stays silent until "
+               "commanded: --probe sends it DISABLE commands (no motion)")))
         return result
     values, failures = heard.decoded(codec.decode_drive_status, (FrameError,))
     result.findings.extend(decode_findings(failures, heard.count, status_id, device,
@@ -128,6 +136,8 @@ def _wirearm(traffic: Traffic, rig: RigConfigs, index: int, drive: DriveConfig) 
         f"{latest.state.name}, faults {latest.faults.name or int(latest.faults)}, "
         f"position {latest.position_rad:.3f} rad"))
     result.findings.extend(_wirearm_state(device, latest))
+    if sent:
+        result.findings.extend(_echo_findings(device, values, sent, rig, ids.drive_command[index]))
     result.findings.extend(position_findings(device, latest.position_rad,
                                              latest.velocity_rad_s, rig))
     return result
@@ -152,6 +162,35 @@ def _wirearm_state(device: str, status: codec.DriveStatus) -> list[Finding]:
                                 "the drive rejects commands (bad CRC or counter) from someone",
                                 "another sender on the drive's command id?"))
     return findings
+
+
+def _echo_findings(device: str, values: list[tuple[float, codec.DriveStatus]],
+                   sent: list[tuple[float, int]], rig: RigConfigs,
+                   command_id: int) -> list[Finding]:
+    """How long the drive takes to show a probe command's counter as `accepted_counter`."""
+    latencies = []
+    for sent_s, counter in sent:
+        echo = next((t for t, v in values if t >= sent_s and v.accepted_counter == counter),
+                    None)
+        if echo is not None:
+            latencies.append(echo - sent_s)
+    if not latencies:
+        return [error("commands-not-accepted", device,
+                      f"the drive never shows the counter of our {len(sent)} DISABLE commands "
+                      f"on 0x{command_id:03X} as accepted_counter: it does not take commands",
+                      "its command id (node id), or it rejects them (CRC, counter): check "
+                      "the drive's firmware and node id")]
+    latency_s = statistics.median(latencies)
+    window_s = rig.bus.timing.drive_stale_after_s
+    if latency_s > window_s:
+        return [error("reply-latency", device,
+                      f"a command shows in the drive's status {fmt_period(latency_s)} after "
+                      f"it is sent, beyond timing.drive_stale_after_s ({fmt_period(window_s)})",
+                      "a gateway or bridge in the path, or an overloaded bus: the loop "
+                      "would act on stale feedback")]
+    return [ok("reply-latency", device,
+               f"takes commands: {len(latencies)} of {len(sent)} DISABLE commands answered, "
+               f"median {fmt_period(latency_s)}")]
 
 
 def _odrive(traffic: Traffic, rig: RigConfigs, index: int, drive: DriveConfig) -> DeviceResult:

@@ -3,7 +3,8 @@
 Frames are stamped with `msg.timestamp` when the interface gives one (socketcan: the kernel's
 receive time, so a stall of this process does not distort the periods it measures), else with
 `clock()` at receipt; the probe's timeouts are real time. Nothing is sent except SDO upload
-requests to configured CiA 402 nodes.
+requests to configured CiA 402 nodes and DISABLE commands to configured drives of our own
+protocol (a disabled drive stays disabled: no enable, no setpoint, no motion).
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ from collections.abc import Callable, Iterable
 
 import can
 
+from drivers import codec
+from drivers.codec import DriveCommand, DriveControl
 from firmware_host.preflight.sdo import (
     PROBE_OBJECTS,
     NodeProbe,
@@ -83,3 +86,33 @@ def _answers(bus: can.BusABC, node_id: int, index: int, subindex: int, timeout_s
         answers.append(answer)
         deadline = min(deadline, time.monotonic() + DUPLICATE_WAIT_S)
     return answers
+
+
+PROBE_COMMANDS = 10  # DISABLE commands per wirearm drive, one every PROBE_COMMAND_PERIOD_S
+PROBE_COMMAND_PERIOD_S = 0.02
+
+
+def disable_command(command_id: int, counter: int) -> can.Message:
+    """A DISABLE DriveCommand (setpoint 0, no feed-forward): a drive that answers commands
+    answers it, and echoes its counter as `accepted_counter`."""
+    return codec.encode_drive_command(command_id, DriveCommand(
+        0.0, 0.0, DriveControl.DISABLE, counter % codec.COUNTER_MODULO))
+
+
+def probe_wirearm(bus: can.BusABC, command_ids: dict[int, int],
+                  clock: Callable[[], float] = time.time,
+                  ) -> tuple[dict[int, list[tuple[float, int]]], list[Heard]]:
+    """Send `PROBE_COMMANDS` DISABLE commands to each drive (index -> command id); return
+    what was sent (index -> [(time, counter)]) and every frame heard meanwhile."""
+    sent: dict[int, list[tuple[float, int]]] = {index: [] for index in command_ids}
+    heard: list[Heard] = []
+    for k in range(1, PROBE_COMMANDS + 1):
+        for index, command_id in command_ids.items():
+            now = clock()
+            try:
+                bus.send(disable_command(command_id, k), timeout=PROBE_COMMAND_PERIOD_S)
+            except can.CanError:
+                continue  # no ACK or a full queue: the missing replies say so
+            sent[index].append((now, k % codec.COUNTER_MODULO))
+        heard.extend(listen(bus, PROBE_COMMAND_PERIOD_S, clock))
+    return sent, heard

@@ -35,14 +35,17 @@ _COMMAND_BYTES = {"wirearm": DRIVE_COMMAND.dlc, "cia402": 6, "odrive": 8}
 
 def build_report(frames: Iterable[Heard], start_s: float, end_s: float, rig: RigConfigs, *,
                  probes: dict[int, NodeProbe] | None = None,
+                 commands_sent: dict[int, list[tuple[float, int]]] | None = None,
                  link: LinkState | None = None, link_problem: str = "",
                  interface: str = "socketcan", channel: str = "") -> Report:
     """Everything heard between `start_s` and `end_s` (probe traffic included), judged.
 
-    `probes`: the SDO answers per CiA 402 node id (None: no probe was made). `link`: the
+    `probes`: the SDO answers per CiA 402 node id (None: no probe was made);
+    `commands_sent`: the probe's DISABLE commands per wirearm drive index. `link`: the
     socketcan interface's state (None with `link_problem` saying why, on socketcan only).
     """
     traffic = collect(frames, start_s, end_s)
+    probed = probes is not None or commands_sent is not None
     findings: list[Finding] = []
     link_json = _interface_json(interface, channel, link, link_problem)
     if interface == "socketcan":
@@ -52,14 +55,15 @@ def build_report(frames: Iterable[Heard], start_s: float, end_s: float, rig: Rig
                                   "check the adapter is plugged in and its driver loaded "
                                   "(dmesg, `ip link`); docs/hardware.md"))
             return Report(tuple(findings), interface=link_json, listen_s=end_s - start_s,
-                          probed=probes is not None, could_not_look=True)
+                          probed=probed, could_not_look=True)
         link_lines, could_look = link_findings(link, rig.bus.bus.bitrate)
         findings.extend(link_lines)
         if not could_look:
             return Report(tuple(findings), interface=link_json, listen_s=end_s - start_s,
-                          probed=probes is not None, could_not_look=True)
+                          probed=probed, could_not_look=True)
     devices = DeviceResult()
-    for part in (check_drives(traffic, rig, probes), check_load_cells(traffic, rig),
+    for part in (check_drives(traffic, rig, probes, commands_sent),
+                 check_load_cells(traffic, rig),
                  check_operator(traffic, rig), check_controller(traffic, rig),
                  check_truth(traffic, rig)):
         devices.extend(part)
@@ -72,14 +76,14 @@ def build_report(frames: Iterable[Heard], start_s: float, end_s: float, rig: Rig
                         if not (f.device in wrong and f.code == "device-missing")]
     devices.extend(unexpected)
     findings.extend(check_bus_frames(traffic))
-    findings.extend(probe_note(probes is not None))
+    findings.extend(probe_note(probed))
     bitrate = link.bitrate if link is not None and link.bitrate else rig.bus.bus.bitrate
     load, load_findings = bus_load_findings(traffic, rig, bitrate)
     findings.extend(load_findings)
     findings.extend(devices.findings)
     return Report(tuple(findings), nodes=tuple(sorted(devices.nodes, key=lambda n: n["id"])),
                   bus_load=load, interface=link_json, listen_s=round(end_s - start_s, 3),
-                  probed=probes is not None)
+                  probed=probed)
 
 
 def controller_bits_per_s(rig: RigConfigs) -> float:

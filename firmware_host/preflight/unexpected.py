@@ -150,5 +150,6 @@ def check_bus_frames(traffic: Traffic) -> list[Finding]:
 def probe_note(probed: bool) -> list[Finding]:
     if probed:
         return [info("probed", "bus", "probe: SDO reads of 0x1000, 0x1018, 0x603F, 0x6041, "
-                     "0x6064 from each CiA 402 drive (nothing written)")]
+                     "0x6064 from each CiA 402 drive (nothing written), DISABLE commands to "
+                     "each drive of our protocol (no enable, no motion)")]
     return []
