@@ -73,7 +73,8 @@ def build_report(frames: Iterable[Heard], start_s: float, end_s: float, rig: Rig
     wrong = {f.device for f in unexpected.findings if f.code == "wrong-node-id"}
     # A device found at another node id replaces its plain "missing" line.
     devices.findings = [f for f in devices.findings
-                        if not (f.device in wrong and f.code == "device-missing")]
+                        if not (f.device in wrong
+                                and f.code in ("device-missing", "device-unconfirmed"))]
     devices.extend(unexpected)
     findings.extend(check_bus_frames(traffic))
     findings.extend(probe_note(probed))
