@@ -16,7 +16,7 @@ from drivers.codec import DriveFault, DriveState, DriveStatus, EStop, Heartbeat,
 from drivers.codec import TensionFlag as Flag
 from drivers.config import FrameIds, load_bus_config
 from firmware_host.preflight import Report, RigConfigs, Severity, Verdict, build_report
-from firmware_host.preflight.interface import link_findings, parse_ip_link
+from firmware_host.preflight.interface import _sysfs_link_state, link_findings, parse_ip_link
 from firmware_host.preflight.sdo import decode_upload_response, encode_upload_request
 from firmware_host.preflight.unexpected import who_might_send
 
@@ -228,6 +228,17 @@ def test_a_vcan_and_a_down_interface():
     assert report.verdict is Verdict.COULD_NOT_LOOK and report.to_json()["exit_code"] == 2
     assert {f.code for f in report.findings} == {"interface-down"}
     assert parse_ip_link("Device \"can9\" does not exist.") is None
+
+
+def test_without_iproute2_sysfs_says_up_or_down(tmp_path):
+    (tmp_path / "can0").mkdir()
+    (tmp_path / "can0" / "flags").write_text("0x40\n", encoding="ascii")
+    down = _sysfs_link_state("can0", tmp_path)
+    assert down is not None and not down.up
+    (tmp_path / "can0" / "flags").write_text("0x41\n", encoding="ascii")
+    up = _sysfs_link_state("can0", tmp_path)
+    assert up is not None and up.up
+    assert _sysfs_link_state("can1", tmp_path) is None
 
 
 # -- the probe's SDO frames ---------------------------------------------------------------------

@@ -11,6 +11,7 @@ from __future__ import annotations
 import re
 import subprocess
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 from firmware_host.preflight.findings import Finding, error, info, ok, warning
@@ -90,11 +91,20 @@ def read_link_state(channel: str) -> tuple[LinkState | None, str]:
         done = subprocess.run(["ip", "-details", "-statistics", "link", "show", channel],
                               capture_output=True, text=True, timeout=5.0, check=False)
     except (OSError, subprocess.SubprocessError) as err:
-        return None, f"cannot run `ip` ({err})"
+        return _sysfs_link_state(channel), f"cannot run `ip` ({err}): only up/down known"
     if done.returncode != 0:
         return None, done.stderr.strip() or f"`ip link show {channel}` failed"
     state = parse_ip_link(done.stdout)
     return (state, "") if state else (None, f"cannot read `ip` output for {channel}")
+
+
+def _sysfs_link_state(channel: str, root: Path = Path("/sys/class/net")) -> LinkState | None:
+    """Up or down from sysfs alone (no iproute2 on the host), or None without the device."""
+    try:
+        flags = int((root / channel / "flags").read_text(encoding="ascii"), 16)
+    except (OSError, ValueError):
+        return None
+    return LinkState(name=channel, up=bool(flags & 0x1))
 
 
 def link_findings(link: LinkState, configured_bitrate: int) -> tuple[list[Finding], bool]:
@@ -107,7 +117,7 @@ def link_findings(link: LinkState, configured_bitrate: int) -> tuple[list[Findin
     findings: list[Finding] = []
     if link.kind != "can":
         findings.append(info("interface-virtual", "interface",
-                             f"{name} is up ({link.kind or 'not a CAN controller'}): no "
+                             f"{name} is up ({link.kind or 'no CAN details reported'}): no "
                              "bitrate, error counters or bus-off to report"))
         return findings, True
     text = f"{name} up, {link.can_state or 'state ?'}, bitrate {link.bitrate or '?'}"
