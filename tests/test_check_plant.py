@@ -250,6 +250,19 @@ def test_an_odrive_at_its_factory_heartbeat_against_a_0_1_s_timeout():
     assert "100.0 ms" in message(report, "drive1", "heartbeat-period")
 
 
+def test_two_odrive_axes_on_one_node_id_double_its_heartbeat():
+    plant = Plant(sim_config(), drives("odrive", (10, 11)))
+    heard = record(plant)
+    node11 = [(t, msg) for t, msg in heard if msg.arbitration_id >> 5 == 11]
+    # A second axis, also set to node 10, 10 ms out of phase with the first.
+    twin = [(t + 0.01, can.Message(arbitration_id=msg.arbitration_id - (1 << 5),
+                                   is_extended_id=False, data=msg.data)) for t, msg in node11]
+    report = build_report(heard + twin, LISTEN_FROM_S, LISTEN_TO_S,
+                          rig(drives("odrive", (10, 11))), interface="virtual")
+    line = message(report, "drive1", "heartbeat-period")
+    assert "two axes on one node id" in line and "10.0 ms" in line
+
+
 def test_drive_status_slower_than_its_freshness_window():
     report = check(BUS, None, sim=sim_config(status_rate_hz=40.0))  # 25 ms > 20 ms
     assert errors(report) == {"drive1": {"frame-period"}, "drive2": {"frame-period"}}

@@ -64,6 +64,9 @@ def heartbeat_timing(traffic: Traffic, heartbeat_id: int, device: str, drive: Dr
         findings.append(warning(
             "heartbeat-period", device,
             f"Heartbeat every {fmt_period(period_s)}, bus.yaml says heartbeat_period_s "
-            f"{fmt_period(configured_s)}",
-            f"set {setting} = {configured_s * 1e3:g}, or bus.yaml to what the drive does"))
+            f"{fmt_period(configured_s)}"
+            + (" (twice as often: two axes on one node id?)"
+               if abs(2 * period_s - configured_s) < 0.25 * configured_s else ""),
+            f"set {setting} = {configured_s * 1e3:g}, or bus.yaml to what the drive does; "
+            "each axis needs its own axis.config.can.node_id"))
     return findings

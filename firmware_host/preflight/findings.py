@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 
@@ -87,7 +87,6 @@ class Report:
     listen_s: float = 0.0
     probed: bool = False
     could_not_look: bool = False
-    extra: Mapping[str, Any] = field(default_factory=dict)
 
     @property
     def verdict(self) -> Verdict:
@@ -110,8 +109,7 @@ class Report:
                 "findings": [f.to_json() for f in self.findings],
                 "nodes": [dict(n) for n in self.nodes],
                 "bus_load": None if self.bus_load is None else dict(self.bus_load),
-                "interface": None if self.interface is None else dict(self.interface),
-                **self.extra}
+                "interface": None if self.interface is None else dict(self.interface)}
 
     def text(self) -> str:
         lines = [f.line() for f in sorted_findings(self.findings)]
