@@ -1,6 +1,6 @@
 """`wirearm check` and `wirearm sim` as separate processes on vcan0: the pre-flight of an idle
-simulated rig over the kernel's CAN stack (ready, exit 0), and of a bus with nobody on it
-(not ready, exit 1, every configured device named missing).
+simulated rig over the kernel's CAN stack, with the probe (ready, exit 0), and of a bus with
+nobody on it (not ready, exit 1, every configured device named missing).
 
 Timing is relaxed for emulated guests (tests/vcan/closed_loop.py: 1 s freshness windows, the
 plant at 200 Hz); what is asserted is what the processes report, never how fast.
@@ -29,12 +29,13 @@ LISTEN_S = "3"
 DEVICES = {"drive1", "drive2", "loadcell1", "loadcell2"}
 
 
-def run_check(processes: ProcessGroup, configs: LoopConfigs) -> tuple[int, dict[str, Any]]:
+def run_check(processes: ProcessGroup, configs: LoopConfigs,
+              *extra: str) -> tuple[int, dict[str, Any]]:
     """`wirearm check --json` as its own process; its exit code and its report."""
     proc = processes.start([sys.executable, "-m", "firmware_host.cli", "check",
                             "--bus-config", str(configs.bus),
                             "--control-config", str(configs.control),
-                            "--listen", LISTEN_S, "--json"])
+                            "--listen", LISTEN_S, "--json", *extra])
     out, err = proc.communicate(timeout=STARTUP_S)
     lines = out.strip().splitlines()
     assert lines, f"no JSON report on stdout; stderr:\n{err}"
@@ -51,7 +52,7 @@ def test_check_finds_the_simulated_rig_ready(
     plant: Child = start_plant(processes, configs, vcan0, tmp_path)
     assert recv_all(watch, count=1, timeout=STARTUP_S), plant.describe()
 
-    code, report = run_check(processes, configs)
+    code, report = run_check(processes, configs, "--probe")
     errors = [f for f in report["findings"] if f["severity"] == "error"]
     assert (code, report["verdict"], errors) == (0, "ready", []), plant.describe()
     present = {f["device"] for f in report["findings"] if f["code"] == "device-present"}
@@ -60,6 +61,9 @@ def test_check_finds_the_simulated_rig_ready(
     assert "interface-virtual" in {f["code"] for f in report["findings"]}
     heard = {n["id"] for n in report["nodes"] if n["count"] > 0}
     assert {f"0x{i:03X}" for i in (*ids.drive_status, *ids.tension)} <= heard
+    # The probe's DISABLE commands crossed to the plant process and were answered.
+    answered = {f["device"] for f in report["findings"] if f["code"] == "reply-latency"}
+    assert (report["probed"], answered) == (True, {"drive1", "drive2"})
     assert plant.running(), plant.describe()
 
 
