@@ -19,6 +19,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "firmware_host.commands.demo",
     "firmware_host.commands.calibrate",
     "firmware_host.commands.run",
+    "firmware_host.commands.check",
     "firmware_host.commands.jog",
     "firmware_host.commands.model",
     "firmware_host.commands.monitor",
