@@ -17,6 +17,7 @@ from drivers.codec import DriveFault, DriveState
 from drivers.config import DriveConfig
 from drivers.errors import FrameError
 from drivers.odrive_codec import (
+    AxisError,
     AxisState,
     Cmd,
     decode_encoder_estimates,
@@ -195,6 +196,11 @@ def _odrive(traffic: Traffic, rig: RigConfigs, index: int, drive: DriveConfig) -
 
 
 def _odrive_state(device: str, axis_error: int, state: AxisState) -> list[Finding]:
+    if axis_error == AxisError.WATCHDOG_TIMER_EXPIRED and state is AxisState.IDLE:
+        # An idle ODrive's CAN watchdog runs out while no controller feeds it: normal before
+        # `wirearm run`, which clears it with Clear_Errors before asking for closed loop.
+        return [ok("drive-idle-watchdog", device, "idle with WATCHDOG_TIMER_EXPIRED, as an "
+                   "ODrive is that nobody commands yet (wirearm run clears it)")]
     if axis_error:
         return [error("drive-fault", device,
                       f"axis error {describe_axis_error(axis_error)}",
