@@ -17,13 +17,13 @@ from drivers import codec
 from drivers.bus import BusWriter, open_bus
 from drivers.codec import DriveFault, DriveState, DriveStatus, Tension, TensionFlag
 from drivers.config import BusConfig, FrameIds, InterfaceConfig
-from drivers.crc import frame_crc
 from drivers.dispatch import BusReader
 from drivers.drive import MotorDrive, make_drives
 from drivers.errors import BusOpenError
 from drivers.health import HealthState, RejectReason
 from drivers.jog import OperatorInput
 from drivers.loadcell import LoadCell
+from tests.crc_reference import reference_frame_crc
 
 CONFIG = BusConfig()
 IDS = FrameIds(CONFIG)
@@ -256,12 +256,33 @@ def test_arbitrary_frames_never_crash_and_never_become_measurements(frames):
     assert abs(operator.jog(0.0).tip_angle_rate_rad_s) <= 2.0
 
 
+def _tension_payload(raw_tension: int, flags: int, counter: int) -> bytes:
+    """The Tension frame's five payload bytes, built by hand from docs/bus.md's layout
+    (int32 at 10 uN, then 4 flag bits and a 4-bit counter), not with the codec."""
+    word = (raw_tension & 0xFFFFFFFF) | flags << 32 | counter << 36
+    return word.to_bytes(5, "little")
+
+
 @settings(max_examples=200, derandomize=True)
-@given(data=st.binary(min_size=6, max_size=6))
-def test_random_payloads_on_a_protected_id_pass_only_with_a_matching_crc(data):
+@given(raw_tension=st.integers(-500_000, 20_000_000),  # -5 .. 200 N: plausible
+       flags=st.integers(0, 3), counter=st.integers(0, 15),
+       corruption=st.one_of(st.none(), st.tuples(st.integers(0, 5), st.integers(1, 255))))
+def test_random_payloads_on_a_protected_id_pass_only_with_a_matching_crc(
+        raw_tension, flags, counter, corruption):
+    payload = _tension_payload(raw_tension, flags, counter)
+    data = bytearray(payload + bytes((reference_frame_crc(IDS.tension[0], payload),)))
+    if corruption is not None:  # one byte changed, CRC byte included: CRC-8 sees every one
+        index, mask = corruption
+        data[index] ^= mask
     cell = LoadCell.from_config(CONFIG, 0)
     used = cell.handle(can.Message(arbitration_id=IDS.tension[0], data=data), 0.0)
-    assert not used or data[-1] == frame_crc(IDS.tension[0], data[:-1])
+    assert used == (corruption is None)
+    reading = cell.reading()
+    if used:
+        assert reading is not None and reading.tension_n == pytest.approx(raw_tension * 1e-5)
+    else:
+        assert reading is None
+        assert cell.health(0.0).rejected == {RejectReason.BAD_CRC: 1}
 
 
 def test_one_drain_takes_every_frame_behind_an_unknown_id(bus_pair):
