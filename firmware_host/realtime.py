@@ -133,9 +133,13 @@ def run_loop(executive: Executive, clock: Clock, period_s: float, *,
         executive.startup(start_s)
     compute_s = 0.0
     while not (stop is not None and stop.is_set()):
+        # Before waiting: a wait for a deadline past the end would count a cycle never run.
+        if (duration_s is not None
+                and schedule.deadline_s + period_s - start_s > duration_s + 1e-9):
+            break
         deadline = schedule.wait_next()
         if duration_s is not None and deadline - start_s > duration_s + 1e-9:
-            break
+            break  # an overrun skipped past the end
         lateness_s = clock.now() - deadline  # at wake-up, before any of the cycle's work
         if before_cycle is not None:
             before_cycle(clock.now())

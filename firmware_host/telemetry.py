@@ -12,9 +12,10 @@ import contextlib
 import csv
 import queue
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import TracebackType
+from typing import TextIO
 
 from firmware_host.state_machine import State
 
@@ -30,28 +31,42 @@ COLUMNS: tuple[str, ...] = (
 Record = tuple[float | int | str, ...]
 
 
+def _open_log(path: Path) -> TextIO:
+    return path.open("w", newline="", encoding="utf-8")
+
+
 class TelemetryWriter:
     """Background CSV writer: records batched in the loop, written by a thread.
 
     The loop appends to a plain list (no lock); every `batch_size` records the list is handed
     to the writer thread through a bounded queue, so the thread wakes (and takes the GIL) a
     few times a second instead of every cycle. A full queue drops the batch and counts its
-    records in `dropped`: the loop never waits for the disk.
+    records in `dropped`: the loop never waits for the disk. `written` counts records flushed
+    to the file; every recorded row ends up in exactly one of the two.
     """
 
-    def __init__(self, path: str | Path, queue_size: int = 64, batch_size: int = 256) -> None:
+    def __init__(self, path: str | Path, queue_size: int = 64, batch_size: int = 256, *,
+                 open_log: Callable[[Path], TextIO] = _open_log) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._queue: queue.Queue[list[Record] | None] = queue.Queue(maxsize=queue_size)
         self._batch: list[Record] = []
         self._batch_size = batch_size
-        self.dropped = 0
+        # One counter per thread: `+=` on a shared attribute could lose an update.
+        self._dropped_in_loop = 0
+        self._dropped_in_writer = 0
         self.written = 0
         self.error: OSError | None = None  # why the writer stopped, if it did
         # Opened here: a log that cannot be written is a start-up error, not a silent loss.
-        self._handle = self.path.open("w", newline="", encoding="utf-8")
+        self._handle = open_log(self.path)
         self._thread = threading.Thread(target=self._run, name="telemetry", daemon=True)
         self._thread.start()
+
+    @property
+    def dropped(self) -> int:
+        """Records lost: batches the queue had no room for, and everything after (and in)
+        the batch during which the writer failed."""
+        return self._dropped_in_loop + self._dropped_in_writer
 
     def record(self, values: Record) -> None:
         """Called from the loop: never blocks."""
@@ -62,39 +77,50 @@ class TelemetryWriter:
     def _hand_over(self) -> None:
         batch, self._batch = self._batch, []
         if self.error is not None:
-            self.dropped += len(batch)
+            self._dropped_in_loop += len(batch)
             return
         try:
             self._queue.put_nowait(batch)
         except queue.Full:
-            self.dropped += len(batch)
+            self._dropped_in_loop += len(batch)
 
     def _run(self) -> None:
-        with self._handle as handle:
+        handle = self._handle
+        batch: list[Record] | None = None
+        try:
             writer = csv.writer(handle)
-            try:
-                writer.writerow(COLUMNS)
-                while (batch := self._queue.get()) is not None:
-                    writer.writerows(batch)
-                    self.written += len(batch)
-            except OSError as err:  # disk full, device gone: stop writing, keep counting
-                self.error = err
-                self._drain_queue()
+            writer.writerow(COLUMNS)
+            handle.flush()
+            while (batch := self._queue.get()) is not None:
+                writer.writerows(batch)
+                handle.flush()  # so that `written` means on the file, not in a buffer
+                self.written += len(batch)
+        except OSError as err:  # disk full, device gone: stop writing, keep counting
+            self.error = err
+            failed = len(batch) if batch is not None else 0  # the batch being written
+            self._dropped_in_writer += failed + self._drain_queue()
+        finally:
+            # After a failed write the buffer still holds rows, and closing retries them.
+            with contextlib.suppress(OSError):
+                handle.close()
 
-    def _drain_queue(self) -> None:
+    def _drain_queue(self) -> int:
+        """Empty the queue; the number of records it held."""
+        records = 0
         while True:
             try:
                 batch = self._queue.get_nowait()
             except queue.Empty:
-                return
+                return records
             if batch is not None:
-                self.dropped += len(batch)
+                records += len(batch)
 
     def close(self, timeout_s: float = 10.0) -> None:
         """Flush everything recorded and stop the thread (bounded: a dead disk cannot hang
         the caller)."""
         if not self._thread.is_alive():  # the writer failed: nothing will take the queue
-            self.dropped += len(self._batch)
+            # (including a batch handed over between its failure and its last drain)
+            self._dropped_in_loop += len(self._batch) + self._drain_queue()
             self._batch = []
             return
         if self._batch:
@@ -102,10 +128,12 @@ class TelemetryWriter:
             try:
                 self._queue.put(batch, timeout=timeout_s)
             except queue.Full:
-                self.dropped += len(batch)
+                self._dropped_in_loop += len(batch)
         with contextlib.suppress(queue.Full):
             self._queue.put(None, timeout=timeout_s)
         self._thread.join(timeout_s)
+        if not self._thread.is_alive():  # a batch put after the writer's last drain
+            self._dropped_in_loop += self._drain_queue()
 
     def __enter__(self) -> TelemetryWriter:
         return self

@@ -1,5 +1,6 @@
-"""A scripted device bus for executive tests that need no physics: two wirearm drives that
-follow their last command at once, two load cells that read whatever the test says.
+"""A fake clock, and a scripted device bus for executive tests that need no physics: two
+wirearm drives that follow their last command at once, two load cells that read whatever the
+test says.
 
 `DeviceBus` is a `can.BusABC` handed to the `Executive` through its constructor. Each
 `emit(now)` queues one status frame per drive and one tension frame per load cell, all valid
@@ -34,6 +35,23 @@ from drivers.codec import (
 from drivers.config import FrameIds
 from firmware_host.executive import CycleReport, Executive
 from firmware_host.telemetry import TelemetryWriter
+
+
+class FakeClock:
+    """A `firmware_host.timing.Clock` on simulated seconds: `sleep_until` jumps there, and
+    `spend` stands for a cycle's compute time (to make cycles overrun)."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep_until(self, deadline_s: float) -> None:
+        self.t = max(self.t, deadline_s)
+
+    def spend(self, seconds: float) -> None:
+        self.t += seconds
 
 
 class DeviceBus(can.BusABC):

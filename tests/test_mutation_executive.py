@@ -16,27 +16,11 @@ from drivers.codec import DriveControl, Target, encode_target
 from firmware_host.executive import CycleReport, Executive
 from firmware_host.realtime import run_loop
 from firmware_host.state_machine import TRANSITIONS, Event, FaultReason, State, StateMachine
-from tests.fake_devices import DeviceBus, make_executive, step
+from tests.fake_devices import DeviceBus, FakeClock, make_executive, step
 from tests.loop_support import ARM, BUS, CONTROL, IDS
 
 PERIOD_S = CONTROL.period_s
 STREAK = CONTROL.overrun_fault_streak
-
-
-class FakeClock:
-    """Simulated seconds: `sleep_until` jumps there, `spend` is a cycle's compute time."""
-
-    def __init__(self) -> None:
-        self.t = 0.0
-
-    def now(self) -> float:
-        return self.t
-
-    def sleep_until(self, deadline_s: float) -> None:
-        self.t = max(self.t, deadline_s)
-
-    def spend(self, seconds: float) -> None:
-        self.t += seconds
 
 
 def _run_with_slow_cycles(executive: Executive, bus: DeviceBus, slow: list[bool],
@@ -87,6 +71,16 @@ def test_a_streak_broken_by_one_cycle_on_time_does_not_fault() -> None:
     assert executive.machine.fault_reason is FaultReason.NONE
     assert reports[-1].state is State.RUN
     assert executive.missed_deadlines == 3 * (STREAK - 1)
+
+
+def test_run_loop_runs_exactly_the_cycles_of_its_duration_on_their_deadlines() -> None:
+    executive, bus = make_executive(ARM, CONTROL, BUS)
+    times: list[float] = []
+    timing = run_loop(executive, FakeClock(), PERIOD_S, duration_s=0.1, before_cycle=bus.emit,
+                      on_cycle=lambda report: times.append(report.time_s))
+    assert len(times) == timing.cycles == 50  # `wirearm run --json` reports timing.cycles
+    assert times == pytest.approx([PERIOD_S * (k + 1) for k in range(50)], abs=1e-12)
+    assert timing.missed_deadlines == 0 and executive.overrun_streak == 0
 
 
 # -- safe_action ------------------------------------------------------------------------------
