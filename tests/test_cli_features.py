@@ -50,7 +50,7 @@ def _write_log(path: Path, columns: tuple[str, ...], rows: int = 400,
         writer.writerow(columns)
         for k in range(rows):
             t = 0.002 * k
-            values = {name: 0.0 for name in columns}
+            values: dict[str, float | str] = {name: 0.0 for name in columns}
             values.update({
                 "time_s": t, "lateness_s": (1e-5 * (k % 7)) if late else 0.0,
                 "compute_s": 2e-4, "state": "RUN" if k > 50 else "PRETENSION",
