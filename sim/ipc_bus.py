@@ -37,6 +37,7 @@ HEADER = struct.Struct("<IBB")  # arbitration id, flags, dlc
 MAX_DATA = 64                   # CAN FD
 MAX_DATAGRAM = HEADER.size + MAX_DATA
 MAX_ARBITRATION_ID = 0x1FFFFFFF
+SEND_POLL_S = 0.001             # a blocked send retries this often
 
 
 class FrameFlags(IntFlag):
@@ -112,10 +113,10 @@ class IpcBus(can.BusABC):
                 if remaining is not None and remaining <= 0.0:
                     raise can.CanOperationError("Transmit buffer full (IPC socket)",
                                                 error_code=errno.ENOBUFS) from err
-                _, writable, _ = select.select([], [self._sock], [], remaining)
-                if not writable and deadline is not None:
-                    raise can.CanOperationError("Transmit buffer full (IPC socket)",
-                                                error_code=errno.ENOBUFS) from err
+                # Retried in slices: a unix socket reads as writable only once its buffer is
+                # three quarters empty, but a frame fits as soon as one has been read.
+                select.select([], [self._sock], [],
+                              SEND_POLL_S if remaining is None else min(remaining, SEND_POLL_S))
             except OSError as err:  # the other end is gone (EPIPE), or this one is closed
                 raise can.CanOperationError(f"IPC send failed: {err}",
                                             error_code=err.errno) from err
