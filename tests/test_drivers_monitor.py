@@ -14,9 +14,10 @@ import pytest
 from drivers import codec
 from drivers.bus import open_bus
 from drivers.codec import EStop, Heartbeat, Tension, TensionFlag
-from drivers.config import BusConfig, FrameIds, InterfaceConfig
+from drivers.config import BusConfig, FrameIds, InterfaceConfig, load_bus_config
 from firmware_host.commands import monitor
 from firmware_host.errors import UserError
+from tests.conftest import REPO
 
 CONFIG = BusConfig()
 IDS = FrameIds(CONFIG)
@@ -39,27 +40,62 @@ def sample_frames() -> list[can.Message]:
     return frames
 
 
-def test_monitor_decodes_counts_and_rejects():
-    channel = f"mon-{uuid.uuid4().hex[:8]}"
-    config = InterfaceConfig(channel=channel)
-    with open_bus(config) as listener, open_bus(config) as sender:
-        for frame in sample_frames():
-            sender.send(frame)
-        report = monitor.run_monitor(listener, monitor.BusMonitor(CONFIG), duration_s=0.2)
-    assert report["frames"] == 8
+class ScriptedBus(can.BusABC):
+    """Delivers its frames, then raises KeyboardInterrupt the way Ctrl-C reaches a live
+    session: the monitor's own end condition, with no clock involved."""
+
+    def __init__(self, frames: list[can.Message]) -> None:
+        super().__init__(channel="scripted")
+        self.pending = list(frames)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if not self.pending:
+            raise KeyboardInterrupt
+        return self.pending.pop(0), False
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        raise AssertionError("the monitor never sends")
+
+
+def test_monitor_decodes_counts_and_rejects_until_ctrl_c():
+    bus = ScriptedBus(sample_frames())
+    seen: list[int] = []
+    report = monitor.run_monitor(bus, monitor.BusMonitor(CONFIG), duration_s=None,
+                                 listeners=(lambda msg: seen.append(msg.arbitration_id),))
+    bus.shutdown()
+    assert report["frames"] == 8 and len(seen) == 8  # every frame reached the recorder too
     tension = report["ids"]["0x041"]
     assert tension["name"] == "Tension1" and tension["count"] == 5
     assert tension["latest"] == {"tension_n": 6.5, "flags": "NONE", "counter": 4}
     assert report["ids"]["0x070"]["latest"]["cycle_counter"] == 99
+    assert report["ids"]["0x5AA"]["name"] == "unknown"
     assert report["rejected"] == {"bad_crc": 1, "unknown_id": 1}
     text = monitor.format_report(report)
     assert "Tension1" in text and "tension_n=6.5" in text
 
 
-def test_monitor_command_prints_json_and_records_a_replayable_log(tmp_path, capsys):
+def test_report_rates_are_counts_over_the_elapsed_time():
+    observed = monitor.BusMonitor(CONFIG)
+    for frame in sample_frames():
+        observed.observe(frame)
+    report = observed.report(elapsed_s=0.5)
+    assert report["frames_per_s"] == 16.0 and report["ids"]["0x041"]["rate_hz"] == 10.0
+    assert observed.report(elapsed_s=0.0)["ids"]["0x041"]["rate_hz"] == 0.0
+
+
+def test_counter_jumps_are_counted_per_id():
+    observed = monitor.BusMonitor(CONFIG)
+    for counter in (0, 1, 5, 6):  # 1 -> 5 skips more than max_counter_step
+        observed.observe(codec.encode_tension(IDS.tension[0], Tension(1.0, TensionFlag.NONE,
+                                                                       counter)))
+    assert observed.report(1.0)["rejected"] == {"counter_jump": 1}
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".asc", ".log"])
+def test_monitor_command_prints_json_and_records_a_replayable_log(tmp_path, capsys, suffix):
     # Digits in the name once overflowed BLF's channel field: keep a large number in it.
     channel = f"mon-{uuid.uuid4().hex[:8]}-70000"
-    record = tmp_path / "session.blf"
+    record = tmp_path / f"session{suffix}"
     args = parse(["--bus", "virtual", "--channel", channel, "--duration", "0.6", "--json",
                   "--record", str(record)])
     stop = threading.Event()
@@ -81,25 +117,15 @@ def test_monitor_command_prints_json_and_records_a_replayable_log(tmp_path, caps
         stop.set()
         thread.join()
     report = json.loads(capsys.readouterr().out)
+    # How many frames arrive in 0.6 s is the machine's business; that they are all decoded,
+    # counted and recorded is ours.
     entry = report["ids"]["0x042"]
-    assert entry["count"] > 5 and entry["rate_hz"] > 10
+    assert entry["count"] >= 1 and entry["count"] == report["frames"]
     assert report["rejected"].get("counter_jump", 0) == 0
     recorded = list(can.LogReader(record))
     assert len(recorded) == report["frames"]
+    assert [m.arbitration_id for m in recorded] == [IDS.tension[1]] * len(recorded)
     assert codec.decode_tension(recorded[-1]).tension_n == 1.0
-
-
-@pytest.mark.parametrize("suffix", [".asc", ".log"])
-def test_recording_formats_round_trip_through_python_can(tmp_path, suffix):
-    path = tmp_path / f"x{suffix}"
-    frames = sample_frames()
-    writer = can.Logger(path)
-    for frame in frames:
-        writer(frame)
-    writer.stop()
-    back = list(can.LogReader(path))
-    assert [(m.arbitration_id, bytes(m.data)) for m in back] == [
-        (m.arbitration_id, bytes(m.data)) for m in frames]
 
 
 def test_monitor_on_an_unopenable_bus_is_a_user_error():
@@ -114,5 +140,7 @@ def test_monitor_refuses_a_non_positive_duration():
         args.func(args)
 
 
-def test_default_config_file_exists():
-    assert Path(monitor.DEFAULT_CONFIG).is_file()
+def test_the_default_config_is_the_shipped_bus_yaml():
+    args = parse([])
+    assert Path(args.config) == Path(monitor.DEFAULT_CONFIG)
+    assert load_bus_config(args.config) == load_bus_config(REPO / "configs" / "bus.yaml")
