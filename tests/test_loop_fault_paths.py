@@ -95,8 +95,11 @@ def test_the_move_back_to_zero_becomes_a_hold_when_a_drive_drops_out() -> None:
             if cycle % 10 == 0:
                 loop.send_operator(frames.jog(0.5, True))
             run(loop, PERIOD_S)
-        while loop.executive.machine.fault_reason is not FaultReason.JOG_LOST:
+        for _ in range(round(0.5 / PERIOD_S)):  # JOG_LOST is due within 80 ms + P
+            if loop.executive.machine.fault_reason is FaultReason.JOG_LOST:
+                break
             run(loop, PERIOD_S)
+        assert loop.executive.machine.fault_reason is FaultReason.JOG_LOST
         run(loop, 5 * PERIOD_S)  # a few cycles on the way back to the zero
         at_drop = loop.executive.controller.last_command_rad
         loop.plant.drives[0].state = DriveState.DISABLED  # drops out (safe torque off)

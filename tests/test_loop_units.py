@@ -13,7 +13,7 @@ from controller.config import ArmConfig
 from controller.config.schema import ConfigError, load_section
 from controller.control_config import ControlConfig, load_control_config
 from controller.control_law import ControlInput, ControlOutput, Mode, TensionController
-from controller.inverse import Target
+from controller.forward import forward_statics
 from controller.kinematics import pulley_reel_in_m, wire_length_change_m
 from controller.teleop import TargetGenerator
 from controller.tip_observer import tip_angle_from_wires
@@ -147,24 +147,57 @@ def _track(law: TensionController, target: float, tension: tuple[float, float],
     return law.update(ControlInput(Mode.TRACK, target, tension, valid, position), 0.002)
 
 
-def test_feedforward_is_the_wire_kinematics_of_the_inverse_solution(arm: ArmConfig) -> None:
+def _reel_in_from_hole_positions_m(theta_rad: np.ndarray, tension_n: tuple[float, float],
+                                  arm: ArmConfig) -> np.ndarray:
+    """Wire each pulley has reeled in, (2,) m, from first principles: each wire runs straight
+    from its hole in one vertebra's face to the hole in the next (faces h0/2 either side of
+    the pin, holes d/2 above and below the axis), and the free wire stretches by T l / (E A).
+    Plain vector geometry: none of controller.kinematics is used."""
+    half_gap = arm.joint_gap_m / 2
+    area = math.pi * arm.wire_diameter_m**2 / 4
+    reel_in = []
+    for wire, offset in ((0, arm.wire_spacing_m / 2), (1, -arm.wire_spacing_m / 2)):
+        path = 0.0
+        for angle in theta_rad:  # in the frame of the link before the joint, pin at 0
+            before = np.array([-half_gap, offset])
+            after = np.array([half_gap * math.cos(angle) - offset * math.sin(angle),
+                              half_gap * math.sin(angle) + offset * math.cos(angle)])
+            path += float(np.hypot(*(after - before))) - arm.joint_gap_m
+        stretch = tension_n[wire] * arm.wire_free_length_m / (arm.wire_modulus_pa * area)
+        reel_in.append(stretch - path)
+    return np.array(reel_in)
+
+
+def test_feedforward_moves_the_pulleys_by_the_wire_geometry_of_the_commanded_state(
+        arm: ArmConfig) -> None:
+    """Independent of the law's own kinematics: the state the law commands is the forward
+    statics of its desired tensions, and its pulleys move by that state's reel-in from hole
+    positions (above) between two targets. The pulley zero and the reference state cancel in
+    the difference."""
     law = _zeroed(arm, dataclasses.replace(CONTROL, feedback_enabled=False,
                                            pulley_velocity_limit_rad_s=1000.0))
-    assert law.pulley_zero_rad is not None
-    target = law.reference_tip_angle_rad + 0.3
-    output = None
-    for _ in range(50):
-        output = _track(law, target, (3.0, 2.0))
-    assert output is not None
-    solution = law.inverse.solve(Target.tip_angle(target))
-    reel_in = pulley_reel_in_m(wire_length_change_m(solution.theta_rad, arm),
-                               solution.tension_n, arm)
-    reference = pulley_reel_in_m(wire_length_change_m(law._reference_theta, arm),
-                                 np.full(2, law.pretension_n), arm)
-    expected = law.pulley_zero_rad + (reel_in - reference) / arm.pulley_radius_m
-    assert np.allclose(output.pulley_command_rad, expected, atol=1e-6)
-    assert np.allclose(output.desired_tension_n, solution.tension_n, atol=1e-6)
-    assert output.pulley_command_rad[0] > law.pulley_zero_rad[0]  # bending up reels in wire 1
+    outputs = {}
+    for offset_rad in (0.0, 0.3):
+        target = law.reference_tip_angle_rad + offset_rad
+        for _ in range(50):
+            outputs[offset_rad] = _track(law, target, (3.0, 2.0))
+    reel_in = {}
+    for offset_rad, output in outputs.items():
+        assert output.correction_rad == (0.0, 0.0)  # feedforward alone
+        tension = output.desired_tension_n
+        assert all(CONTROL.min_tension_n < t < CONTROL.max_tension_n for t in tension)
+        state = forward_statics(arm, tension, law.load).theta_rad
+        tip_rad = arm.base_angle_rad + float(np.sum(state))
+        assert tip_rad == pytest.approx(law.reference_tip_angle_rad + offset_rad, abs=1e-6)
+        reel_in[offset_rad] = _reel_in_from_hole_positions_m(state, tension, arm)
+    moved_rad = (np.array(outputs[0.3].pulley_command_rad)
+                 - np.array(outputs[0.0].pulley_command_rad))
+    expected_rad = (reel_in[0.3] - reel_in[0.0]) / arm.pulley_radius_m
+    assert np.allclose(moved_rad, expected_rad, atol=1e-6), (moved_rad, expected_rad)
+    # Hand check of the size: bending up by 0.3 rad shortens the upper wire by about
+    # (d/2) * 0.3 = 1.6 mm (0.16 rad of a 10 mm pulley) and lets the lower one out as much.
+    assert moved_rad[0] == pytest.approx(0.161, abs=0.02)
+    assert moved_rad[1] == pytest.approx(-0.161, abs=0.03)
 
 
 def test_feedback_corrects_a_tension_error_in_the_right_direction(arm: ArmConfig) -> None:
