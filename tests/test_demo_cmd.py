@@ -13,12 +13,17 @@ import pytest
 from firmware_host.cli import main
 from firmware_host.telemetry import read_telemetry
 
+pytestmark = pytest.mark.slow  # every test here is a lock-step demo run
+
 LOCKSTEP_KEYS = {
     "mode", "duration_s", "cycles", "run_cycles", "missed_deadlines", "final_state",
     "tension_rms_error_n", "tip_angle_rms_error_rad", "tip_angle_max_error_rad",
     "tip_estimate_rms_error_rad", "tip_estimate_mean_error_rad", "max_tension_n",
     "telemetry_dropped", "telemetry_path", "drive", "fault_reason", "fault_time_s",
 }
+
+
+TENSION_RMS_BOUND_N = 0.3
 
 
 def _demo(out_dir: Path, *extra: str) -> dict[str, object]:
@@ -49,7 +54,10 @@ def test_lockstep_demo_json_has_the_documented_keys_and_runs(
     run_cycles, cycles = summary["run_cycles"], summary["cycles"]
     assert isinstance(run_cycles, int) and isinstance(cycles, int) and 0 < run_cycles < cycles
     rms = summary["tension_rms_error_n"]
-    assert isinstance(rms, list) and len(rms) == 2 and all(0.0 < value < 0.5 for value in rms)
+    # Feedback gives 0.01-0.03 N here, feedforward alone up to 0.58 N (the test below): the
+    # bound fails a broken feedback and leaves room for a better controller.
+    assert isinstance(rms, list) and len(rms) == 2
+    assert all(0.0 < value < TENSION_RMS_BOUND_N for value in rms), rms
     assert Path(str(summary["telemetry_path"])).is_file()
 
 
@@ -69,3 +77,6 @@ def test_without_tip_feedback_there_is_no_estimate(tmp_path: Path) -> None:
     summary = _demo(tmp_path, "--no-feedback")
     assert summary["tip_estimate_rms_error_rad"] is None
     assert summary["final_state"] == "RUN"
+    rms = summary["tension_rms_error_n"]
+    assert isinstance(rms, list)
+    assert max(rms) > TENSION_RMS_BOUND_N, rms  # what the bound above tells apart
