@@ -20,6 +20,8 @@ from sim.lockstep import LockstepBus
 from sim.plant import Plant
 from sim.protocols import start_drives
 
+pytestmark = pytest.mark.slow  # every test here steps the plant for seconds
+
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 NODES = {"cia402": (1, 2), "odrive": (10, 11)}
 

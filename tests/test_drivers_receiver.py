@@ -7,6 +7,7 @@ load cell or a gateway replaying its last buffer must go stale and stay stale.
 from __future__ import annotations
 
 import can
+import pytest
 
 from drivers import codec
 from drivers.bus import open_bus
@@ -88,6 +89,7 @@ def test_after_a_freeze_a_jump_costs_one_frame_then_the_stream_is_back():
     assert cell.tension_n() == 11.0
 
 
+@pytest.mark.slow
 def test_replayed_tension_faults_loadcell_stale_in_lock_step():
     """The plant's load cell 1 stops at 3 s and its last frame is replayed every cycle."""
     with make_loop(faults=["loadcell-silent@3"]) as loop:

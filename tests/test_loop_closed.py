@@ -14,14 +14,18 @@ import pytest
 
 from controller.config import ConfigError
 from drivers import DriveReading, WirearmDrive
+from drivers.bus import open_bus
 from drivers.codec import (
     ControllerCommand,
     ControllerCommandKind,
+    DriveControl,
     DriveState,
     EStop,
+    decode_drive_command,
     encode_controller_command,
     encode_estop,
 )
+from drivers.config import InterfaceConfig
 from firmware_host.lockstep import LockstepLoop
 from firmware_host.state_machine import FaultReason, State
 from tests.loop_support import (
@@ -56,6 +60,7 @@ def _tracking_errors(trace: Trace) -> tuple[np.ndarray, np.ndarray]:
     return tension, tip
 
 
+@pytest.mark.slow
 def test_start_up_reaches_run_at_the_pretension() -> None:
     with make_loop() as loop:
         trace = run(loop, 3.0)
@@ -69,6 +74,7 @@ def test_start_up_reaches_run_at_the_pretension() -> None:
     assert (State.RUN.value, 0) in trace.heartbeats
 
 
+@pytest.mark.slow
 def test_tension_step_settles_without_large_overshoot() -> None:
     control = dataclasses.replace(CONTROL, tip_feedback_enabled=False)
     with make_loop(control=control, sim=no_weight()) as loop:
@@ -90,12 +96,28 @@ def test_tension_step_settles_without_large_overshoot() -> None:
     assert settle_s < 0.5, settle_s
 
 
-def test_feedback_cuts_the_tension_error_five_fold_and_tracks_the_tip() -> None:
+FEEDBACK_CONTROL = dataclasses.replace(CONTROL, feedback_enabled=True)
+
+
+@pytest.fixture(scope="module")
+def move_script_run() -> Trace:
+    """The move script with feedback on, no weight: 8.5 s of plant time (the slowest run of
+    the suite), shared by the two tests that read it."""
+    with make_loop(control=FEEDBACK_CONTROL, sim=no_weight(), script=MOVE_SCRIPT) as loop:
+        return run(loop, 8.5)
+
+
+@pytest.mark.slow
+def test_feedback_cuts_the_tension_error_five_fold_and_tracks_the_tip(
+        move_script_run: Trace) -> None:
     errors = {}
     for feedback in (False, True):
-        control = dataclasses.replace(CONTROL, feedback_enabled=feedback)
-        with make_loop(control=control, sim=no_weight(), script=MOVE_SCRIPT) as loop:
-            trace = run(loop, 8.5)
+        if feedback:
+            trace = move_script_run
+        else:
+            control = dataclasses.replace(CONTROL, feedback_enabled=False)
+            with make_loop(control=control, sim=no_weight(), script=MOVE_SCRIPT) as loop:
+                trace = run(loop, 8.5)
         tension, tip = _tracking_errors(trace)
         errors[feedback] = (_rms(tension), _rms(tip), float(np.max(np.abs(tip))),
                             trace.reports[-1].state)
@@ -112,16 +134,17 @@ def _estimate_errors(trace: Trace) -> np.ndarray:
                      if r.state is State.RUN and r.output is not None])
 
 
-def test_a_measured_zero_pose_removes_the_tip_estimate_bias() -> None:
+@pytest.mark.slow
+def test_a_measured_zero_pose_removes_the_tip_estimate_bias(move_script_run: Trace) -> None:
     """The pulley zero is taken where the rig's arm hangs at the pretension (held there by
     friction), not where the model's equilibrium is; measuring that tip angle once removes
     the estimate's bias, and with it most of the tip error."""
-    with make_loop(sim=no_weight(), script=MOVE_SCRIPT) as loop:
-        default = run(loop, 8.5)
+    default = move_script_run
     zero_index = next(i for i, r in enumerate(default.reports)
                       if r.state in (State.READY, State.RUN))
     measured_rad = default.truths[zero_index].tip.angle_rad  # what a camera would have read
-    calibrated_control = dataclasses.replace(CONTROL, zero_pose_tip_angle_rad=measured_rad)
+    calibrated_control = dataclasses.replace(FEEDBACK_CONTROL,
+                                             zero_pose_tip_angle_rad=measured_rad)
     with make_loop(control=calibrated_control, sim=no_weight(), script=MOVE_SCRIPT) as loop:
         calibrated = run(loop, 8.5)
     assert calibrated.reports[-1].state is State.RUN
@@ -132,6 +155,7 @@ def test_a_measured_zero_pose_removes_the_tip_estimate_bias() -> None:
     assert tip_rms[1] < 0.8 * tip_rms[0], tip_rms
 
 
+@pytest.mark.slow
 def test_jog_moves_the_target_at_the_clamped_rate_and_stops_on_release() -> None:
     with make_loop(script="wait 2.5; jog 1.5 for 1.0; wait 1.0") as loop:
         trace = run(loop, 4.5)
@@ -146,6 +170,7 @@ def test_jog_moves_the_target_at_the_clamped_rate_and_stops_on_release() -> None
     assert trace.reports[-1].state is State.RUN
 
 
+@pytest.mark.slow
 def test_jog_at_the_reach_limit_stops_there() -> None:
     with make_loop(script="wait 2.5; jog 0.5 for 6.0") as loop:
         trace = run(loop, 8.5)
@@ -169,6 +194,7 @@ FAULTS = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("fault", "reason", "bound_s"), FAULTS)
 def test_injected_fault_is_detected_in_bound_and_latched(fault: str, reason: FaultReason,
                                                          bound_s: float) -> None:
@@ -188,6 +214,7 @@ def test_injected_fault_is_detected_in_bound_and_latched(fault: str, reason: Fau
     assert zero is not None and held and all(h == held[0] for h in held)
 
 
+@pytest.mark.slow
 def test_stuck_motor_is_a_drive_fault() -> None:
     sim = dataclasses.replace(SIM, drives=dataclasses.replace(SIM.drives,
                                                               following_error_limit_rad=0.02))
@@ -197,6 +224,7 @@ def test_stuck_motor_is_a_drive_fault() -> None:
     assert loop.executive.machine.fault_reason is FaultReason.DRIVE_FAULT
 
 
+@pytest.mark.slow
 def test_only_an_explicit_reset_leaves_fault_and_the_arm_comes_back() -> None:
     with make_loop(faults=["loadcell-silent@3:duration=0.2"]) as loop:
         trace = run(loop, 5.0)          # the load cell is back at 3.2 s
@@ -210,22 +238,50 @@ def test_only_an_explicit_reset_leaves_fault_and_the_arm_comes_back() -> None:
     assert loop.executive.machine.fault_reason is FaultReason.NONE
 
 
-def test_estop_frame_stops_and_reset_recovers() -> None:
+@dataclasses.dataclass
+class EstopRun:
+    stopped: Trace             # 0.5 s from the e-stop press
+    controls: set[DriveControl]  # drive commands of the first 0.2 s after the press
+    state_at_0_2_s: State
+    still: Trace               # 0.5 s after the release (no RESET yet)
+    after: Trace               # 4 s after the RESET
+
+
+@pytest.fixture(scope="module")
+def estop_run() -> EstopRun:
+    """RUN, an e-stop press, its release, a RESET: one run for the e-stop tests."""
     with make_loop() as loop:
         run(loop, 2.5)
-        loop.send_operator(encode_estop(IDS.estop, EStop(True, 9, 0)))
-        stopped = run(loop, 0.5)
+        listener = open_bus(InterfaceConfig(interface="virtual", channel=loop.channel))
+        try:
+            loop.send_operator(encode_estop(IDS.estop, EStop(True, 9, 0)))
+            stopped = run(loop, 0.2)
+            controls = set()
+            while (msg := listener.recv(timeout=0.0)) is not None:
+                if msg.arbitration_id in IDS.drive_command:
+                    controls.add(decode_drive_command(msg).control)
+        finally:
+            listener.shutdown()
+        state = loop.executive.machine.state
+        run(loop, 0.3, stopped)
         loop.send_operator(encode_estop(IDS.estop, EStop(False, 9, 1)))
         still = run(loop, 0.5)
         loop.send_operator(encode_controller_command(
             IDS.command, ControllerCommand(ControllerCommandKind.RESET, 0)))
         after = run(loop, 4.0)
+    return EstopRun(stopped, controls, state, still, after)
+
+
+@pytest.mark.slow
+def test_estop_frame_stops_and_reset_recovers(estop_run: EstopRun) -> None:
+    stopped, still, after = estop_run.stopped, estop_run.still, estop_run.after
     assert stopped.reports[1].state is State.ESTOP
     assert all(r.state is State.ESTOP for r in still.reports)  # a release alone is no reset
     assert (State.ESTOP.value, FaultReason.ESTOP.value) in stopped.heartbeats
     assert after.reports[-1].state is State.RUN
 
 
+@pytest.mark.slow
 def test_a_fault_with_healthy_devices_moves_back_to_the_zero_at_the_safe_slew() -> None:
     from drivers.teleop_script import OperatorFrames
 
@@ -247,6 +303,7 @@ def test_a_fault_with_healthy_devices_moves_back_to_the_zero_at_the_safe_slew() 
     assert max(tensions) < CONTROL.max_tension_n
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("device", [1, 2])
 def test_stuck_pulley_faults_before_anything_is_overloaded(device: int) -> None:
     fault = f"stuck-motor@2.6:device={device}"
@@ -263,27 +320,13 @@ def test_stuck_pulley_faults_before_anything_is_overloaded(device: int) -> None:
     assert max(tensions) < CONTROL.max_tension_n
 
 
-def test_estop_disables_the_drives() -> None:
-    from drivers.bus import open_bus
-    from drivers.codec import DriveControl, decode_drive_command
-    from drivers.config import InterfaceConfig
-
-    with make_loop() as loop:
-        run(loop, 2.5)
-        listener = open_bus(InterfaceConfig(interface="virtual", channel=loop.channel))
-        try:
-            loop.send_operator(encode_estop(IDS.estop, EStop(True, 9, 0)))
-            run(loop, 0.2)
-            controls = set()
-            while (msg := listener.recv(timeout=0.0)) is not None:
-                if msg.arbitration_id in IDS.drive_command:
-                    controls.add(decode_drive_command(msg).control)
-        finally:
-            listener.shutdown()
-    assert loop.executive.machine.state is State.ESTOP
-    assert controls == {DriveControl.DISABLE}
+@pytest.mark.slow
+def test_estop_disables_the_drives(estop_run: EstopRun) -> None:
+    assert estop_run.state_at_0_2_s is State.ESTOP
+    assert estop_run.controls == {DriveControl.DISABLE}
 
 
+@pytest.mark.slow
 def test_jog_stream_lost_while_jogging_faults_within_100_ms() -> None:
     from drivers.teleop_script import OperatorFrames
 
@@ -305,6 +348,7 @@ def test_jog_stream_lost_while_jogging_faults_within_100_ms() -> None:
     assert max(targets) - min(targets) == 0.0   # the target stopped
 
 
+@pytest.mark.slow
 def test_an_exception_in_the_cycle_faults_and_the_loop_keeps_running() -> None:
     from drivers import make_drives
 
@@ -328,6 +372,7 @@ def test_an_exception_in_the_cycle_faults_and_the_loop_keeps_running() -> None:
     assert trace.heartbeats[-1] == (State.FAULT.value, FaultReason.CONTROL_ERROR.value)
 
 
+@pytest.mark.slow
 def test_devices_that_never_answer_time_out() -> None:
     control = dataclasses.replace(CONTROL, device_wait_timeout_s=0.5)
     with make_loop(control=control, faults=["silent-bus@0"]) as loop:
@@ -337,6 +382,7 @@ def test_devices_that_never_answer_time_out() -> None:
     assert fault_at is not None and fault_at <= 0.5 + 2 * PERIOD_S
 
 
+@pytest.mark.slow
 def test_pretension_that_cannot_finish_times_out() -> None:
     control = dataclasses.replace(CONTROL, pretension_timeout_s=1.5)
     with make_loop(control=control, faults=["wire-break@0:device=2"]) as loop:
@@ -368,6 +414,7 @@ def _slow_enabling_drives(delay_s: float) -> list[WirearmDrive]:
     return [SlowEnable.from_config(BUS, index) for index in range(2)]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("grace_s", "faults"), [(0.3, False), (0.1, True)])
 def test_drive_enable_grace_counts_from_the_first_enable(grace_s: float, faults: bool) -> None:
     control = dataclasses.replace(CONTROL, drive_enable_grace_s=grace_s)
@@ -394,6 +441,7 @@ def _command(kind: ControllerCommandKind, counter: int) -> can.Message:
     return encode_controller_command(IDS.command, ControllerCommand(kind, counter))
 
 
+@pytest.mark.slow
 def test_stop_holds_ready_even_with_auto_run() -> None:
     with make_loop() as loop:
         run(loop, 2.5)
@@ -405,6 +453,7 @@ def test_stop_holds_ready_even_with_auto_run() -> None:
     assert again.reports[-1].state is State.RUN
 
 
+@pytest.mark.slow
 def test_a_target_sent_while_faulted_does_not_run_after_reset() -> None:
     from drivers.teleop_script import OperatorFrames
 
@@ -420,6 +469,7 @@ def test_a_target_sent_while_faulted_does_not_run_after_reset() -> None:
     assert abs(final.output.target_tip_angle_rad - 0.7) > 0.3
 
 
+@pytest.mark.slow
 def test_an_estop_in_the_same_drain_as_a_reset_wins() -> None:
     with make_loop(faults=["loadcell-silent@2.6:duration=0.2"]) as loop:
         run(loop, 3.0)

@@ -34,6 +34,8 @@ from sim.cia402_slave import Cia402Slave
 from sim.odrive_node import OdriveNode
 from tests.loop_support import BUS, CONTROL, IDS, PERIOD_S, make_loop, no_weight, run
 
+pytestmark = pytest.mark.slow  # every test here is a lock-step closed-loop run
+
 NODES = {"cia402": (1, 2), "odrive": (10, 11)}
 
 

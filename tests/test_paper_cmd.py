@@ -20,6 +20,7 @@ EXPECTED_FIGURES = (
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_paper_writes_figures_and_reproduces_cases_1_3_4(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -54,6 +55,7 @@ def test_paper_writes_figures_and_reproduces_cases_1_3_4(
     assert effective[0]["max_abs_residual_mm"] < 0.5
 
 
+@pytest.mark.slow
 def test_paper_text_table_names_the_unreproducible_case(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

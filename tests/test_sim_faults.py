@@ -161,6 +161,7 @@ def test_truth_frames_carry_the_shape_and_tensions():
     np.testing.assert_allclose(tensions, truth.arm_tension_n, rtol=0.05)
 
 
+@pytest.mark.slow
 def test_friction_makes_tension_hysteresis():
     """Up and down through the same pulley position: the load cell reads more on the way in
     than on the way out (capstan), and without friction the two agree."""
