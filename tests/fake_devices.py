@@ -13,7 +13,6 @@ cycles, instead of the seconds a simulated plant needs.
 from __future__ import annotations
 
 from collections import deque
-from typing import Any
 
 import can
 
@@ -108,11 +107,10 @@ class DeviceBus(can.BusABC):
 
 
 def make_executive(arm: ArmConfig, control: ControlConfig, config: BusConfig,
-                   **kwargs: Any) -> tuple[Executive, DeviceBus]:
-    """An executive on a fresh `DeviceBus` (kwargs go to the executive, e.g. telemetry)."""
+                   telemetry: TelemetryWriter | None = None) -> tuple[Executive, DeviceBus]:
+    """An executive on a fresh `DeviceBus` (shut the bus down after use)."""
     bus = DeviceBus(config)
-    telemetry: TelemetryWriter | None = kwargs.pop("telemetry", None)
-    return Executive(bus, arm, control, config, telemetry=telemetry, **kwargs), bus
+    return Executive(bus, arm, control, config, telemetry=telemetry), bus
 
 
 def step(executive: Executive, bus: DeviceBus, now: float, dt: float) -> CycleReport:

@@ -45,6 +45,7 @@ def _run_with_slow_cycles(executive: Executive, bus: DeviceBus, slow: list[bool]
 
     timing = run_loop(executive, clock, PERIOD_S, duration_s=seconds, stop=stop,
                       on_cycle=on_cycle, before_cycle=bus.emit)
+    bus.shutdown()
     assert executive.missed_deadlines == timing.missed_deadlines  # fed to the executive too
     assert first_run, "the executive never reached RUN on the fake devices"
     return reports, first_run[0]
@@ -78,6 +79,7 @@ def test_run_loop_runs_exactly_the_cycles_of_its_duration_on_their_deadlines() -
     times: list[float] = []
     timing = run_loop(executive, FakeClock(), PERIOD_S, duration_s=0.1, before_cycle=bus.emit,
                       on_cycle=lambda report: times.append(report.time_s))
+    bus.shutdown()
     assert len(times) == timing.cycles == 50  # `wirearm run --json` reports timing.cycles
     assert times == pytest.approx([PERIOD_S * (k + 1) for k in range(50)], abs=1e-12)
     assert timing.missed_deadlines == 0 and executive.overrun_streak == 0
@@ -108,6 +110,7 @@ def _fault_after_a_move(safe_action: str) -> tuple[tuple[float, float], list[Cyc
     for _ in range(250):
         now += PERIOD_S
         faulted.append(step(executive, bus, now, PERIOD_S))
+    bus.shutdown()
     zero = executive.controller.pulley_zero_rad
     assert zero is not None
     return before.output.pulley_command_rad, faulted, bus, (float(zero[0]), float(zero[1]))

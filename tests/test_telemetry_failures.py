@@ -111,6 +111,7 @@ def test_the_loop_runs_every_cycle_while_the_writer_is_dead(tmp_path: Path) -> N
     with writer:
         timing = run_loop(executive, FakeClock(), CONTROL.period_s, duration_s=0.5,
                           before_cycle=bus.emit, on_cycle=reports.append)
+    bus.shutdown()
     assert timing.cycles == len(reports) == round(0.5 / CONTROL.period_s)
     assert reports[-1].state is State.RUN  # the loop went on as if nothing had happened
     assert writer.error is not None and writer.error.errno == errno.ENOSPC
