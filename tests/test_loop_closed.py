@@ -60,11 +60,48 @@ def _tracking_errors(trace: Trace) -> tuple[np.ndarray, np.ndarray]:
     return tension, tip
 
 
-@pytest.mark.slow
-def test_start_up_reaches_run_at_the_pretension() -> None:
+@dataclasses.dataclass
+class DefaultRun:
+    """The default scenario: start-up to RUN, then an e-stop press, release and RESET."""
+
+    startup: Trace             # the first 3 s: start-up to RUN
+    entered: list[State]       # the states entered in those 3 s
+    stopped: Trace             # 0.5 s from the e-stop press
+    controls: set[DriveControl]  # drive commands of the first 0.2 s after the press
+    state_at_0_2_s: State
+    still: Trace               # 0.5 s after the release (no RESET yet)
+    after: Trace               # 4 s after the RESET
+
+
+@pytest.fixture(scope="module")
+def default_run() -> DefaultRun:
+    """One run for the start-up and e-stop tests (the e-stop comes at 3 s, in RUN)."""
     with make_loop() as loop:
-        trace = run(loop, 3.0)
-    entered = [t.target for t in loop.executive.machine.history]
+        startup = run(loop, 3.0)
+        entered = [t.target for t in loop.executive.machine.history]
+        listener = open_bus(InterfaceConfig(interface="virtual", channel=loop.channel))
+        try:
+            loop.send_operator(encode_estop(IDS.estop, EStop(True, 9, 0)))
+            stopped = run(loop, 0.2)
+            controls = set()
+            while (msg := listener.recv(timeout=0.0)) is not None:
+                if msg.arbitration_id in IDS.drive_command:
+                    controls.add(decode_drive_command(msg).control)
+        finally:
+            listener.shutdown()
+        state = loop.executive.machine.state
+        run(loop, 0.3, stopped)
+        loop.send_operator(encode_estop(IDS.estop, EStop(False, 9, 1)))
+        still = run(loop, 0.5)
+        loop.send_operator(encode_controller_command(
+            IDS.command, ControllerCommand(ControllerCommandKind.RESET, 0)))
+        after = run(loop, 4.0)
+    return DefaultRun(startup, entered, stopped, controls, state, still, after)
+
+
+@pytest.mark.slow
+def test_start_up_reaches_run_at_the_pretension(default_run: DefaultRun) -> None:
+    trace, entered = default_run.startup, default_run.entered
     assert entered == [State.WAIT_DEVICES, State.PRETENSION, State.READY, State.RUN]
     last = trace.reports[-1]
     assert last.state is State.RUN and last.output is not None
@@ -238,43 +275,9 @@ def test_only_an_explicit_reset_leaves_fault_and_the_arm_comes_back() -> None:
     assert loop.executive.machine.fault_reason is FaultReason.NONE
 
 
-@dataclasses.dataclass
-class EstopRun:
-    stopped: Trace             # 0.5 s from the e-stop press
-    controls: set[DriveControl]  # drive commands of the first 0.2 s after the press
-    state_at_0_2_s: State
-    still: Trace               # 0.5 s after the release (no RESET yet)
-    after: Trace               # 4 s after the RESET
-
-
-@pytest.fixture(scope="module")
-def estop_run() -> EstopRun:
-    """RUN, an e-stop press, its release, a RESET: one run for the e-stop tests."""
-    with make_loop() as loop:
-        run(loop, 2.5)
-        listener = open_bus(InterfaceConfig(interface="virtual", channel=loop.channel))
-        try:
-            loop.send_operator(encode_estop(IDS.estop, EStop(True, 9, 0)))
-            stopped = run(loop, 0.2)
-            controls = set()
-            while (msg := listener.recv(timeout=0.0)) is not None:
-                if msg.arbitration_id in IDS.drive_command:
-                    controls.add(decode_drive_command(msg).control)
-        finally:
-            listener.shutdown()
-        state = loop.executive.machine.state
-        run(loop, 0.3, stopped)
-        loop.send_operator(encode_estop(IDS.estop, EStop(False, 9, 1)))
-        still = run(loop, 0.5)
-        loop.send_operator(encode_controller_command(
-            IDS.command, ControllerCommand(ControllerCommandKind.RESET, 0)))
-        after = run(loop, 4.0)
-    return EstopRun(stopped, controls, state, still, after)
-
-
 @pytest.mark.slow
-def test_estop_frame_stops_and_reset_recovers(estop_run: EstopRun) -> None:
-    stopped, still, after = estop_run.stopped, estop_run.still, estop_run.after
+def test_estop_frame_stops_and_reset_recovers(default_run: DefaultRun) -> None:
+    stopped, still, after = default_run.stopped, default_run.still, default_run.after
     assert stopped.reports[1].state is State.ESTOP
     assert all(r.state is State.ESTOP for r in still.reports)  # a release alone is no reset
     assert (State.ESTOP.value, FaultReason.ESTOP.value) in stopped.heartbeats
@@ -321,9 +324,9 @@ def test_stuck_pulley_faults_before_anything_is_overloaded(device: int) -> None:
 
 
 @pytest.mark.slow
-def test_estop_disables_the_drives(estop_run: EstopRun) -> None:
-    assert estop_run.state_at_0_2_s is State.ESTOP
-    assert estop_run.controls == {DriveControl.DISABLE}
+def test_estop_disables_the_drives(default_run: DefaultRun) -> None:
+    assert default_run.state_at_0_2_s is State.ESTOP
+    assert default_run.controls == {DriveControl.DISABLE}
 
 
 @pytest.mark.slow
