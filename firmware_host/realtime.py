@@ -143,12 +143,14 @@ def apply_helper_thread_settings(report: RealtimeReport, thread_id: int | None,
 
 def run_loop(executive: Executive, clock: Clock, period_s: float, *,
              duration_s: float | None = None, stop: threading.Event | None = None,
-             on_cycle: Callable[[CycleReport], None] | None = None) -> CycleTiming:
+             on_cycle: Callable[[CycleReport], None] | None = None,
+             before_cycle: Callable[[float], object] | None = None) -> CycleTiming:
     """Run the executive at a fixed rate on absolute deadlines until duration or stop.
 
     Each cycle gets the wall time at its start (for freshness), its lateness and the previous
     cycle's compute time (telemetry). Overruns are counted by the schedule; the executive
-    sees the streak (its watchdog faults on a long one).
+    sees the streak (its watchdog faults on a long one). `before_cycle(now)` runs first in each
+    cycle, before the cycle's clock reading (a test's fake devices emit their frames there).
     """
     schedule = DeadlineSchedule(clock, period_s)
     start_s = schedule.deadline_s
@@ -156,10 +158,16 @@ def run_loop(executive: Executive, clock: Clock, period_s: float, *,
         executive.startup(start_s)
     compute_s = 0.0
     while not (stop is not None and stop.is_set()):
+        # Before waiting: a wait for a deadline past the end would count a cycle never run.
+        if (duration_s is not None
+                and schedule.deadline_s + period_s - start_s > duration_s + 1e-9):
+            break
         deadline = schedule.wait_next()
         if duration_s is not None and deadline - start_s > duration_s + 1e-9:
-            break
+            break  # an overrun skipped past the end
         lateness_s = clock.now() - deadline  # at wake-up, before any of the cycle's work
+        if before_cycle is not None:
+            before_cycle(clock.now())
         begin = clock.now()
         executive.overrun_streak = schedule.timing.overrun_streak
         executive.missed_deadlines = schedule.timing.missed_deadlines

@@ -7,9 +7,9 @@ load cell or a gateway replaying its last buffer must go stale and stay stale.
 from __future__ import annotations
 
 import can
+import pytest
 
 from drivers import codec
-from drivers.bus import open_bus
 from drivers.codec import (
     COUNTER_MODULO,
     ControllerCommand,
@@ -19,7 +19,7 @@ from drivers.codec import (
     Tension,
     TensionFlag,
 )
-from drivers.config import BusConfig, FrameIds, InterfaceConfig
+from drivers.config import BusConfig, FrameIds
 from drivers.health import HealthState, RejectReason
 from drivers.jog import OperatorInput
 from drivers.loadcell import LoadCell
@@ -88,10 +88,11 @@ def test_after_a_freeze_a_jump_costs_one_frame_then_the_stream_is_back():
     assert cell.tension_n() == 11.0
 
 
+@pytest.mark.slow
 def test_replayed_tension_faults_loadcell_stale_in_lock_step():
     """The plant's load cell 1 stops at 3 s and its last frame is replayed every cycle."""
     with make_loop(faults=["loadcell-silent@3"]) as loop:
-        listener = open_bus(InterfaceConfig(interface="virtual", channel=loop.channel))
+        listener = loop.open_listener()
         try:
             last: can.Message | None = None
             reports = []
