@@ -48,7 +48,7 @@ class ForwardSolution:
         return [bool(side != 0) for side in self.stop_side]
 
 
-def _active_sides(
+def active_sides(
     theta: FloatArray, gradient: FloatArray, lower: FloatArray, upper: FloatArray
 ) -> np.ndarray:
     """Joints held at a stop: at (or within a hair of) a bound and pushed outward by V."""
@@ -59,14 +59,14 @@ def _active_sides(
 
 def sides_at_bounds(theta: FloatArray, lower: FloatArray, upper: FloatArray) -> np.ndarray:
     """Stop sides of a stepped (not yet evaluated) state: the joints a step put on a bound.
-    Whether each stays there is decided by the next evaluation (`_active_sides`)."""
+    Whether each stays there is decided by the next evaluation (`active_sides`)."""
     at_upper = theta >= upper - ACTIVE_MARGIN_RAD
     at_lower = theta <= lower + ACTIVE_MARGIN_RAD
     sides: np.ndarray = at_upper.astype(np.int8) - at_lower.astype(np.int8)
     return sides
 
 
-def _descent_direction(hessian: FloatArray, gradient: FloatArray) -> FloatArray:
+def descent_direction(hessian: FloatArray, gradient: FloatArray) -> FloatArray:
     """Newton direction -H^-1 g, with H shifted to positive definite where it is not.
 
     `gradient` may be (n,) or (n, k) for several right-hand sides.
@@ -105,7 +105,7 @@ def solve_equilibrium(
     assert hessian is not None
     residual = np.inf
     for iteration in range(max_iterations + 1):
-        sides = _active_sides(theta, gradient, lower, upper)
+        sides = active_sides(theta, gradient, lower, upper)
         free = sides == 0
         residual = float(np.max(np.abs(gradient[free]), initial=0.0))
         if residual <= tolerance_nm:
@@ -114,10 +114,10 @@ def solve_equilibrium(
         if iteration == max_iterations:
             break
         if free.all():
-            step = _descent_direction(hessian, gradient)
+            step = descent_direction(hessian, gradient)
         else:
             step = np.zeros_like(theta)
-            step[free] = _descent_direction(hessian[free][:, free], gradient[free])
+            step[free] = descent_direction(hessian[free][:, free], gradient[free])
         accepted = _armijo_step(model, tensions, load, theta, energy, gradient, step)
         if accepted is None:
             # No decrease representable in floating point: at the minimum to round-off.

@@ -23,8 +23,8 @@ import numpy as np
 from controller.config import ArmConfig
 from controller.errors import ConvergenceError
 from controller.forward import (
-    _active_sides,
-    _descent_direction,
+    active_sides,
+    descent_direction,
     sides_at_bounds,
     solve_equilibrium,
 )
@@ -166,14 +166,14 @@ class InverseStatics:
         # Fast path, the usual case in a control cycle: no joint near a stop, all free.
         theta_list = theta.tolist()
         clear = self._lower_margin < min(theta_list) and max(theta_list) < self._upper_margin
-        sides = self._no_stops if clear else _active_sides(theta, gradient, lower, upper)
+        sides = self._no_stops if clear else active_sides(theta, gradient, lower, upper)
         free = None if clear or not sides.any() else sides == 0
         if free is None:
-            solved = _descent_direction(hessian, rhs.T)  # = -H^-1 [g, b], (N, 2)
+            solved = descent_direction(hessian, rhs.T)  # = -H^-1 [g, b], (N, 2)
             jac_free = jacobian
             residual = max(map(abs, gradient.tolist()))
         else:
-            solved = _descent_direction(hessian[free][:, free], rhs.T[free])
+            solved = descent_direction(hessian[free][:, free], rhs.T[free])
             jac_free = jacobian[:, free]
             residual = max(map(abs, gradient[free].tolist()), default=0.0)
         # Per target row: (e - J u, c = -J v); dM minimises |e - J u + c dM|^2.

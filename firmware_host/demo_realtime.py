@@ -47,9 +47,14 @@ from drivers import BusConfig
 from drivers.bus import open_bus
 from drivers.config import FrameIds, InterfaceConfig
 from firmware_host.executive import CycleReport, Executive
-from firmware_host.realtime import apply_realtime_settings, release_realtime_settings, run_loop
+from firmware_host.realtime import (
+    apply_helper_thread_settings,
+    apply_realtime_settings,
+    release_realtime_settings,
+    run_loop,
+)
 from firmware_host.remote_jog import RemoteJog
-from firmware_host.telemetry import TelemetrySink
+from firmware_host.telemetry import TelemetrySink, TelemetryWriter
 from firmware_host.timing import SPIN_MARGIN_S, CycleTiming
 from sim.config import SimConfig
 from sim.faults import FaultSpec
@@ -264,6 +269,10 @@ class TwoProcessDemo:
                               remote_jog=remote_jog)
         self._wait_ready()
         realtime = apply_realtime_settings(cpu=realtime_cpu) if realtime_settings else None
+        if realtime is not None and isinstance(telemetry, TelemetryWriter):
+            # The writer shares the loop's GIL (see `apply_helper_thread_settings`).
+            apply_helper_thread_settings(realtime, telemetry.thread_id, realtime_cpu,
+                                         name="telemetry thread")
         self.realtime_lines = realtime.lines() if realtime is not None else []
         self.clock.start_at(time.monotonic() + START_DELAY_S)
         self._go.set()

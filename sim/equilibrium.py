@@ -25,14 +25,14 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg.lapack import dposv
 
 from controller.config import ArmConfig
 from controller.forward import (
-    ACTIVE_MARGIN_RAD,
     ARMIJO_SLOPE,
     GRADIENT_TOLERANCE_NM,
     ROUNDOFF,
+    active_sides,
+    descent_direction,
 )
 from controller.kinematics import (
     FloatArray,
@@ -207,16 +207,16 @@ class CoupledArm:
         point = _Iterate(self, theta, reel_in, ratio_array, load)
         residual = np.inf
         for iteration in range(MAX_ITERATIONS + 1):
-            sides = _active_sides(point.theta, point.gradient, lower, upper)
+            sides = active_sides(point.theta, point.gradient, lower, upper)
             free = sides == 0
             residual = float(np.max(np.abs(point.gradient[free]), initial=0.0))
             if residual <= tolerance_nm or iteration == MAX_ITERATIONS:
                 break
             if free.all():
-                step = _descent_direction(point.hessian, point.gradient)
+                step = descent_direction(point.hessian, point.gradient)
             else:
                 step = np.zeros_like(theta)
-                step[free] = _descent_direction(point.hessian[free][:, free],
+                step[free] = descent_direction(point.hessian[free][:, free],
                                                 point.gradient[free])
             accepted = self._armijo(point, step, reel_in, ratio_array, load)
             if accepted is None:
@@ -257,31 +257,6 @@ def _equilibrium(point: Point, wires: WireState, iterations: int, residual_nm: f
     return Equilibrium(block[6:], block[0:2], block[2:4], block[4:6], iterations, residual_nm,
                        residual_nm <= 1e3 * tolerance_nm,
                        TipPose(tip.real, tip.imag, kernel.model.base_angle_rad + sum(angles)))
-
-
-# The dense reference's two helpers, as controller.forward has them (kept here so the
-# reference does not lean on another package's private functions).
-def _active_sides(theta: FloatArray, gradient: FloatArray, lower: FloatArray,
-                  upper: FloatArray) -> np.ndarray:
-    """Joints held at a stop: at (or within a hair of) a bound and pushed outward by U."""
-    at_lower = (theta <= lower + ACTIVE_MARGIN_RAD) & (gradient > 0.0)
-    at_upper = (theta >= upper - ACTIVE_MARGIN_RAD) & (gradient < 0.0)
-    return at_upper.astype(np.int8) - at_lower.astype(np.int8)
-
-
-def _descent_direction(hessian: FloatArray, gradient: FloatArray) -> FloatArray:
-    """Newton direction -H^-1 g, with H shifted to positive definite where it is not."""
-    if gradient.shape[0] == 0:
-        return np.zeros_like(gradient)
-    _, solution, info = dposv(hessian, gradient)  # Cholesky factor and solve in one call
-    if info == 0:
-        newton: FloatArray = -solution
-        return newton
-    eigenvalues, eigenvectors = np.linalg.eigh(hessian)
-    floor = max(1e-6 * float(np.max(np.abs(eigenvalues))), 1e-12)
-    shifted = np.maximum(np.abs(eigenvalues), floor)
-    modified: FloatArray = -(eigenvectors @ ((eigenvectors.T @ gradient) / shifted))
-    return modified
 
 
 def wire_stiffness_n_per_m(arm: ArmConfig, series_compliance_m_per_n: float) -> float:

@@ -26,7 +26,12 @@ from firmware_host.commands.common import (
 from firmware_host.commands.telemetry_options import add_telemetry_arguments, open_telemetry
 from firmware_host.errors import UserError
 from firmware_host.executive import CycleReport, Executive
-from firmware_host.realtime import apply_realtime_settings, release_realtime_settings, run_loop
+from firmware_host.realtime import (
+    apply_helper_thread_settings,
+    apply_realtime_settings,
+    release_realtime_settings,
+    run_loop,
+)
 from firmware_host.timing import RealClock
 
 
@@ -75,6 +80,11 @@ def run(args: argparse.Namespace) -> int:
                                   remote_jog=remote if remote and remote.allowed else None)
             # After the telemetry thread exists, so only the loop's thread is pinned.
             realtime = apply_realtime_settings(cpu=cpu) if args.rt else None
+            if realtime is not None and telemetry.csv is not None:
+                # The writer shares the loop's GIL: preempted while holding it, it would hold
+                # off the loop for a whole time slice of another process.
+                apply_helper_thread_settings(realtime, telemetry.csv.thread_id, cpu,
+                                             name="telemetry thread")
             if realtime is not None:
                 for line in realtime.lines():
                     print(line, file=sys.stderr)
