@@ -28,6 +28,27 @@ class ControlConfig:
                                             doc="outer loop bandwidth (below the tension loop)")
     tip_correction_limit_rad: float = spec(default=0.8, unit="rad", min=0.0, max=3.0,
                                            doc="largest correction of the model's tip target")
+    friction_compensation_enabled: bool = spec(
+        default=True, doc="compensate routing friction between load cell and arm (capstan "
+        "ratio by the commanded travel direction, smoothed over the presliding travel)")
+    routing_friction_coefficient: float = spec(
+        default=0.04, min=0.0, max=1.0, doc="capstan mu of the wire routing (datasheet; "
+        "conservative: a plant with more friction is left to the load observer)")
+    routing_wrap_angle_rad: float = spec(default=1.5708, unit="rad", min=0.0, max=20.0,
+                                         doc="wrap angle phi of the routing")
+    routing_presliding_m: float = spec(default=5.0e-5, unit="m", min=1.0e-7, max=0.01,
+                                       doc="wire travel over which the friction turns round")
+    load_observer_enabled: bool = spec(
+        default=True, doc="estimate the unknown tip force from the wire-kinematic tip angle "
+        "and feed it to the inverse statics (replaces the slow tip loop)")
+    load_cell_noise_n: float = spec(default=0.01, unit="N", min=0.0, max=10.0,
+                                    doc="load-cell noise (datasheet, 1 sigma): bounds the "
+                                    "load observer's bandwidth")
+    tip_noise_allowance_rad: float = spec(default=0.002, unit="rad", min=1e-5, max=1.0,
+                                          doc="tip-angle noise the load observer may add")
+    tension_gain_schedule_enabled: bool = spec(
+        default=True, doc="tension PI gains from the compliance at the current solution "
+        "(free joints only) instead of the reference pose")
     feedforward_enabled: bool = spec(default=True, doc="pulley feedforward from the statics")
     feedback_enabled: bool = spec(default=True, doc="PI correction on load-cell tensions")
     min_tension_n: float = spec(default=0.5, unit="N", min=0.0, max=100.0,

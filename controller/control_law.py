@@ -34,6 +34,7 @@ from controller.kinematics import (
     pulley_reel_in_m,
     wire_length_change_m,
 )
+from controller.model_correction import ModelCorrection
 from controller.statics import TipLoad
 from controller.tip_observer import TipAngleLoop, tip_angle_from_wires
 
@@ -41,8 +42,6 @@ TAKE_UP_FRACTION = 0.25  # a wire carrying a quarter of the pretension is taut
 REACH_LIMIT_TOLERANCE_RAD = 1e-5  # well above the inverse update's 1 urad tolerance
 
 __all__ = ["ControlInput", "ControlOutput", "Mode", "TensionController"]
-
-
 
 
 # Conditionals, not min/max or numpy: these run a dozen times per cycle on plain floats.
@@ -83,9 +82,10 @@ class TensionController:
         self._pulley_radius_m = float(arm.pulley_radius_m)
         self.compliance_m_per_n = setup.tension_compliance_m_per_n(
             self.inverse.model, reference.theta_rad, pretension, self.load)
-        # C / r, row by row: the PI's map from a tension error (N) to pulley angles (rad).
-        (self._rad_per_n11, self._rad_per_n12), (self._rad_per_n21, self._rad_per_n22) = \
-            (self.compliance_m_per_n / arm.pulley_radius_m).tolist()
+        self._set_gains(self.compliance_m_per_n)
+        self._correction = ModelCorrection(
+            self.inverse, control, self.load,
+            self.inverse.solve(Target.tip_angle(self.reference_tip_angle_rad), self.load))
         self._bandwidth_rad_s = 2.0 * math.pi * control.tension_bandwidth_hz
         self._filter_dt = math.nan
         self._filter_alpha = 1.0
@@ -109,6 +109,13 @@ class TensionController:
         self._take_up_rad: Pair = (0.0, 0.0)
         self._engaged: tuple[bool, bool] = (False, False)
         self._solution: InverseSolution | None = None
+        self._correction.reset()
+        self._set_gains(self.compliance_m_per_n)
+
+    def _set_gains(self, compliance_m_per_n: FloatArray) -> None:
+        """C / r, row by row: the PI's map from a tension error (N) to pulley angles (rad)."""
+        (self._rad_per_n11, self._rad_per_n12), (self._rad_per_n21, self._rad_per_n22) = \
+            (compliance_m_per_n / self._pulley_radius_m).tolist()
 
     def take_zero(self) -> None:
         """Pretension is done: the current command becomes the pulley zero (bumpless)."""
@@ -118,8 +125,27 @@ class TensionController:
         self._integral_rad = (0.0, 0.0)
         self._tip_loop.reset()
         self._pretension_setpoint_n = None
+        filtered = self._filtered_tension_n
+        if (self.control.friction_compensation_enabled and filtered is not None
+                and self.control.zero_pose_tip_angle_rad is None):
+            self._zero_from_tensions(filtered)
+        self._correction.observer.reset()
         self._solution = self.inverse.solve(Target.tip_angle(self.reference_tip_angle_rad),
                                             self.load)
+
+    def _zero_from_tensions(self, cell_tension_n: Pair) -> None:
+        """The zero pose from the statics at the tensions the arm feels now: pretension
+        leaves the routing friction of its last motion in the wires, and the arm stands
+        where that differential holds it, not at the frictionless equilibrium."""
+        arm_tension = self._correction.arm_tension(cell_tension_n)
+        self._reference_theta = forward_statics(self.inverse.model, arm_tension, self.load,
+                                                self._reference_theta).theta_rad
+        self.reference_tip_angle_rad = self.arm.base_angle_rad + float(
+            np.sum(self._reference_theta))
+        reel_in1, reel_in2 = pulley_reel_in_m(
+            wire_length_change_m(self._reference_theta, self.arm), np.array(cell_tension_n),
+            self.arm).tolist()
+        self._reference_reel_in_m = (reel_in1, reel_in2)
 
     @property
     def pulley_zero_rad(self) -> FloatArray | None:
@@ -170,14 +196,18 @@ class TensionController:
         low, high = self.reachable_tip_angle_rad
         target_rad = min(high, max(low, inputs.target_tip_angle_rad))
         model_target = self._corrected_target(target_rad, inputs, dt)
-        solution = self.inverse.update(self._solution, Target.tip_angle(model_target), self.load)
+        load = self._correction.load
+        solution = self.inverse.update(self._solution, Target.tip_angle(model_target), load)
         # The sum is finite exactly when every joint angle is (angles cannot overflow it).
         if not math.isfinite(solution.theta_rad.sum()) or abs(solution.target_error[0]) > 1e-3:
             # A large jump of the target: re-solve by continuation from the last solution.
-            solution = self.inverse.solve(Target.tip_angle(model_target), self.load,
+            solution = self.inverse.solve(Target.tip_angle(model_target), load,
                                           previous=self._solution)
         self._solution = solution
-        tension1, tension2 = solution.tension_n.tolist()
+        # The inverse statics gives the tensions the arm must feel; the cells read them
+        # before the routing friction.
+        tension1, tension2 = self._correction.cell_setpoint(
+            (float(solution.tension_n[0]), float(solution.tension_n[1])))
         desired = (_clipped(tension1, control.min_tension_n, control.max_tension_n),
                    _clipped(tension2, control.min_tension_n, control.max_tension_n))
         feedforward = (0.0, 0.0)
@@ -187,18 +217,31 @@ class TensionController:
             radius = self._pulley_radius_m
             feedforward = ((reel_in1 - reference1) / radius, (reel_in2 - reference2) / radius)
         correction = self._feedback(desired, inputs, dt)
+        self._observe_load(inputs, solution, dt)
         zero1, zero2 = self._pulley_zero_rad
         command = (zero1 + feedforward[0] + correction[0], zero2 + feedforward[1] + correction[1])
         return self._finish(command, dt, target_rad, desired, feedforward, correction,
                             model_tip=solution.tip.angle_rad, reachable=solution.reachable,
                             tracking=True)
 
-    def _corrected_target(self, target_rad: float, inputs: ControlInput, dt: float) -> float:
-        """The tip target handed to the inverse statics: the operator's, plus the outer loop's
-        correction from the wire-kinematic tip estimate (when enabled and data is valid)."""
-        assert self._pulley_zero_rad is not None and self._solution is not None
-        if not (self.control.tip_feedback_enabled and self.control.feedback_enabled):
-            return target_rad
+    def _observe_load(self, inputs: ControlInput, solution: InverseSolution,
+                      dt: float) -> None:
+        """The tip-load observer's step, and every few cycles the sensitivities (and the
+        tension PI's gains, when scheduled) at the new solution."""
+        correction = self._correction
+        if correction.observer_on and self.control.feedback_enabled:
+            estimate = self._wire_tip_estimate(inputs, solution)
+            filtered = self._filtered_tension_n
+            hold = not inputs.tension_valid or filtered is None
+            correction.observe_tip(estimate, filtered or (math.nan, math.nan), solution, dt,
+                                   hold)
+        compliance = correction.refresh(solution)
+        if compliance is not None:
+            self._set_gains(compliance)
+
+    def _wire_tip_estimate(self, inputs: ControlInput, solution: InverseSolution) -> float:
+        """The tip angle the wire kinematics read from the pulleys and tensions (rad)."""
+        assert self._pulley_zero_rad is not None
         measured1, measured2 = inputs.pulley_angle_rad
         zero1, zero2 = self._pulley_zero_rad
         reference1, reference2 = self._reference_reel_in_m
@@ -206,7 +249,18 @@ class TensionController:
         reel_in = ((float(measured1) - zero1) * radius + reference1,
                    (float(measured2) - zero2) * radius + reference2)
         self.tip_estimate_rad = tip_angle_from_wires(reel_in, inputs.tension_n,
-                                                     self._solution.theta_rad, self.arm)
+                                                     solution.theta_rad, self.arm)
+        return self.tip_estimate_rad
+
+    def _corrected_target(self, target_rad: float, inputs: ControlInput, dt: float) -> float:
+        """The tip target handed to the inverse statics: the operator's, plus the outer loop's
+        correction from the wire-kinematic tip estimate (when enabled and data is valid; the
+        load observer, when on, does this job instead)."""
+        assert self._pulley_zero_rad is not None and self._solution is not None
+        if not (self.control.tip_feedback_enabled and self.control.feedback_enabled) \
+                or self._correction.observer_on:
+            return target_rad
+        self._wire_tip_estimate(inputs, self._solution)
         low, high = self.reachable_tip_angle_rad
         # At a reach limit the outer loop cannot push further out: integrating that way would
         # only wind up; back inward it must still act (a real tip beyond the limit). The model
@@ -331,6 +385,24 @@ class TensionController:
         return (_clamped((feedforward[0] - previous[0]) / dt, limit),
                 _clamped((feedforward[1] - previous[1]) / dt, limit))
 
+    def _observe_friction(self, command_step_rad: Pair, feedforward: Pair,
+                          tracking: bool) -> None:
+        """Advance the routing friction estimate by this cycle's pulley travel.
+
+        While tracking, only the feedforward's travel counts: the compensation moves the
+        tension setpoint, and letting the feedback's own travel flip the estimated friction
+        closes a positive loop (setpoint up, reel in, friction turns, setpoint up) that rings
+        inside the presliding band at ~20 Hz. Elsewhere (pretension) the whole command counts,
+        so the zero pose sees the friction the start-up left in the wires."""
+        if not tracking:
+            self._correction.observe_pulleys(command_step_rad, self._pulley_radius_m)
+            return
+        previous = self._last_feedforward_rad
+        if previous is not None:
+            self._correction.observe_pulleys((feedforward[0] - previous[0],
+                                              feedforward[1] - previous[1]),
+                                             self._pulley_radius_m)
+
     def _finish(self, command: Pair, dt: float, target_rad: float, desired: Pair,
                 feedforward: Pair, correction: Pair, model_tip: float = math.nan,
                 reachable: bool = True, tracking: bool = False,
@@ -359,6 +431,7 @@ class TensionController:
             self._integral_rad = self._integral_before_rad
         new_command = (last1 + limited1, last2 + limited2)
         self._last_command_rad = new_command
+        self._observe_friction((limited1, limited2), feedforward, tracking)
         velocity = self._velocity_feedforward(feedforward, dt) if tracking else (0.0, 0.0)
         if not tracking:
             self._last_feedforward_rad = None

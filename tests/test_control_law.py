@@ -9,18 +9,22 @@ import numpy as np
 import pytest
 
 from controller.config import ArmConfig, ConfigError
-from controller.control_config import load_control_config
+from controller.control_config import ControlConfig, load_control_config
 from controller.control_law import ControlInput, ControlOutput, Mode, TensionController
 from controller.kinematics import pulley_reel_in_m, wire_length_change_m
 from controller.tip_observer import tip_angle_from_wires
 from tests.conftest import REPO
 
 CONTROL = load_control_config(REPO / "configs" / "control.yaml")
+# The original law with its slow tip loop (the load observer replaces it when on).
+TIP_LOOP = dataclasses.replace(CONTROL, load_observer_enabled=False,
+                               friction_compensation_enabled=False,
+                               tension_gain_schedule_enabled=False)
 PERIOD_S = 0.002
 
 
-def _zeroed(arm: ArmConfig) -> TensionController:
-    law = TensionController(arm, CONTROL)
+def _zeroed(arm: ArmConfig, control: ControlConfig = CONTROL) -> TensionController:
+    law = TensionController(arm, control)
     pretension = (law.pretension_n, law.pretension_n)
     law.update(ControlInput(Mode.PRETENSION, 0.0, pretension, True, (1.0, -1.0)), PERIOD_S)
     law.take_zero()
@@ -79,7 +83,7 @@ def test_tip_estimate_takes_pairs_as_tuples_or_arrays(arm: ArmConfig) -> None:
 @pytest.mark.parametrize("side", [1.0, -1.0])
 def test_pushing_past_the_reach_does_not_wind_up_the_tip_loop(arm: ArmConfig,
                                                               side: float) -> None:
-    law = _zeroed(arm)
+    law = _zeroed(arm, TIP_LOOP)
     low, high = law.reachable_tip_angle_rad
     limit = high if side > 0 else low
     # The wires keep reading the reference shape: the estimate disagrees with the target by
@@ -98,7 +102,7 @@ def test_pushing_past_the_reach_does_not_wind_up_the_tip_loop(arm: ArmConfig,
 def test_at_the_reach_limit_the_tip_loop_still_backs_off_a_tip_beyond_it(arm: ArmConfig) -> None:
     """Held at the limit, the model cannot push further out; but when the wires say the real
     tip is past the limit, the outer loop must pull the model target back inside."""
-    law = _zeroed(arm)
+    law = _zeroed(arm, TIP_LOOP)
     _, high = law.reachable_tip_angle_rad
     output = _track(law, high)
 

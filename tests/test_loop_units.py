@@ -149,6 +149,7 @@ def _track(law: TensionController, target: float, tension: tuple[float, float],
 
 def test_feedforward_is_the_wire_kinematics_of_the_inverse_solution(arm: ArmConfig) -> None:
     law = _zeroed(arm, dataclasses.replace(CONTROL, feedback_enabled=False,
+                                           friction_compensation_enabled=False,
                                            pulley_velocity_limit_rad_s=1000.0))
     assert law.pulley_zero_rad is not None
     target = law.reference_tip_angle_rad + 0.3

@@ -1,0 +1,135 @@
+"""What the control law learns about the real arm while it runs, from its own sensors only.
+
+Three parts, each switchable in `configs/control.yaml` (all off is the original law):
+- routing friction compensation (`friction_compensation_enabled`): the estimated ratio
+  r_j = T_arm / T_cell (controller.friction_compensation) turns the arm tensions the inverse
+  statics asks for into load-cell setpoints T_arm / r, and measured cell tensions into the
+  tensions the arm feels;
+- the tip-load observer (`load_observer_enabled`, controller.disturbance_observer): the
+  unknown vertical tip force that explains the wire-kinematic tip angle, fed to the inverse
+  statics so the feedforward itself is right;
+- tension-loop gain scheduling (`tension_gain_schedule_enabled`): the PI's compliance C taken
+  at the current solution (free joints only) instead of the reference pose, so the loop keeps
+  its designed bandwidth where joints lie on their stops and the arm cannot bend away (there
+  the reference C is ~100x too large and the loop rings at the drive's bandwidth).
+"""
+
+from __future__ import annotations
+
+import math
+
+from controller.control_config import ControlConfig
+from controller.control_types import Pair
+from controller.disturbance_observer import TipLoadObserver, sensitivity_at
+from controller.friction_compensation import RoutingFrictionEstimate
+from controller.inverse import InverseSolution, InverseStatics
+from controller.kinematics import FloatArray
+from controller.statics import TipLoad
+
+REFRESH_CYCLES = 10  # sensitivities every 10 cycles (20 ms at 500 Hz): the pose moves slowly
+LOAD_STEP_N = 1e-5  # the inverse re-solves its lever cache only when F moves this much
+
+
+class ModelCorrection:
+    """Friction estimate, tip-load estimate and the local compliance, as scalar state."""
+
+    def __init__(self, inverse: InverseStatics, control: ControlConfig, known: TipLoad,
+                 reference: InverseSolution) -> None:
+        self.control = control
+        self.model = inverse.model
+        self.known = known
+        self.friction_on = control.friction_compensation_enabled
+        self.observer_on = control.load_observer_enabled
+        self.schedule_on = control.tension_gain_schedule_enabled
+        coefficient = control.routing_friction_coefficient if self.friction_on else 0.0
+        self.friction = RoutingFrictionEstimate(coefficient, control.routing_wrap_angle_rad,
+                                                control.routing_presliding_m)
+        tension = (float(reference.tension_n[0]), float(reference.tension_n[1]))
+        self.reference_sensitivity = sensitivity_at(self.model, reference.theta_rad, tension,
+                                                    known, reference.stop_side)
+        # The largest tip force the tension limit holds: the moment limit over the arm's reach.
+        reach_m = self.model.link_count * self.model.link_length_m
+        self.observer = TipLoadObserver(observer_bandwidth_hz(control), inverse.moment_limit_nm
+                                        / reach_m, self.reference_sensitivity.tip_per_force)
+        self.sensitivity = self.reference_sensitivity
+        self._load = known
+        self._cycles = 0
+
+    def reset(self) -> None:
+        self.friction.reset()
+        self.observer.reset()
+        self.sensitivity = self.reference_sensitivity
+        self._load = self.known
+        self._cycles = 0
+
+    # -- friction ----------------------------------------------------------------------------
+    def observe_pulleys(self, step_rad: Pair, radius_m: float) -> None:
+        """The commanded pulley angles moved by step_rad this cycle."""
+        self.friction.update((step_rad[0] * radius_m, step_rad[1] * radius_m))
+
+    def cell_setpoint(self, arm_tension_n: Pair) -> Pair:
+        ratio1, ratio2 = self.friction.ratio
+        return (arm_tension_n[0] / ratio1, arm_tension_n[1] / ratio2)
+
+    def arm_tension(self, cell_tension_n: Pair) -> Pair:
+        ratio1, ratio2 = self.friction.ratio
+        return (cell_tension_n[0] * ratio1, cell_tension_n[1] * ratio2)
+
+    # -- load ----------------------------------------------------------------------------------
+    @property
+    def load(self) -> TipLoad:
+        """The tip load the inverse statics should assume now."""
+        return self._load
+
+    def observe_tip(self, wire_tip_rad: float, cell_tension_n: Pair,
+                    solution: InverseSolution, dt: float, hold: bool) -> None:
+        """One observer step from the wire-kinematic tip angle and the filtered cell tensions."""
+        if not self.observer_on:
+            return
+        tension = (float(solution.tension_n[0]), float(solution.tension_n[1]))
+        force = self.observer.update(wire_tip_rad, self.arm_tension(cell_tension_n), solution,
+                                     tension, self.sensitivity, dt, hold=hold)
+        wanted = self.known.fey_n + force
+        if abs(wanted - self._load.fey_n) >= LOAD_STEP_N:
+            self._load = TipLoad(self.known.fex_n, wanted, self.known.me_nm)
+
+    # -- sensitivities -------------------------------------------------------------------------
+    def refresh(self, solution: InverseSolution) -> FloatArray | None:
+        """Every REFRESH_CYCLES calls: new sensitivities at `solution`; the compliance for the
+        tension PI when scheduling is on (else None)."""
+        if not (self.observer_on or self.schedule_on):
+            return None
+        due = self._cycles % REFRESH_CYCLES == 0
+        self._cycles += 1
+        if not due:
+            return None
+        tension = (float(solution.tension_n[0]), float(solution.tension_n[1]))
+        if not math.isfinite(tension[0] + tension[1]):
+            return None
+        self.sensitivity = sensitivity_at(self.model, solution.theta_rad, tension,
+                                          self._load, solution.stop_side)
+        return self.sensitivity.compliance_m_per_n if self.schedule_on else None
+
+
+def observer_bandwidth_hz(control: ControlConfig) -> float:
+    """The observer's bandwidth: as fast as the load-cell noise and the loop rate allow.
+
+    It must be faster than the tension loop: a weight hung at the tip first stretches the
+    wires (the pulleys hold the wire lengths, so the tip barely moves), and it is the tension
+    loop, pulling the tension back to a setpoint that does not know the weight, that would let
+    the arm sink. Its residual reacts to its own estimate at once (dr/dF = -dA/dF), so the
+    cascade rule of the tip loop does not bind it; two limits do:
+    - the discrete integrator: w dt <= 1/10 (w <= loop_rate / 10);
+    - noise: a cell's noise sigma, through the tension low-pass (alpha = 1 - exp(-w_f dt)),
+      is sigma sqrt(alpha / (2 - alpha)) per sample and wire; the predicted tip angle carries
+      it times |dA/dT| ~ 1 rad/N per wire. An integrator of bandwidth w averages it to
+      sigma_f sqrt(w dt / 2), which must stay under `tip_noise_allowance_rad`.
+    """
+    dt = control.period_s
+    discrete_rad_s = 0.1 / dt
+    alpha = 1.0 - math.exp(-2.0 * math.pi * control.tension_filter_hz * dt)
+    filtered = control.load_cell_noise_n * math.sqrt(alpha / (2.0 - alpha)) * math.sqrt(2.0)
+    if filtered <= 0.0:
+        return discrete_rad_s / (2.0 * math.pi)
+    noise_rad_s = 2.0 * (control.tip_noise_allowance_rad / filtered) ** 2 / dt
+    return min(discrete_rad_s, noise_rad_s) / (2.0 * math.pi)
