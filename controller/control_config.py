@@ -46,6 +46,9 @@ class ControlConfig:
                                     "load observer's bandwidth")
     tip_noise_allowance_rad: float = spec(default=0.002, unit="rad", min=1e-5, max=1.0,
                                           doc="tip-angle noise the load observer may add")
+    presliding_gain_enabled: bool = spec(
+        default=True, doc="tension PI on the compliance with the routing's presliding "
+        "spring in series (a reversed wire is far stiffer until it slides)")
     tension_gain_schedule_enabled: bool = spec(
         default=True, doc="tension PI gains from the compliance at the current solution "
         "(free joints only) instead of the reference pose")

@@ -82,7 +82,6 @@ class TensionController:
         self._pulley_radius_m = float(arm.pulley_radius_m)
         self.compliance_m_per_n = setup.tension_compliance_m_per_n(
             self.inverse.model, reference.theta_rad, pretension, self.load)
-        self._set_gains(self.compliance_m_per_n)
         self._correction = ModelCorrection(
             self.inverse, control, self.load,
             self.inverse.solve(Target.tip_angle(self.reference_tip_angle_rad), self.load))
@@ -114,6 +113,7 @@ class TensionController:
 
     def _set_gains(self, compliance_m_per_n: FloatArray) -> None:
         """C / r, row by row: the PI's map from a tension error (N) to pulley angles (rad)."""
+        self._correction.set_compliance(compliance_m_per_n)
         (self._rad_per_n11, self._rad_per_n12), (self._rad_per_n21, self._rad_per_n22) = \
             (compliance_m_per_n / self._pulley_radius_m).tolist()
 
@@ -343,6 +343,9 @@ class TensionController:
         if inputs.tension_valid:
             filtered1, filtered2 = self._filter_tension(inputs, dt)
             error1, error2 = desired_n[0] - filtered1, desired_n[1] - filtered2
+            if self._correction.presliding_on:
+                error1, error2 = self._correction.presliding_error(
+                    (error1, error2), (filtered1, filtered2))
             rad1 = self._rad_per_n11 * error1 + self._rad_per_n12 * error2
             rad2 = self._rad_per_n21 * error1 + self._rad_per_n22 * error2
             gain = self._bandwidth_rad_s * dt
@@ -432,6 +435,7 @@ class TensionController:
         new_command = (last1 + limited1, last2 + limited2)
         self._last_command_rad = new_command
         self._observe_friction((limited1, limited2), feedforward, tracking)
+        self._correction.observe_command((limited1, limited2), self._pulley_radius_m)
         velocity = self._velocity_feedforward(feedforward, dt) if tracking else (0.0, 0.0)
         if not tracking:
             self._last_feedforward_rad = None

@@ -57,3 +57,46 @@ class RoutingFrictionEstimate:
             return ratio
         end = self.reel_in_ratio if step_m > 0.0 else self.pay_out_ratio
         return end + (ratio - end) * math.exp(-abs(step_m) / self.presliding_m)
+
+
+class PreslidingStiffness:
+    """The routing's presliding spring, per wire, from the whole commanded pulley travel.
+
+    Until a wire that reversed has travelled a few presliding lengths the routing has not slid
+    yet: its contact shear is a spring, and the cell tension moves by T |dr/ds| =
+    T |r_end - r| / x_p per metre, where r follows the same Dahl law as the compensation's
+    estimate but driven by every command increment (feedback included: this is the wire's
+    real motion, and nothing here moves a setpoint). On the paper's arm that is 6-20 kN/m
+    against ~0.3 kN/m of the arm bending away, so a loop designed on the sliding compliance
+    has 20-60x its gain inside the band and rings at the drive's phase crossover (the
+    telemetry's 30-36 Hz bursts at the ends of moves and at holds).
+    """
+
+    def __init__(self, coefficient: float, wrap_angle_rad: float, presliding_m: float) -> None:
+        self.state = RoutingFrictionEstimate(coefficient, wrap_angle_rad, presliding_m)
+        self.enabled = self.state.enabled
+        self._end: list[float] = [1.0, 1.0]
+
+    def reset(self) -> None:
+        self.state.reset()
+        self._end = [1.0, 1.0]
+
+    def update(self, reel_in_step_m: Pair) -> None:
+        """The commanded reel-in moved by these steps (m) this cycle."""
+        if not self.enabled:
+            return
+        for wire in (0, 1):
+            step = reel_in_step_m[wire]
+            if step != 0.0:
+                self._end[wire] = (self.state.reel_in_ratio if step > 0.0
+                                   else self.state.pay_out_ratio)
+        self.state.update(reel_in_step_m)
+
+    def stiffness_n_per_m(self, tension_n: Pair) -> Pair:
+        """k_p of each wire at its cell tension (N/m): 0 once the wire slides."""
+        if not self.enabled:
+            return (0.0, 0.0)
+        ratio1, ratio2 = self.state.ratio
+        presliding = self.state.presliding_m
+        return (max(tension_n[0], 0.0) * abs(self._end[0] - ratio1) / presliding,
+                max(tension_n[1], 0.0) * abs(self._end[1] - ratio2) / presliding)

@@ -21,7 +21,7 @@ import math
 from controller.control_config import ControlConfig
 from controller.control_types import Pair
 from controller.disturbance_observer import TipLoadObserver, sensitivity_at
-from controller.friction_compensation import RoutingFrictionEstimate
+from controller.friction_compensation import PreslidingStiffness, RoutingFrictionEstimate
 from controller.inverse import InverseSolution, InverseStatics
 from controller.kinematics import FloatArray
 from controller.statics import TipLoad
@@ -44,6 +44,11 @@ class ModelCorrection:
         coefficient = control.routing_friction_coefficient if self.friction_on else 0.0
         self.friction = RoutingFrictionEstimate(coefficient, control.routing_wrap_angle_rad,
                                                 control.routing_presliding_m)
+        self.presliding_on = control.presliding_gain_enabled
+        self.presliding = PreslidingStiffness(control.routing_friction_coefficient,
+                                              control.routing_wrap_angle_rad,
+                                              control.routing_presliding_m)
+        self._compliance = (0.0, 0.0, 0.0, 0.0)
         tension = (float(reference.tension_n[0]), float(reference.tension_n[1]))
         self.reference_sensitivity = sensitivity_at(self.model, reference.theta_rad, tension,
                                                     known, reference.stop_side)
@@ -57,6 +62,7 @@ class ModelCorrection:
 
     def reset(self) -> None:
         self.friction.reset()
+        self.presliding.reset()
         self.observer.reset()
         self.sensitivity = self.reference_sensitivity
         self._load = self.known
@@ -66,6 +72,30 @@ class ModelCorrection:
     def observe_pulleys(self, step_rad: Pair, radius_m: float) -> None:
         """The commanded pulley angles moved by step_rad this cycle."""
         self.friction.update((step_rad[0] * radius_m, step_rad[1] * radius_m))
+
+    def observe_command(self, step_rad: Pair, radius_m: float) -> None:
+        """The whole command moved by step_rad this cycle (rad): the presliding state."""
+        self.presliding.update((step_rad[0] * radius_m, step_rad[1] * radius_m))
+
+    def set_compliance(self, compliance_m_per_n: FloatArray) -> None:
+        """The compliance C (2, 2) m/N the tension PI is designed on."""
+        (c11, c12), (c21, c22) = compliance_m_per_n.tolist()
+        self._compliance = (c11, c12, c21, c22)
+
+    def presliding_error(self, error_n: Pair, cell_tension_n: Pair) -> Pair:
+        """The tension error the PI should act on so that its step C y equals C_eff e, with
+        C_eff = C (I + K_p C)^-1 the compliance with the presliding springs K_p = diag(k_p)
+        in series: y = (I + K_p C)^-1 e (2x2, scalar). Sliding (K_p = 0) it is e itself."""
+        stiffness1, stiffness2 = self.presliding.stiffness_n_per_m(cell_tension_n)
+        if stiffness1 == 0.0 and stiffness2 == 0.0:
+            return error_n
+        c11, c12, c21, c22 = self._compliance
+        m11, m12 = 1.0 + stiffness1 * c11, stiffness1 * c12
+        m21, m22 = stiffness2 * c21, 1.0 + stiffness2 * c22
+        determinant = m11 * m22 - m12 * m21
+        error1, error2 = error_n
+        return ((m22 * error1 - m12 * error2) / determinant,
+                (m11 * error2 - m21 * error1) / determinant)
 
     def cell_setpoint(self, arm_tension_n: Pair) -> Pair:
         ratio1, ratio2 = self.friction.ratio
