@@ -64,6 +64,12 @@ class ControlConfig:
                                     doc="pulley commands stay within +- this of the zero")
     pulley_velocity_limit_rad_s: float = spec(default=6.0, unit="rad/s", min=0.01,
                                               max=1000.0, doc="command rate limit")
+    slack_take_up_rad_s: float = spec(
+        default=2.0, unit="rad/s", min=0.0, max=100.0,
+        doc="while tracking, a wire measured below min_tension_n is reeled in this fast on "
+        "top of the PI: a weight hung suddenly unloads the lower wire by more than the "
+        "pretension, and the PI, scaled to the arm's compliance, is far too slow to take up "
+        "the slack before the slack-wire fault (20 ms)")
     max_correction_rad: float = spec(default=0.5, unit="rad", min=0.0, max=100.0,
                                      doc="largest feedback correction (anti-windup clamp)")
     pretension_ramp_n_per_s: float = spec(default=4.0, unit="N/s", min=0.01, max=1000.0,

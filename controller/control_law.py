@@ -349,6 +349,11 @@ class TensionController:
             rad1 = self._rad_per_n11 * error1 + self._rad_per_n12 * error2
             rad2 = self._rad_per_n21 * error1 + self._rad_per_n22 * error2
             gain = self._bandwidth_rad_s * dt
+            if not always:  # tracking: a wire a sudden load left slack is reeled in fast
+                take_up = self.control.slack_take_up_rad_s * dt
+                low = self.control.min_tension_n
+                integral1 += take_up if float(inputs.tension_n[0]) < low else 0.0
+                integral2 += take_up if float(inputs.tension_n[1]) < low else 0.0
             integral1 = _clamped(integral1 + rad1 * gain, limit)
             integral2 = _clamped(integral2 + rad2 * gain, limit)
             self._integral_rad = (integral1, integral2)

@@ -204,6 +204,7 @@ def summarize(result: DemoResult, settings: DemoSettings) -> dict[str, object]:
         "tip_estimate_rms_error_rad": _rms(estimate_error),
         "tip_estimate_mean_error_rad": _mean(estimate_error),
         "max_tension_n": max(measured) if measured else None,
+        "tension_chatter_n": tension_chatter_n(result.samples),
         "telemetry_dropped": result.telemetry_dropped,
     }
     if result.timing is not None:
@@ -224,6 +225,36 @@ def summarize(result: DemoResult, settings: DemoSettings) -> dict[str, object]:
         summary["fault_injected"] = [str(fault) for fault in settings.faults]
         summary["fault_detected_after_ms"] = (1e3 * (after[0][0] - start_s)) if after else None
     return summary
+
+
+CHATTER_WINDOW_S = 0.025
+
+
+def tension_chatter_n(samples: Sequence[Sample]) -> list[float | None]:
+    """Per wire, the RMS over RUN cycles of the measured tension minus its own centred
+    25 ms moving average (N): what moves faster than the loop's 3 Hz can mean, noise included
+    (the load cells' own is 0.01 N). Cycles whose window leaves the record or holds a missing
+    reading are skipped; None where no cycle is left."""
+    if len(samples) < 2:
+        return [None, None]
+    times = np.array([s.time_s for s in samples])
+    period_s = float(np.median(np.diff(times)))
+    half = max(1, int(0.5 * CHATTER_WINDOW_S / period_s + 1e-9)) if period_s > 0 else 1
+    width = 2 * half + 1
+    measured = np.array([[math.nan if m is None else m for m in s.measured_n]
+                         for s in samples])
+    running = np.array([s.state is State.RUN for s in samples])[half:-half]
+    chatter: list[float | None] = []
+    for wire in range(2):
+        values = measured[:, wire]
+        if values.size < width:
+            chatter.append(None)
+            continue
+        # A window sum of NaN-free values; a NaN anywhere in a window makes it NaN.
+        sums = np.convolve(values, np.ones(width), mode="valid")
+        deviation = values[half:-half] - sums / width
+        chatter.append(_rms(deviation[running]))
+    return chatter
 
 
 def _rms(values: np.ndarray) -> float | None:

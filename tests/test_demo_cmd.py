@@ -18,6 +18,7 @@ LOCKSTEP_KEYS = {
     "tension_rms_error_n", "tip_angle_rms_error_rad", "tip_angle_max_error_rad",
     "tip_estimate_rms_error_rad", "tip_estimate_mean_error_rad", "max_tension_n",
     "telemetry_dropped", "telemetry_path", "drive", "fault_reason", "fault_time_s",
+    "tension_chatter_n",
 }
 
 
@@ -69,3 +70,10 @@ def test_without_tip_feedback_there_is_no_estimate(tmp_path: Path) -> None:
     summary = _demo(tmp_path, "--no-feedback")
     assert summary["tip_estimate_rms_error_rad"] is None
     assert summary["final_state"] == "RUN"
+
+
+def test_the_tension_chatter_is_summarised_per_wire(default_run: dict[str, object]) -> None:
+    chatter = default_run["tension_chatter_n"]
+    # The load cells' own noise is 0.01 N (configs/sim.yaml); the loop adds little to it.
+    assert isinstance(chatter, list) and len(chatter) == 2
+    assert all(isinstance(value, float) and 0.005 < value < 0.03 for value in chatter), chatter
