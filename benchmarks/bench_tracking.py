@@ -29,8 +29,12 @@ from dataclasses import dataclass
 from controller.config import load_arm_config
 from controller.config.paths import default_config_path
 from controller.control_config import ControlConfig, load_control_config
+from controller.control_law import ControlInput, ControlOutput, Mode, TensionController
 from drivers import load_bus_config
+from drivers.config import FrameIds
+from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_frames
 from firmware_host.demo import DemoSettings, run_demo, summarize
+from firmware_host.lockstep import LockstepLoop
 from firmware_host.state_machine import State
 from sim.config import load_sim_config
 from sim.variants import FAMILY, PlantVariant, apply_variant, sampled_family
@@ -153,6 +157,49 @@ def measure(variant: PlantVariant, script_name: str, law: str,
                str(summary["final_state"]), time.perf_counter() - start)
 
 
+def recorded_inputs(control: ControlConfig, seconds: float = 6.0) -> list[ControlInput]:
+    """The control law's inputs of one closed-loop run (the shipped plant, the jog script),
+    taken by wrapping this run's own law's `update`."""
+    arm = load_arm_config(default_config_path("arm.yaml"))
+    sim = apply_variant(load_sim_config(default_config_path("sim.yaml")), arm, FAMILY[0])
+    frames = list(scheduled_frames(parse_jog_script(SCRIPTS["jogs"]), OperatorFrames(
+        FrameIds(load_bus_config(default_config_path("bus.yaml"))))))
+    inputs: list[ControlInput] = []
+    with LockstepLoop(arm, control, load_bus_config(default_config_path("bus.yaml")), sim,
+                      operator_frames=frames) as loop:
+        law = loop.executive.controller
+        update = law.update
+
+        def recording(values: ControlInput, dt: float) -> ControlOutput:
+            inputs.append(values)
+            return update(values, dt)
+
+        law.update = recording  # type: ignore[method-assign,assignment]
+        loop.run(seconds)
+    return inputs
+
+
+def update_cost_us(control: ControlConfig, inputs: Sequence[ControlInput],
+                   repeats: int = 3) -> tuple[float, float]:
+    """Median and p99 (us) of TRACK updates, replaying `inputs` into a fresh law (the best of
+    `repeats` passes per cycle: the machine is shared)."""
+    arm = load_arm_config(default_config_path("arm.yaml"))
+    best: list[float] = []
+    for _ in range(repeats):
+        law = TensionController(arm, control)
+        times: list[float] = []
+        for values in inputs:
+            if values.mode is Mode.TRACK and not law.zeroed:
+                law.take_zero()
+            start = time.perf_counter()
+            law.update(values, control.period_s)
+            if values.mode is Mode.TRACK:
+                times.append(time.perf_counter() - start)
+        best = times if not best else [min(a, b) for a, b in zip(best, times, strict=True)]
+    ordered = sorted(best)
+    return (1e6 * ordered[len(ordered) // 2], 1e6 * ordered[int(0.99 * (len(ordered) - 1))])
+
+
 def plants(sampled: int) -> list[PlantVariant]:
     return [*FAMILY, *sampled_family(sampled, seed=14)]
 
@@ -166,9 +213,19 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="plants drawn from the family's box besides its corners")
     parser.add_argument("--laws", nargs="*", choices=["before", "after"],
                         default=["before", "after"])
+    parser.add_argument("--cost-only", action="store_true",
+                        help="only the per-update cost of each law")
     args = parser.parse_args(list(argv) if argv is not None else [])
     after = load_control_config(default_config_path("control.yaml"))
     laws = {"before": before_law(after), "after": after}
+    inputs = recorded_inputs(after)
+    print(f"control-law update, TRACK cycles of a 6 s closed-loop run replayed "
+          f"({sum(v.mode is Mode.TRACK for v in inputs)} cycles), us:")
+    for law in ("before", "after"):
+        median, p99 = update_cost_us(laws[law], inputs)
+        print(f"  {law:<6} median {median:6.1f}  p99 {p99:6.1f}")
+    if args.cost_only:
+        return 0
     chosen = [p for p in plants(args.sampled) if not args.plants or p.name in args.plants]
     scripts = args.scripts or sorted(SCRIPTS)
     print(f"tip tracking, lock-step {DURATION_S:g} s per run, shipped uncalibrated configs; "

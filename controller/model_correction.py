@@ -26,8 +26,8 @@ from controller.inverse import InverseSolution, InverseStatics
 from controller.kinematics import FloatArray
 from controller.statics import TipLoad
 
-REFRESH_CYCLES = 10  # sensitivities every 10 cycles (20 ms at 500 Hz): the pose moves slowly
-LOAD_STEP_N = 1e-5  # the inverse re-solves its lever cache only when F moves this much
+REFRESH_CYCLES = 25  # sensitivities every 25 cycles (50 ms at 500 Hz): the pose moves slowly
+LOAD_STEP_N = 2e-4  # the inverse rebuilds its lever cache only when F moves this much (1 mrad)
 
 
 class ModelCorrection:
