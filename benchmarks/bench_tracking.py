@@ -3,8 +3,9 @@
 For every plant of `sim.variants.FAMILY` plus a few drawn from `sampled_family` (plants nobody
 tuned on), and every jog script below, one lock-step run with the shipped, uncalibrated
 configs (`configs/arm.yaml`, `configs/control.yaml`) for each law:
-- before: the original control law (friction compensation, load observer, gain scheduling and
-  the presliding gain off: the slow 0.5 Hz tip loop on the wire-kinematic estimate);
+- before: the original control law (friction compensation, load observer, gain scheduling,
+  the presliding gain and the slack take-up off: the slow 0.5 Hz tip loop on the
+  wire-kinematic estimate);
 - after: the shipped control law.
 Columns (RUN cycles; truth only scores, the controller never sees it): tip RMS and max error
 of the target against the simulated truth (rad), tension RMS error per wire (N), chatter per
@@ -75,7 +76,7 @@ def before_law(control: ControlConfig) -> ControlConfig:
     return dataclasses.replace(control, friction_compensation_enabled=False,
                                load_observer_enabled=False,
                                tension_gain_schedule_enabled=False,
-                               presliding_gain_enabled=False)
+                               presliding_gain_enabled=False, slack_take_up_rad_s=0.0)
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,8 @@ CONTROL = load_control_config(REPO / "configs" / "control.yaml")
 # The original law with its slow tip loop (the load observer replaces it when on).
 TIP_LOOP = dataclasses.replace(CONTROL, load_observer_enabled=False,
                                friction_compensation_enabled=False,
-                               tension_gain_schedule_enabled=False)
+                               tension_gain_schedule_enabled=False,
+                               presliding_gain_enabled=False, slack_take_up_rad_s=0.0)
 PERIOD_S = 0.002
 
 

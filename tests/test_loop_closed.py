@@ -7,6 +7,7 @@ docs/controller.md.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import can
 import numpy as np
@@ -64,13 +65,19 @@ def test_start_up_reaches_run_at_the_pretension() -> None:
     last = trace.reports[-1]
     assert last.state is State.RUN and last.output is not None
     measured = [t for t in last.tension_n if t is not None]
-    assert len(measured) == 2 and min(measured) == pytest.approx(2.0, abs=0.1)
+    # The arm feels the pretension; the cells, before the routing friction, read it up to the
+    # capstan ratio away (friction compensation asks them for T_arm / r).
+    capstan = math.exp(CONTROL.routing_friction_coefficient * CONTROL.routing_wrap_angle_rad)
+    assert len(measured) == 2
+    assert min(measured) == pytest.approx(2.0, abs=0.1 + 2.0 * (capstan - 1.0))
     assert np.allclose(measured, last.output.desired_tension_n, atol=0.1)
     assert (State.RUN.value, 0) in trace.heartbeats
 
 
 def test_tension_step_settles_without_large_overshoot() -> None:
-    control = dataclasses.replace(CONTROL, tip_feedback_enabled=False)
+    # The tension loop alone: no outer loop and no load observer moving its setpoint.
+    control = dataclasses.replace(CONTROL, tip_feedback_enabled=False,
+                                  load_observer_enabled=False)
     with make_loop(control=control, sim=no_weight()) as loop:
         before = run(loop, 2.5)
         assert loop.executive.machine.state is State.RUN
@@ -112,16 +119,24 @@ def _estimate_errors(trace: Trace) -> np.ndarray:
                      if r.state is State.RUN and r.output is not None])
 
 
+# The original law: the zero pose at the model's frictionless equilibrium, the slow tip loop.
+ORIGINAL = dataclasses.replace(CONTROL, friction_compensation_enabled=False,
+                               load_observer_enabled=False,
+                               tension_gain_schedule_enabled=False,
+                               presliding_gain_enabled=False, slack_take_up_rad_s=0.0)
+
+
 def test_a_measured_zero_pose_removes_the_tip_estimate_bias() -> None:
     """The pulley zero is taken where the rig's arm hangs at the pretension (held there by
     friction), not where the model's equilibrium is; measuring that tip angle once removes
-    the estimate's bias, and with it most of the tip error."""
-    with make_loop(sim=no_weight(), script=MOVE_SCRIPT) as loop:
+    the estimate's bias, and with it most of the tip error. The shipped law's zero pose from
+    the friction it estimates gets most of the way without the measurement."""
+    with make_loop(control=ORIGINAL, sim=no_weight(), script=MOVE_SCRIPT) as loop:
         default = run(loop, 8.5)
     zero_index = next(i for i, r in enumerate(default.reports)
                       if r.state in (State.READY, State.RUN))
     measured_rad = default.truths[zero_index].tip.angle_rad  # what a camera would have read
-    calibrated_control = dataclasses.replace(CONTROL, zero_pose_tip_angle_rad=measured_rad)
+    calibrated_control = dataclasses.replace(ORIGINAL, zero_pose_tip_angle_rad=measured_rad)
     with make_loop(control=calibrated_control, sim=no_weight(), script=MOVE_SCRIPT) as loop:
         calibrated = run(loop, 8.5)
     assert calibrated.reports[-1].state is State.RUN
@@ -130,13 +145,18 @@ def test_a_measured_zero_pose_removes_the_tip_estimate_bias() -> None:
     assert abs(bias) > 0.05 and abs(calibrated_bias) < 0.02, (bias, calibrated_bias)
     tip_rms = _rms(_tracking_errors(default)[1]), _rms(_tracking_errors(calibrated)[1])
     assert tip_rms[1] < 0.8 * tip_rms[0], tip_rms
+    with make_loop(sim=no_weight(), script=MOVE_SCRIPT) as loop:
+        shipped = run(loop, 8.5)
+    assert abs(np.mean(_estimate_errors(shipped))) < 0.3 * abs(bias)
 
 
 def test_jog_moves_the_target_at_the_clamped_rate_and_stops_on_release() -> None:
     with make_loop(script="wait 2.5; jog 1.5 for 1.0; wait 1.0") as loop:
         trace = run(loop, 4.5)
-    targets = np.array([r.output.target_tip_angle_rad if r.output else np.nan
-                        for r in trace.reports])
+    # RUN cycles only: at the zero the target is reset to the zero pose, which the law now
+    # takes from the statics at the tensions the arm feels (a jump, not a jog).
+    targets = np.array([r.output.target_tip_angle_rad if r.output and r.state is State.RUN
+                        else np.nan for r in trace.reports])
     rates = np.diff(targets) / PERIOD_S
     assert np.nanmax(rates) == pytest.approx(CONTROL.jog_max_rate_rad_s, rel=1e-6)
     # Released at 3.5 s (plus the 2.5 s of the script's start offset is the same clock).
