@@ -201,6 +201,19 @@ def update_cost_us(control: ControlConfig, inputs: Sequence[ControlInput],
     return (1e6 * ordered[len(ordered) // 2], 1e6 * ordered[int(0.99 * (len(ordered) - 1))])
 
 
+def with_keys(control: ControlConfig, settings: Sequence[str]) -> ControlConfig:
+    """`control` with KEY=VALUE settings (booleans true/false, else numbers)."""
+    changes: dict[str, object] = {}
+    for setting in settings:
+        key, _, text = setting.partition("=")
+        if not hasattr(control, key):
+            raise SystemExit(f"--set: no control key {key!r}")
+        changes[key] = {"true": True, "false": False}.get(text.lower())
+        if changes[key] is None:
+            changes[key] = float(text)
+    return dataclasses.replace(control, **changes)  # type: ignore[arg-type]
+
+
 def plants(sampled: int) -> list[PlantVariant]:
     return [*FAMILY, *sampled_family(sampled, seed=14)]
 
@@ -214,10 +227,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="plants drawn from the family's box besides its corners")
     parser.add_argument("--laws", nargs="*", choices=["before", "after"],
                         default=["before", "after"])
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                        help="control.yaml keys changed for the after law (ablations), "
+                        "e.g. presliding_gain_enabled=false")
     parser.add_argument("--cost-only", action="store_true",
                         help="only the per-update cost of each law")
     args = parser.parse_args(list(argv) if argv is not None else [])
-    after = load_control_config(default_config_path("control.yaml"))
+    after = with_keys(load_control_config(default_config_path("control.yaml")), args.set)
     laws = {"before": before_law(after), "after": after}
     inputs = recorded_inputs(after)
     print(f"control-law update, TRACK cycles of a 6 s closed-loop run replayed "

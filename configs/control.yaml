@@ -4,10 +4,21 @@ tension_bandwidth_hz: 3.0      # PI bandwidth; gains come from the model's wire+
 proportional_ratio: 0.0        # integral action only: robust to the drive lag and wire stiction
 tension_filter_hz: 30.0
 tip_feedback_enabled: true     # outer loop on the tip angle estimated from the wire lengths
-tip_feedback_bandwidth_hz: 0.5
-tip_correction_limit_rad: 0.8   # an unknown 10 g tip weight needs ~0.6 rad
+tip_feedback_bandwidth_hz: 0.5 # (the original slow tip loop: used only with the load observer off)
+tip_correction_limit_rad: 0.8
 feedforward_enabled: true
 feedback_enabled: true
+# Model corrections from the rig's own sensors (docs/controller.md); all off = the original law.
+friction_compensation_enabled: true   # cell setpoint T_arm / r, r the capstan ratio by travel
+routing_friction_coefficient: 0.04    # mu (datasheet); conservative: the observer takes the rest
+routing_wrap_angle_rad: 1.5708        # phi
+routing_presliding_m: 5.0e-5          # travel over which the friction turns round
+load_observer_enabled: true           # unknown tip force from the wire-kinematic tip angle
+load_cell_noise_n: 0.01               # datasheet, 1 sigma: bounds the observer's bandwidth
+tip_noise_allowance_rad: 0.002        # tip noise the observer may add
+presliding_gain_enabled: true         # PI on C with the presliding spring in series
+tension_gain_schedule_enabled: true   # PI on C at the current solution, free joints
+slack_take_up_rad_s: 2.0              # reel in a wire a sudden load left slack
 min_tension_n: 0.5
 max_tension_n: 15.0
 over_tension_fault_n: 18.0

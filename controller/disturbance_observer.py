@@ -25,6 +25,7 @@ cycles from the solution's Hessian (free joints only: a joint on its stop does n
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,21 +59,36 @@ def sensitivity_at(model: StaticsModel, theta_rad: FloatArray, tension_n: Pair,
     l_i = x_tip - x_(i-1) the lever of a vertical tip force about pin i; joints on a stop
     (stop_side != 0) are held and drop out.
     """
+    steps = sensitivity_steps(model, theta_rad, tension_n, load, stop_side)
+    while True:
+        result = next(steps)
+        if result is not None:
+            return result
+
+
+def sensitivity_steps(model: StaticsModel, theta_rad: FloatArray, tension_n: Pair,
+                      load: TipLoad, stop_side: np.ndarray) -> Iterator[Sensitivity | None]:
+    """`sensitivity_at` in three slices of similar cost (~40 us each on the project's
+    machine), yielding None after the first two: a control loop advances it one slice per
+    cycle so that no cycle pays for the whole refresh."""
     free = np.flatnonzero(stop_side == 0)
     compliance = model.arm.wire_compliance_m_per_n * np.eye(2)
     if free.size == 0:
-        return Sensitivity((0.0, 0.0), 0.0, compliance)
+        yield Sensitivity((0.0, 0.0), 0.0, compliance)
+        return
     _, hessian = model.gradient_and_hessian(theta_rad, tension_n, load)
     tension_rows = np.vstack([model.tension_moment_derivative(theta_rad, 1.0, 0.0),
                               model.tension_moment_derivative(theta_rad, 0.0, 1.0)])
+    yield None
     points = joint_positions_m(theta_rad, model.link_length_m, model.base_angle_rad)
     lever = points[-1, 0] - points[:-1, 0]
     rhs = np.vstack([-tension_rows[:, free], lever[free]]).T  # (free, 3)
+    path = wire_length_jacobian(theta_rad, model.arm)[:, free]
+    yield None
     dtheta = np.linalg.solve(hessian[np.ix_(free, free)], rhs)  # (free, 3)
     tip = dtheta.sum(axis=0)
-    path = wire_length_jacobian(theta_rad, model.arm)[:, free]
     compliance = compliance - path @ dtheta[:, :2]
-    return Sensitivity((float(tip[0]), float(tip[1])), float(tip[2]), compliance)
+    yield Sensitivity((float(tip[0]), float(tip[1])), float(tip[2]), compliance)
 
 
 class TipLoadObserver:

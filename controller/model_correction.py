@@ -17,16 +17,24 @@ Three parts, each switchable in `configs/control.yaml` (all off is the original 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 
 from controller.control_config import ControlConfig
 from controller.control_types import Pair
-from controller.disturbance_observer import TipLoadObserver, sensitivity_at
+from controller.disturbance_observer import (
+    Sensitivity,
+    TipLoadObserver,
+    sensitivity_at,
+    sensitivity_steps,
+)
 from controller.friction_compensation import PreslidingStiffness, RoutingFrictionEstimate
 from controller.inverse import InverseSolution, InverseStatics
 from controller.kinematics import FloatArray
 from controller.statics import TipLoad
 
-REFRESH_CYCLES = 25  # sensitivities every 25 cycles (50 ms at 500 Hz): the pose moves slowly
+REFRESH_CYCLES = 25  # sensitivities at most every 25 cycles (50 ms at 500 Hz) ...
+REFRESH_TIP_RAD = 0.02  # ... and only once the pose moved this much (they change ~1 %/20 mrad)
+REFRESH_FORCE_N = 0.002  # ... or the tip force this much (a 0.2 g weight)
 LOAD_STEP_N = 2e-4  # the inverse rebuilds its lever cache only when F moves this much (1 mrad)
 
 
@@ -58,7 +66,9 @@ class ModelCorrection:
                                         / reach_m, self.reference_sensitivity.tip_per_force)
         self.sensitivity = self.reference_sensitivity
         self._load = known
-        self._cycles = 0
+        self._cycles = REFRESH_CYCLES  # the first cycle starts a refresh
+        self._pending: Iterator[Sensitivity | None] | None = None
+        self._refreshed_at = (math.inf, math.inf)
 
     def reset(self) -> None:
         self.friction.reset()
@@ -66,7 +76,9 @@ class ModelCorrection:
         self.observer.reset()
         self.sensitivity = self.reference_sensitivity
         self._load = self.known
-        self._cycles = 0
+        self._cycles = REFRESH_CYCLES
+        self._pending = None
+        self._refreshed_at = (math.inf, math.inf)
 
     # -- friction ----------------------------------------------------------------------------
     def observe_pulleys(self, step_rad: Pair, radius_m: float) -> None:
@@ -125,20 +137,33 @@ class ModelCorrection:
 
     # -- sensitivities -------------------------------------------------------------------------
     def refresh(self, solution: InverseSolution) -> FloatArray | None:
-        """Every REFRESH_CYCLES calls: new sensitivities at `solution`; the compliance for the
-        tension PI when scheduling is on (else None)."""
+        """Every REFRESH_CYCLES calls new sensitivities, computed in slices over the next
+        cycles from the solution of the cycle it starts on; returns the compliance for the
+        tension PI when a refresh completes with scheduling on (else None)."""
         if not (self.observer_on or self.schedule_on):
             return None
-        due = self._cycles % REFRESH_CYCLES == 0
         self._cycles += 1
-        if not due:
+        if self._pending is None:
+            if self._cycles < REFRESH_CYCLES:
+                return None
+            tension = (float(solution.tension_n[0]), float(solution.tension_n[1]))
+            if not math.isfinite(tension[0] + tension[1]):
+                return None
+            tip, force = solution.tip.angle_rad, self._load.fey_n
+            last_tip, last_force = self._refreshed_at
+            if (abs(tip - last_tip) < REFRESH_TIP_RAD
+                    and abs(force - last_force) < REFRESH_FORCE_N):
+                return None  # nothing moved enough to change the sensitivities
+            self._refreshed_at = (tip, force)
+            self._cycles = 0
+            self._pending = sensitivity_steps(self.model, solution.theta_rad, tension,
+                                              self._load, solution.stop_side)
+        result = next(self._pending)
+        if result is None:
             return None
-        tension = (float(solution.tension_n[0]), float(solution.tension_n[1]))
-        if not math.isfinite(tension[0] + tension[1]):
-            return None
-        self.sensitivity = sensitivity_at(self.model, solution.theta_rad, tension,
-                                          self._load, solution.stop_side)
-        return self.sensitivity.compliance_m_per_n if self.schedule_on else None
+        self._pending = None
+        self.sensitivity = result
+        return result.compliance_m_per_n if self.schedule_on else None
 
 
 def observer_bandwidth_hz(control: ControlConfig) -> float:
