@@ -32,8 +32,8 @@ from controller.inverse import InverseSolution, InverseStatics
 from controller.kinematics import FloatArray
 from controller.statics import TipLoad
 
-REFRESH_CYCLES = 25  # sensitivities at most every 25 cycles (50 ms at 500 Hz) ...
-REFRESH_TIP_RAD = 0.02  # ... and only once the pose moved this much (they change ~1 %/20 mrad)
+REFRESH_CYCLES = 50  # sensitivities at most every 50 cycles (100 ms at 500 Hz) ...
+REFRESH_TIP_RAD = 0.05  # ... and only once the pose moved this much (they change ~3 %/50 mrad)
 REFRESH_FORCE_N = 0.002  # ... or the tip force this much (a 0.2 g weight)
 LOAD_STEP_N = 2e-4  # the inverse rebuilds its lever cache only when F moves this much (1 mrad)
 
