@@ -175,6 +175,7 @@ def test_feedforward_moves_the_pulleys_by_the_wire_geometry_of_the_commanded_sta
     positions (above) between two targets. The pulley zero and the reference state cancel in
     the difference."""
     law = _zeroed(arm, dataclasses.replace(CONTROL, feedback_enabled=False,
+                                           friction_compensation_enabled=False,
                                            pulley_velocity_limit_rad_s=1000.0))
     outputs = {}
     for offset_rad in (0.0, 0.3):
