@@ -5,6 +5,7 @@ Covers test_odrive_* too: the ODrive run is the same loop with protocol "odrive"
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -58,7 +59,12 @@ def test_start_up_pretension_and_run(protocol: str) -> None:
     assert [t.target for t in executive.machine.history] == [
         State.WAIT_DEVICES, State.PRETENSION, State.READY, State.RUN]
     assert executive.machine.fault_reason is FaultReason.NONE
-    assert all(abs(t - 2.0) < 0.1 for t in plant.truth().cell_tension_n)  # the pretension
+    # The pretension, as the cells read it: before the routing friction, which the law's
+    # friction compensation asks them to make up (up to the capstan ratio away).
+    control = load_control_config(CONFIGS / "control.yaml")
+    capstan = math.exp(control.routing_friction_coefficient * control.routing_wrap_angle_rad)
+    tolerance_n = 0.1 + 2.0 * (capstan - 1.0)
+    assert all(abs(t - 2.0) < tolerance_n for t in plant.truth().cell_tension_n)
 
 
 @pytest.mark.parametrize("protocol", ["cia402", "odrive"])
