@@ -51,10 +51,12 @@ def render(calibrated: Calibrated, source: str, fitted_from: str) -> dict[str, s
         "wire_model": "the fit's model (exact chord geometry)",
     }
     friction = params["routing_friction_exponent"]
-    control_header = [*header, f"Routing friction (no control key yet): mu * phi = "
-                      f"{friction['value']:.4g} +- {friction['std']:.2g} "
-                      "(T_arm = T_cell exp(-+mu phi) reeling in / paying out)."]
-    control_notes = {}
+    control_header = [*header, f"Routing friction: mu * phi = {friction['value']:.4g} +- "
+                      f"{friction['std']:.2g} (T_arm = T_cell exp(-+mu phi) reeling in / paying"
+                      " out), written as routing_friction_coefficient over the wrap angle."]
+    control_notes = {"routing_friction_coefficient": (
+        f"fitted by wirearm calibrate: mu * phi = {friction['value']:.4g} +- "
+        f"{friction['std']:.2g}, over routing_wrap_angle_rad")}
     if "zero_pose_tip_angle_rad" in params:
         zero = params["zero_pose_tip_angle_rad"]
         control_notes["zero_pose_tip_angle_rad"] = (

@@ -8,8 +8,10 @@ What the fit's parameters become in `arm.yaml`:
 - the total wire compliance c (free wire, load cell, routing: only their sum is seen) as an
   effective wire_modulus_pa = wire_free_length_m / (A c), which is how the control law's
   feedforward stretch and tension compliance read it.
-`control.yaml` gets zero_pose_tip_angle_rad from the external measurement. The routing
-friction exponent mu*phi has no key yet: it is in calibration.json and in a comment.
+`control.yaml` gets zero_pose_tip_angle_rad from the external measurement, and the routing
+friction exponent mu*phi as routing_friction_coefficient = mu*phi / routing_wrap_angle_rad
+(only the product is seen; the configured wrap angle is kept), which the friction
+compensation of the control law uses.
 """
 
 from __future__ import annotations
@@ -102,6 +104,9 @@ def calibrated_configs(arm: ArmConfig, control: ControlConfig, fit: StaticsFit,
                   "wire_model": "chord"}
     new_arm = load_section(ArmConfig, arm_fields, source="calibrated arm")
     control_fields = _fields(control)
+    if control.routing_wrap_angle_rad > 0.0:
+        control_fields["routing_friction_coefficient"] = (
+            fit.value("routing_friction_exponent") / control.routing_wrap_angle_rad)
     if zero_pose_rad is not None:
         control_fields["zero_pose_tip_angle_rad"] = zero_pose_rad
     new_control = load_section(ControlConfig, control_fields, source="calibrated control")
