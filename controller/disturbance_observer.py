@@ -68,19 +68,21 @@ def sensitivity_at(model: StaticsModel, theta_rad: FloatArray, tension_n: Pair,
 
 def sensitivity_steps(model: StaticsModel, theta_rad: FloatArray, tension_n: Pair,
                       load: TipLoad, stop_side: np.ndarray) -> Iterator[Sensitivity | None]:
-    """`sensitivity_at` in three slices of similar cost (~40 us each on the project's
-    machine), yielding None after the first two: a control loop advances it one slice per
-    cycle so that no cycle pays for the whole refresh."""
+    """`sensitivity_at` in four slices of similar cost (25-30 us each on a machine whose
+    speed unit is 4.6 us), yielding None after the first three: a control loop advances it one
+    slice per cycle so that no cycle pays for the whole refresh (a cycle carrying a slice then
+    stays inside the update's p99 budget)."""
     free = np.flatnonzero(stop_side == 0)
     compliance = model.arm.wire_compliance_m_per_n * np.eye(2)
     if free.size == 0:
         yield Sensitivity((0.0, 0.0), 0.0, compliance)
         return
     _, hessian = model.gradient_and_hessian(theta_rad, tension_n, load)
+    yield None
     tension_rows = np.vstack([model.tension_moment_derivative(theta_rad, 1.0, 0.0),
                               model.tension_moment_derivative(theta_rad, 0.0, 1.0)])
-    yield None
     points = joint_positions_m(theta_rad, model.link_length_m, model.base_angle_rad)
+    yield None
     lever = points[-1, 0] - points[:-1, 0]
     rhs = np.vstack([-tension_rows[:, free], lever[free]]).T  # (free, 3)
     path = wire_length_jacobian(theta_rad, model.arm)[:, free]

@@ -32,8 +32,14 @@ from controller.inverse import InverseSolution, InverseStatics
 from controller.kinematics import FloatArray
 from controller.statics import TipLoad
 
-REFRESH_CYCLES = 50  # sensitivities at most every 50 cycles (100 ms at 500 Hz) ...
-REFRESH_TIP_RAD = 0.05  # ... and only once the pose moved this much (they change ~3 %/50 mrad)
+# Sensitivities at most every REFRESH_PERIOD_S of loop time, and at least REFRESH_MIN_CYCLES
+# apart: a refresh's four slices cost 45-115 us each on a 4.6 us-unit machine, so fewer than
+# 1 % of cycles may carry one or they set the update's p99 (at 1 kHz: 4 of 500 cycles). They
+# change ~3 % per 50 mrad of pose, so a jog at 0.5 rad/s moves them ~15 % between refreshes,
+# which only slows or speeds the observer and the tension loop by as much (both integrators).
+REFRESH_PERIOD_S = 0.5
+REFRESH_MIN_CYCLES = 50
+REFRESH_TIP_RAD = 0.05  # ... and only once the pose moved this much ...
 REFRESH_FORCE_N = 0.002  # ... or the tip force this much (a 0.2 g weight)
 LOAD_STEP_N = 2e-4  # the inverse rebuilds its lever cache only when F moves this much (1 mrad)
 
@@ -66,7 +72,8 @@ class ModelCorrection:
                                         / reach_m, self.reference_sensitivity.tip_per_force)
         self.sensitivity = self.reference_sensitivity
         self._load = known
-        self._cycles = REFRESH_CYCLES  # the first cycle starts a refresh
+        self.refresh_cycles = max(REFRESH_MIN_CYCLES, round(REFRESH_PERIOD_S / control.period_s))
+        self._cycles = self.refresh_cycles  # the first cycle starts a refresh
         self._pending: Iterator[Sensitivity | None] | None = None
         self._refreshed_at = (math.inf, math.inf)
 
@@ -76,7 +83,7 @@ class ModelCorrection:
         self.observer.reset()
         self.sensitivity = self.reference_sensitivity
         self._load = self.known
-        self._cycles = REFRESH_CYCLES
+        self._cycles = self.refresh_cycles
         self._pending = None
         self._refreshed_at = (math.inf, math.inf)
 
@@ -137,14 +144,14 @@ class ModelCorrection:
 
     # -- sensitivities -------------------------------------------------------------------------
     def refresh(self, solution: InverseSolution) -> FloatArray | None:
-        """Every REFRESH_CYCLES calls new sensitivities, computed in slices over the next
+        """Every `refresh_cycles` calls new sensitivities, computed in slices over the next
         cycles from the solution of the cycle it starts on; returns the compliance for the
         tension PI when a refresh completes with scheduling on (else None)."""
         if not (self.observer_on or self.schedule_on):
             return None
         self._cycles += 1
         if self._pending is None:
-            if self._cycles < REFRESH_CYCLES:
+            if self._cycles < self.refresh_cycles:
                 return None
             tension = (float(solution.tension_n[0]), float(solution.tension_n[1]))
             if not math.isfinite(tension[0] + tension[1]):
