@@ -37,7 +37,7 @@ timing:
 limits:
   tension_min_n: -5.0
   tension_max_n: 200.0
-  pulley_position_limit_rad: 1000.0
+  pulley_position_limit_rad: 300.0    # DriveStatus holds +-335 rad
   pulley_velocity_limit_rad_s: 30.0
   jog_rate_limit_rad_s: 2.0
   target_limit_rad: 3.14159

@@ -65,7 +65,7 @@ from drivers.config import BusConfig
 from drivers.drive import DriveReading, MotorDrive, reading_of
 from drivers.errors import FrameError
 from drivers.health import Health, HealthState, RejectionCounter, RejectReason
-from drivers.receiver import FrameSupervisor, outside
+from drivers.receiver import FrameSupervisor, outside, position_jump
 
 log = logging.getLogger("drivers.cia402")
 
@@ -124,7 +124,8 @@ class Cia402Drive(MotorDrive):
         self._tpdo1 = FrameSupervisor(
             name, TPDO1_BASE + self.node_id, self._decode_tpdo1, None, self._implausible,
             stale_after_s=settings.stale_after_s, max_counter_step=2,
-            log_interval_s=settings.log_interval_s, rejections=self.rejections)
+            log_interval_s=settings.log_interval_s, rejections=self.rejections,
+            continuous=self._discontinuous)
         self._velocity_rad_s = 0.0
         self._heartbeat_s: float | None = None
         self.nmt_state: NmtState | None = None
@@ -172,6 +173,11 @@ class Cia402Drive(MotorDrive):
         tpdo = decode_tpdo1(msg)
         return Cia402Feedback(tpdo.statusword, state_from_statusword(tpdo.statusword),
                               rad_from_increments(tpdo.position_actual_inc, *self._scale))
+
+    def _discontinuous(self, previous: Cia402Feedback, feedback: Cia402Feedback,
+                       elapsed_s: float) -> str | None:
+        return position_jump(previous.position_rad, feedback.position_rad, elapsed_s,
+                             self.settings.velocity_limit_rad_s)
 
     def _implausible(self, feedback: Cia402Feedback) -> str | None:
         limit = self.settings.position_limit_rad

@@ -135,8 +135,8 @@ class LimitsConfig:
                                 doc="below this a tension is implausible (rejected)")
     tension_max_n: float = spec(default=200.0, unit="N", min=0.0, min_exclusive=True, max=1e4,
                                 doc="above this a tension is implausible (rejected)")
-    pulley_position_limit_rad: float = spec(default=1000.0, unit="rad", min=0.0,
-                                            min_exclusive=True, max=2000.0,
+    pulley_position_limit_rad: float = spec(default=300.0, unit="rad", min=0.0,
+                                            min_exclusive=True, max=335.0,
                                             doc="|drive position| beyond this is implausible")
     pulley_velocity_limit_rad_s: float = spec(default=30.0, unit="rad/s", min=0.0,
                                               min_exclusive=True, max=32.0,

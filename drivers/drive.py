@@ -27,7 +27,7 @@ from drivers.codec import (
 )
 from drivers.config import BusConfig, FrameIds
 from drivers.health import Health, HealthState
-from drivers.receiver import FrameSupervisor, outside
+from drivers.receiver import FrameSupervisor, outside, position_jump
 
 
 @dataclass(frozen=True)
@@ -132,7 +132,7 @@ class WirearmDrive(MotorDrive):
         self._rx = FrameSupervisor(
             name, status_id, drive_status_fields, _COUNTER_OF, self._implausible,
             stale_after_s=stale_after_s, max_counter_step=max_counter_step,
-            log_interval_s=log_interval_s)
+            log_interval_s=log_interval_s, continuous=self._discontinuous)
         self._tx_counter = COUNTER_MODULO - 1  # so the first command carries counter 0
         self._reset_requested = False
 
@@ -153,6 +153,11 @@ class WirearmDrive(MotorDrive):
         if outside(velocity_rad_s, self._velocity_limit_rad_s):
             return f"velocity {velocity_rad_s:g} rad/s beyond {self._velocity_limit_rad_s:g}"
         return None
+
+    def _discontinuous(self, previous: list[Any], fields: list[Any],
+                       elapsed_s: float) -> str | None:
+        return position_jump(previous[_POSITION], fields[_POSITION], elapsed_s,
+                             self._velocity_limit_rad_s)
 
     def receive_ids(self) -> Sequence[int]:
         return (self._rx.frame_id,)
@@ -193,6 +198,8 @@ class WirearmDrive(MotorDrive):
         latest = self._rx.latest
         if state is HealthState.FAULTED and latest is not None:
             detail = f"drive state {latest[_STATE].name}, faults {latest[_FAULTS]!r}"
+            if self._rx.conflicted(now):
+                detail += "; another node sends this drive's status (counter conflict)"
         return Health(state, self._rx.last_valid_s, self._rx.accepted,
                       self._rx.rejections.counts(), detail)
 
@@ -203,7 +210,7 @@ class WirearmDrive(MotorDrive):
         if received_s is None or latest is None or now - received_s > rx.stale_after_s:
             return HealthState.STALE
         # `faults != 0`, not `bool(faults)`: int comparison instead of Flag.__bool__
-        if latest[_STATE] is DriveState.FAULT or latest[_FAULTS] != 0:
+        if latest[_STATE] is DriveState.FAULT or latest[_FAULTS] != 0 or rx.conflicted(now):
             return HealthState.FAULTED
         return HealthState.FRESH
 

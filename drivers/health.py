@@ -35,7 +35,10 @@ class RejectReason(enum.Enum):
     BAD_CRC = "bad_crc"
     COUNTER_REPEAT = "counter_repeat"
     COUNTER_JUMP = "counter_jump"
+    # The counter of the last accepted frame again, with other data: two senders on one ID
+    COUNTER_CONFLICT = "counter_conflict"
     OUT_OF_RANGE = "out_of_range"
+    DISCONTINUOUS = "discontinuous"  # a position further from the last than its speed allows
     RX_ERROR = "rx_error"
     TX_QUEUE_FULL = "tx_queue_full"
     TX_ERROR = "tx_error"

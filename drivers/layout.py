@@ -170,13 +170,15 @@ DRIVE_COMMAND = Layout("DriveCommand", 8, (
 ), protected=True, doc="controller -> drive: pulley position setpoint, feedforward, control")
 
 DRIVE_STATUS = Layout("DriveStatus", 8, (
-    _i("position_rad", 0, 32, 1e-6, "rad"),
-    _i("velocity_rad_s", 32, 16, 1e-3, "rad/s"),
-    _u("state", 48, 2),  # DriveState
-    _u("faults", 50, 6),  # DriveFault bits
-    _u("accepted_counter", 56, 4),
-    _u("counter", 60, 4),
-), protected=False, doc="drive -> controller: measured pulley angle, speed, state, faults")
+    # 26 + 14 bits leave the CRC byte (10 urad, below one encoder count; 4 mrad/s): the
+    # status a forger would spoof is protected like every other sensor frame.
+    _i("position_rad", 0, 26, 1e-5, "rad"),
+    _i("velocity_rad_s", 26, 14, 4e-3, "rad/s"),
+    _u("state", 40, 2),  # DriveState
+    _u("faults", 42, 6),  # DriveFault bits
+    _u("accepted_counter", 48, 4),
+    _u("counter", 52, 4),
+), protected=True, doc="drive -> controller: measured pulley angle, speed, state, faults")
 
 TENSION = Layout("Tension", 6, (
     _i("tension_n", 0, 32, 1e-5, "N"),

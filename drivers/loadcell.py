@@ -100,4 +100,6 @@ class LoadCell:
         # `rx.freshness(now)`, inline: this runs for both cells every cycle
         if received_s is None or latest is None or now - received_s > rx.stale_after_s:
             return HealthState.STALE
-        return HealthState.FAULTED if latest[_FLAGS] != 0 else HealthState.FRESH
+        if latest[_FLAGS] != 0 or rx.conflicted(now):
+            return HealthState.FAULTED
+        return HealthState.FRESH

@@ -70,7 +70,7 @@ from drivers.odrive_codec import (
     saturated,
     turns_from_rad,
 )
-from drivers.receiver import FrameSupervisor, outside
+from drivers.receiver import FrameSupervisor, outside, position_jump
 
 log = logging.getLogger("drivers.odrive")
 
@@ -127,7 +127,8 @@ class OdriveDrive(MotorDrive):
         self._encoder = FrameSupervisor(
             name, frame_id(self.node_id, Cmd.GET_ENCODER_ESTIMATES), self._decode_encoder,
             None, self._implausible, stale_after_s=settings.stale_after_s, max_counter_step=2,
-            log_interval_s=settings.log_interval_s, rejections=self.rejections)
+            log_interval_s=settings.log_interval_s, rejections=self.rejections,
+            continuous=self._discontinuous)
         self._heartbeat_id = frame_id(self.node_id, Cmd.HEARTBEAT)
         self.heartbeat: OdriveHeartbeat | None = None
         self._heartbeat_s: float | None = None
@@ -152,6 +153,11 @@ class OdriveDrive(MotorDrive):
         gear = self.settings.gear_ratio
         return OdriveFeedback(rad_from_turns(estimates.position_turns, gear),
                               rad_from_turns(estimates.velocity_turns_s, gear))
+
+    def _discontinuous(self, previous: OdriveFeedback, feedback: OdriveFeedback,
+                       elapsed_s: float) -> str | None:
+        return position_jump(previous.position_rad, feedback.position_rad, elapsed_s,
+                             self.settings.velocity_limit_rad_s)
 
     def _implausible(self, feedback: OdriveFeedback) -> str | None:
         s = self.settings

@@ -10,6 +10,11 @@ counter is kept, so a sender that only repeats one frame (a hung sensor, a gatew
 last buffer) stays rejected and goes stale, and only an advance brings it back. The counter is
 forgotten only after `stale_after_s` without any such frame (a rebooted sender starts from any
 value): the next frame is then accepted at once, which one-shot events (targets, commands) need.
+
+A repeated counter with other data than the accepted frame (COUNTER_CONFLICT) is not a stuck
+sender: a second node sends on the ID, interleaving its frames with the real ones (a forger
+taking counter + 1 makes the real frames look like repeats). The source is then not trusted
+(`conflicted`) for `CONFLICT_HOLD_S`: its drivers report it FAULTED, whichever frames win.
 """
 
 from __future__ import annotations
@@ -26,6 +31,9 @@ from drivers.errors import FrameError
 from drivers.health import HealthState, RejectionCounter, RejectReason, freshness
 
 V = TypeVar("V")
+
+# How long a counter conflict (two senders on one ID) leaves the source untrusted.
+CONFLICT_HOLD_S = 1.0
 
 log = logging.getLogger("drivers")
 
@@ -70,8 +78,12 @@ class FrameSupervisor(Generic[V]):
                  counter_of: Callable[[V], int] | None,
                  plausible: Callable[[V], str | None], *, stale_after_s: float,
                  max_counter_step: int, log_interval_s: float,
-                 rejections: RejectionCounter | None = None) -> None:
+                 rejections: RejectionCounter | None = None,
+                 continuous: Callable[[V, V, float], str | None] | None = None) -> None:
         self.frame_id = frame_id
+        # (previous value, new value, seconds since the previous) -> a problem or None: the
+        # physics a value must obey against the last one (a position cannot jump)
+        self._continuous = continuous
         self._decode = decode
         self._counter_of = counter_of
         self._plausible = plausible
@@ -80,6 +92,9 @@ class FrameSupervisor(Generic[V]):
         self.rejections = rejections or RejectionCounter(
             source, log_interval_s=log_interval_s, logger=log)
         self.latest: V | None = None
+        self._latest_data: bytes | bytearray = b""
+        self.conflict_s = -1e300  # the last COUNTER_CONFLICT (caller's clock)
+        self.conflicts = 0
         self.last_valid_s: float | None = None
         self._heard_s: float | None = None  # the last frame that reached the counter check
         self.accepted = 0
@@ -97,6 +112,12 @@ class FrameSupervisor(Generic[V]):
         if problem is not None:
             self.rejections.reject(RejectReason.OUT_OF_RANGE, now, msg, problem)
             return None
+        continuous, latest = self._continuous, self.latest
+        if continuous is not None and latest is not None and self.last_valid_s is not None:
+            problem = continuous(latest, value, now - self.last_valid_s)
+            if problem is not None:
+                self.rejections.reject(RejectReason.DISCONTINUOUS, now, msg, problem)
+                return None
         counter_of = self._counter_of
         if counter_of is not None:
             # Silence, not staleness, resets the counter: rejected repeats count as heard, so
@@ -106,18 +127,43 @@ class FrameSupervisor(Generic[V]):
                 self.counter.last = None
             reason = self.counter.check(counter_of(value))
             if reason is not None:
+                if reason is RejectReason.COUNTER_REPEAT and msg.data != self._latest_data:
+                    reason = RejectReason.COUNTER_CONFLICT
+                    self.conflict_s = now
+                    self.conflicts += 1
                 self.rejections.reject(reason, now, msg)
                 return None
+            self._latest_data = msg.data
         self.latest = value
         self.last_valid_s = now
         self.accepted += 1
         return value
+
+    def conflicted(self, now: float) -> bool:
+        """True within `CONFLICT_HOLD_S` of a counter conflict: another node sends here."""
+        return now - self.conflict_s <= CONFLICT_HOLD_S
 
     def freshness(self, now: float) -> HealthState:
         return freshness(self.last_valid_s, now, self.stale_after_s)
 
     def age_s(self, now: float) -> float | None:
         return None if self.last_valid_s is None else now - self.last_valid_s
+
+
+# Besides the speed limit times the time between two accepted frames: two frames of one
+# sender can arrive in one drain (no time between them), and the encoder's count.
+CONTINUITY_MARGIN_S = 0.005
+
+
+def position_jump(previous_rad: float, position_rad: float, elapsed_s: float,
+                  velocity_limit_rad_s: float) -> str | None:
+    """A problem if the position moved further than the velocity limit allows in `elapsed_s`
+    (plus `CONTINUITY_MARGIN_S`): a spoofed or corrupted position, not a motion."""
+    allowed = velocity_limit_rad_s * (max(elapsed_s, 0.0) + CONTINUITY_MARGIN_S)
+    if abs(position_rad - previous_rad) > allowed:
+        return (f"position {position_rad:g} rad is {position_rad - previous_rad:+g} rad from "
+                f"{previous_rad:g} after {elapsed_s:g} s (at most {allowed:g})")
+    return None
 
 
 def outside(value: float, limit: float) -> bool:

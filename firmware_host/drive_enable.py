@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 from drivers import MotorDrive
 from drivers.codec import DriveState
+from drivers.health import HealthState
 from firmware_host.state_machine import State
 
 log = logging.getLogger("firmware_host.executive")
@@ -35,7 +36,8 @@ class DriveEnables:
             return self.uniform(True, now)
         if state is not State.FAULT or not zeroed:
             return self.uniform(False, now)
-        enabled_now = [_readable_state(drive) is DriveState.ENABLED for drive in self.drives]
+        enabled_now = [_readable_state(drive, now) is DriveState.ENABLED
+                       for drive in self.drives]
         if self._holding is None:
             self._holding = enabled_now
         else:
@@ -68,10 +70,13 @@ class DriveEnables:
             self._first_enable_s = now
 
 
-def _readable_state(drive: MotorDrive) -> DriveState | None:
-    """The drive's last reported state; None where there is none or it cannot be read (a
-    driver that raises here is disabled, and the other drive still holds)."""
+def _readable_state(drive: MotorDrive, now: float) -> DriveState | None:
+    """The drive's last reported state if it is FRESH; None where there is none, it is stale or
+    faulted, or it cannot be read (a driver that raises here is disabled, and the other drive
+    still holds). One stale or faulted cycle drops the drive from the hold for good."""
     try:
+        if drive.health_state(now) is not HealthState.FRESH:
+            return None
         status = drive.status()
     except Exception:
         log.exception("cannot read %s's state; disabling it", drive.name)

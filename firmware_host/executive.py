@@ -33,6 +33,7 @@ from drivers.codec import ControllerCommandKind, DriveState, Heartbeat, encode_h
 from drivers.config import FrameIds
 from drivers.health import HealthState
 from drivers.jog import JogReading
+from firmware_host.command_guard import CommandGuard
 from firmware_host.cycle_report import CycleReport, telemetry_record
 from firmware_host.drive_enable import DriveEnables
 from firmware_host.remote_jog import RemoteJog
@@ -98,6 +99,8 @@ class Executive:
         self._estop_presses_seen = 0
         self._safe_mode: Mode | None = None  # chosen when a fault or e-stop begins
         self.enables = DriveEnables(self.drives)
+        self.guard = CommandGuard(self.drives, control)
+        self._dt = control.period_s  # this cycle's period, for the guard's rate bound
         self.safe_frame_errors = 0
         self.resets_refused = 0  # RESETs while an e-stop was still pressed
         _check_freshness_windows(bus_config, control)
@@ -132,6 +135,7 @@ class Executive:
         """One read -> update -> write cycle at time `now` (s) with period `dt` (s)."""
         output: ControlOutput | None = None
         snapshot: DeviceSnapshot | None = None
+        self._dt = dt
         try:
             self.reader.drain(now)
             snapshot = self._snapshot(now)  # read once: everything below uses this snapshot
@@ -254,6 +258,7 @@ class Executive:
             self.controller.reset()
             self._safe_mode = None
             self.enables.end_fault()
+            self.guard.restart()
             for drive in self.drives:
                 drive.request_fault_reset()
         elif event is Event.STOP and state is State.RUN:
@@ -329,11 +334,13 @@ class Executive:
             return self._safe_frames(now)
         enables = self.enables.decide(self.machine.state, self.controller.zeroed, now)
         frames: list[can.Message] = []
+        guard, dt = self.guard, self._dt
         for index, drive in enumerate(self.drives):
+            setpoint, enable = guard.bound(index, output.pulley_command_rad[index],
+                                           enables[index], dt, now)
             frames.extend(drive.poll(now))
-            frames.extend(drive.command_frames(output.pulley_command_rad[index],
-                                               output.pulley_velocity_rad_s[index],
-                                               enables[index], now))
+            frames.extend(drive.command_frames(setpoint, output.pulley_velocity_rad_s[index],
+                                               enable, now))
         return frames
 
     def _safe_frames(self, now: float, enable: bool | None = None) -> list[can.Message]:
@@ -348,8 +355,10 @@ class Executive:
         for index, drive in enumerate(self.drives):
             try:
                 position = held[index] if held is not None else _position(drive) or 0.0
+                position, enable = self.guard.bound(index, position, enables[index],
+                                                    self._dt, now)
                 frames.extend(drive.poll(now))
-                frames.extend(drive.command_frames(position, 0.0, enables[index], now))
+                frames.extend(drive.command_frames(position, 0.0, enable, now))
             except Exception:  # the fallback of the cycle boundary must not raise itself
                 self.safe_frame_errors += 1
                 log.exception("no safe frame for %s", drive.name)

@@ -128,7 +128,7 @@ def test_a_drive_in_fault_beyond_its_travel_and_enabled():
     faulted = [(k * PERIOD_S, status(0, k, DriveState.FAULT,
                                      DriveFault.UNDERVOLTAGE | DriveFault.OVERTEMPERATURE))
                for k in range(500)]
-    far = [(k * PERIOD_S, status(1, k, DriveState.ENABLED, position_rad=1200.0))
+    far = [(k * PERIOD_S, status(1, k, DriveState.ENABLED, position_rad=320.0))
            for k in range(500)]
     report = report_of(healthy(drive1=None, drive2=None) + faulted + far)
     assert codes(report, "drive1") == {"drive-fault"}

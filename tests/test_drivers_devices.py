@@ -114,14 +114,24 @@ def test_drive_status_is_the_frozen_reading_its_fields_make():
 def test_counter_repeat_and_jump_are_rejected_and_counted():
     drive = WirearmDrive.from_config(CONFIG, 0)
     assert drive.handle(status(3), 0.0)
-    assert not drive.handle(status(3, position=9.0), 0.001)  # replayed counter
+    assert not drive.handle(status(3), 0.001)  # replayed counter
     assert drive.handle(status(5), 0.002)  # one lost frame is tolerated (max_counter_step 2)
-    assert not drive.handle(status(9, position=9.0), 0.003)  # 4 lost frames: a jump
+    assert not drive.handle(status(9, position=0.6), 0.003)  # 4 lost frames: a jump
     assert drive.handle(status(10), 0.004)  # the jump re-synchronised the counter
     health = drive.health(0.004)
     assert health.rejected == {RejectReason.COUNTER_REPEAT: 1, RejectReason.COUNTER_JUMP: 1}
     reading = drive.status()
-    assert reading is not None and reading.position_rad == 0.5  # never the rejected 9.0
+    assert reading is not None and reading.position_rad == 0.5  # never the rejected 0.6
+
+
+def test_a_repeated_counter_with_other_data_is_a_second_sender_and_faults_the_drive():
+    drive = WirearmDrive.from_config(CONFIG, 0)
+    assert drive.handle(status(3), 0.0)
+    assert drive.handle(status(4, state=DriveState.ENABLED), 0.001)  # a forger's counter + 1
+    assert not drive.handle(status(4, state=DriveState.FAULT), 0.002)  # the real frame
+    assert drive.health(0.002).rejected == {RejectReason.COUNTER_CONFLICT: 1}
+    assert drive.health_state(0.002) is HealthState.FAULTED  # whichever frame won
+    assert "counter conflict" in drive.health(0.002).detail
 
 
 def test_counter_resynchronises_after_a_stale_period():
@@ -133,7 +143,7 @@ def test_counter_resynchronises_after_a_stale_period():
 
 def test_implausible_drive_values_are_rejected():
     drive = WirearmDrive.from_config(CONFIG, 0)
-    assert not drive.handle(status(0, position=1500.0), 0.0)
+    assert not drive.handle(status(0, position=310.0), 0.0)
     assert not drive.handle(status(1, velocity=31.0), 0.0)
     assert drive.status() is None
     assert drive.health(0.0).rejected == {RejectReason.OUT_OF_RANGE: 2}

@@ -67,8 +67,8 @@ def test_load_cell_repeating_one_frame_goes_stale_and_stays_stale():
 def test_after_a_freeze_only_a_counter_advance_resynchronises_across_the_wrap():
     cell = LoadCell.from_config(CONFIG, 0)
     t = feed_stream(cell, range(16), 0.0)  # last counter 15
-    for _ in range(100):  # frozen at 15 for 0.2 s: never accepted
-        assert not cell.handle(tension(15, newtons=99.0), t)
+    for _ in range(100):  # frozen at 15 for 0.2 s (its last frame, repeated): never accepted
+        assert not cell.handle(tension(15), t)
         t += LOOP_S
     assert cell.health_state(t) is HealthState.STALE
     assert cell.handle(tension(0, newtons=12.0), t)  # 15 -> 0 is an advance of 1
