@@ -123,6 +123,9 @@ class TimingConfig:
                                         max=1.0, doc="tension older than this is stale")
     jog_stale_after_s: float = spec(default=0.08, unit="s", min=0.0, min_exclusive=True,
                                     max=1.0, doc="jog older than this means rate 0 (< 100 ms)")
+    estop_stale_after_s: float = spec(default=0.1, unit="s", min=0.0, min_exclusive=True,
+                                      max=1.0, doc="the pendant's e-stop stream silent this "
+                                      "long means stopped (5 ticks at 50 Hz)")
     max_counter_step: int = spec(default=2, min=1, max=14,
                                  doc="largest accepted counter advance (2: one lost frame ok)")
     log_interval_s: float = spec(default=1.0, unit="s", min=0.0, max=3600.0,
@@ -161,6 +164,9 @@ class BusConfig:
         default=(DriveConfig(node_id=1), DriveConfig(node_id=2)), doc="motor drives 1 and 2")
     load_cell_node_ids: tuple[int, int] = spec(default=(1, 2), min=1, max=15,
                                                doc="load cells on wire 1 and 2")
+    pendant_node_id: int = spec(default=15, min=0, max=255,
+                                doc="EStop source node of the pendant, whose maintained e-stop "
+                                "stream, once heard, must not fall silent (0: none)")
     timing: TimingConfig = spec(default=_DEFAULT_TIMING)  # noqa: RUF009 - frozen, immutable
     limits: LimitsConfig = spec(default=_DEFAULT_LIMITS)  # noqa: RUF009 - frozen, immutable
 

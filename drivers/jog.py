@@ -17,6 +17,7 @@ from drivers.codec import (
     decode_target,
 )
 from drivers.config import BusConfig, FrameIds
+from drivers.estop import EStopSupervisor
 from drivers.health import Health, RejectionCounter
 from drivers.receiver import COUNTER_OF, FrameSupervisor, V, log, outside
 
@@ -36,17 +37,19 @@ class OperatorInput:
     """The jog pendant and e-stop as the controller sees them.
 
     `jog(now)` is safe by construction: a stale jog or a released deadman reads as rate 0. A
-    valid e-stop frame with `stop` set latches `estop_requested` until `clear_estop()` (the
-    executive's explicit reset); a release frame alone never clears it. `estop_asserted` says
-    whether a node that pressed its e-stop has not released it yet (stop=0 from that node):
-    while it has not, a reset is refused. Targets and controller
+    press (a valid e-stop frame with `stop` set, or the pendant's e-stop stream lost: see
+    `drivers.estop`) latches `estop_requested` until `clear_estop()` (the executive's explicit
+    reset); a release alone never clears it. `estop_asserted` says whether a node that pressed
+    has not released yet (a maintained release: `drivers.estop`): while it has not, a reset is
+    refused. `supervise_estop(now)` runs once per cycle. Targets and controller
     commands are events: `take_target()` / `take_command()` return the newest valid one once.
     """
 
     def __init__(self, jog_id: int, target_id: int, estop_id: int, command_id: int, *,
                  jog_rate_limit_rad_s: float,
                  target_limit_rad: float, jog_stale_after_s: float, max_counter_step: int = 2,
-                 log_interval_s: float = 1.0) -> None:
+                 log_interval_s: float = 1.0, estop_stale_after_s: float = 0.1,
+                 pendant_node_id: int = 0) -> None:
         self._rejections = RejectionCounter("operator", log_interval_s=log_interval_s, logger=log)
 
         def supervise(name: str, frame_id: int, decode: Callable[[can.Message], V],
@@ -77,8 +80,9 @@ class OperatorInput:
         self._pending_command: ControllerCommandKind | None = None
         self.estop_requested = False
         self.estop_source_node: int | None = None
-        self.estop_presses = 0  # valid stop frames ever received (the executive diffs it)
-        self._estop_pressed_by: set[int] = set()  # source nodes pressed and not yet released
+        self.estops = EStopSupervisor(
+            max_counter_step=max_counter_step, stale_after_s=estop_stale_after_s,
+            maintained_nodes=(pendant_node_id,) if pendant_node_id else ())
         self._held_reading = _RELEASED_STALE  # `jog` while the deadman is held, and from which
         self._held_reading_of: Jog | None = None  # frame it was built
 
@@ -90,7 +94,9 @@ class OperatorInput:
                    target_limit_rad=config.limits.target_limit_rad,
                    jog_stale_after_s=config.timing.jog_stale_after_s,
                    max_counter_step=config.timing.max_counter_step,
-                   log_interval_s=config.timing.log_interval_s)
+                   log_interval_s=config.timing.log_interval_s,
+                   estop_stale_after_s=config.timing.estop_stale_after_s,
+                   pendant_node_id=config.pendant_node_id)
 
     def receive_ids(self) -> Sequence[int]:
         return (self._estop.frame_id, self._jog.frame_id, self._target.frame_id,
@@ -100,13 +106,11 @@ class OperatorInput:
         frame_id = msg.arbitration_id
         if frame_id == self._estop.frame_id:
             estop = self._estop.handle(msg, now)
-            if estop is not None and estop.stop:
-                self.estop_requested = True
-                self.estop_source_node = estop.source_node
-                self.estop_presses += 1
-                self._estop_pressed_by.add(estop.source_node)
-            elif estop is not None:
-                self._estop_pressed_by.discard(estop.source_node)
+            if estop is not None:
+                presses = self.estops.presses
+                self.estops.handle(estop, msg, now)
+                if self.estops.presses != presses:
+                    self._latch_estop()
             return estop is not None
         if frame_id == self._target.frame_id:
             target = self._target.handle(msg, now)
@@ -149,15 +153,31 @@ class OperatorInput:
         command, self._pending_command = self._pending_command, None
         return command
 
+    def supervise_estop(self, now: float) -> None:
+        """Once per cycle: the pendant's e-stop stream lost presses (`drivers.estop`)."""
+        presses = self.estops.presses
+        self.estops.supervise(now)
+        if self.estops.presses != presses:
+            self._latch_estop()
+
+    def _latch_estop(self) -> None:
+        self.estop_requested = True
+        self.estop_source_node = self.estops.last_pressed_by
+
+    @property
+    def estop_presses(self) -> int:
+        """Press events so far (stop frames, lost streams): the executive diffs it."""
+        return self.estops.presses
+
     @property
     def estop_asserted(self) -> bool:
-        """True while some node's e-stop is pressed: stop=1 seen, no stop=0 from it since."""
-        return bool(self._estop_pressed_by)
+        """True while some node's e-stop is pressed: pressed, and no maintained release."""
+        return bool(self.estops.pressed_by)
 
     @property
     def estop_pressed_by(self) -> list[int]:
         """Source nodes whose e-stop is pressed and not yet released, ascending."""
-        return sorted(self._estop_pressed_by)
+        return sorted(self.estops.pressed_by)
 
     def clear_estop(self) -> None:
         self.estop_requested = False

@@ -9,13 +9,18 @@ Grammar: steps separated by `;` or newlines, `#` starts a comment, case-insensit
     jog RATE for SECONDS         deadman held at RATE (rad/s; or `10deg/s`, `0.3rad/s`)
     target ANGLE                 absolute tip-angle target (rad; or `20deg`, `0.35rad`)
     reset | run | stop           ControllerCommand RESET / RUN / STOP
-    estop | release              EStop with stop=1 / stop=0
+    estop | release              press / release the pendant's e-stop
 
 SECONDS may end in `s` or `ms`. Time runs on a 50 Hz frame grid: every tick carries one Jog
 frame, so the controller always sees a live stream and a released deadman (never silence) once a
 jog ends, which its watchdog would take for a dead pendant. An event step (target, command,
 e-stop) takes one tick so two events never arrive within one control cycle. The script ends
 with one more released-deadman tick.
+
+The e-stop is maintained (`drivers.estop`): every tick also carries an EStop frame with the
+pendant's e-stop state (released until `estop`, pressed until `release`), and `release` takes
+`RELEASE_TICKS` ticks, long enough for the controller to take the release before the next step
+(a `reset` right after it).
 """
 
 from __future__ import annotations
@@ -41,9 +46,11 @@ from drivers.codec import (
 )
 from drivers.config import FrameIds, LimitsConfig
 from drivers.errors import DriverError
+from drivers.estop import RELEASE_FRAMES
 
 JOG_PERIOD_S = 0.02  # 50 Hz: well inside the controller's 80 ms jog staleness window
-OPERATOR_NODE_ID = 0x0F  # EStop source_node of the jog tool
+OPERATOR_NODE_ID = 0x0F  # EStop source_node of the jog tool (bus config pendant_node_id)
+RELEASE_TICKS = RELEASE_FRAMES + 1  # a release spans this many released e-stop frames
 _DEFAULT_LIMITS = LimitsConfig()
 
 
@@ -167,7 +174,9 @@ def _ticks(duration_s: float) -> int:
 
 def step_ticks(step: Step) -> int:
     """How many 50 Hz ticks a step occupies."""
-    return _ticks(step.duration_s) if isinstance(step, Wait | JogFor) else 1
+    if isinstance(step, Wait | JogFor):
+        return _ticks(step.duration_s)
+    return RELEASE_TICKS if isinstance(step, SendEStop) and not step.stop else 1
 
 
 def script_duration_s(steps: Sequence[Step]) -> float:
@@ -207,25 +216,37 @@ class OperatorFrames:
 
 
 def scheduled_frames(steps: Sequence[Step], frames: OperatorFrames,
-                     period_s: float = JOG_PERIOD_S) -> Iterator[tuple[float, can.Message]]:
+                     period_s: float = JOG_PERIOD_S,
+                     until_s: float = 0.0) -> Iterator[tuple[float, can.Message]]:
     """(time_s from the script start, frame) for every frame of `steps`, in send order.
 
+    After the script, released-deadman ticks (with the e-stop state) go on until `until_s`:
+    a pendant that stays connected. Without them the pendant falls silent at the end, which
+    the controller takes for a lost e-stop stream (a stop).
+
     Tick k is at k * period_s (multiplied, not summed, so times do not drift). Within a tick
-    an event frame goes before that tick's Jog frame.
+    the e-stop state goes first, then an event frame, then that tick's Jog frame.
     """
     tick = 0
+    pressed = False
     for step in steps:
+        if isinstance(step, SendEStop):
+            pressed = step.stop
         for _ in range(step_ticks(step)):
             t = tick * period_s
+            yield t, frames.estop(pressed)
             if isinstance(step, SetTarget):
                 yield t, frames.target(step.tip_angle_rad)
             elif isinstance(step, SendCommand):
                 yield t, frames.command(step.command)
-            elif isinstance(step, SendEStop):
-                yield t, frames.estop(step.stop)
             if isinstance(step, JogFor):
                 yield t, frames.jog(step.rate_rad_s, True)
             else:
                 yield t, frames.jog(0.0, False)
             tick += 1
-    yield tick * period_s, frames.jog(0.0, False)  # the final release
+    while True:  # the final release, and the pendant staying connected until `until_s`
+        yield tick * period_s, frames.estop(pressed)
+        yield tick * period_s, frames.jog(0.0, False)
+        tick += 1
+        if tick * period_s > until_s + 1e-9:
+            break

@@ -101,7 +101,9 @@ def run_demo(settings: DemoSettings, arm: ArmConfig, control: ControlConfig,
     """Run the scenario; `on_cycle(report, truth_tip_angle_rad)` after every cycle;
     `remote_jog` a second jog source beside the scripted pendant."""
     steps = parse_jog_script(settings.script, bus_config.limits)
-    frames = list(scheduled_frames(steps, OperatorFrames(FrameIds(bus_config))))
+    # The scripted pendant stays connected for the whole run (its e-stop stream is maintained).
+    frames = list(scheduled_frames(steps, OperatorFrames(FrameIds(bus_config)),
+                                   until_s=settings.duration_s))
     config = plant_config(sim_config, settings)
     result = DemoResult()
     if settings.lockstep:

@@ -213,6 +213,7 @@ class Executive:
         pending: list[Event] = []
         if self._pending:
             pending, self._pending = self._pending, []
+        operator.supervise_estop(now)
         command = operator.take_command()
         if command is not None:
             pending.append(_COMMAND_EVENTS[command])

@@ -46,8 +46,9 @@ def make_loop(*, control: ControlConfig = CONTROL, sim: SimConfig = SIM,
               faults: Sequence[str] = (), script: str = "",
               drives: Sequence[MotorDrive] | None = None,
               bus: BusConfig = BUS) -> LockstepLoop:
+    # The scripted pendant stays connected (its e-stop stream is maintained) for a minute.
     frames = list(scheduled_frames(parse_jog_script(script, bus.limits),
-                                   OperatorFrames(FrameIds(bus)))) if script else []
+                                   OperatorFrames(FrameIds(bus)), until_s=60.0)) if script else []
     specs: list[FaultSpec] = [parse_fault(text) for text in faults]
     return LockstepLoop(ARM, control, bus, sim, faults=specs or None, operator_frames=frames,
                         drives=drives)

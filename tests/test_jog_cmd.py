@@ -18,6 +18,7 @@ from drivers.dispatch import BusReader
 from drivers.jog import JogReading, OperatorInput
 from drivers.teleop_script import (
     JOG_PERIOD_S,
+    RELEASE_TICKS,
     JogFor,
     OperatorFrames,
     ScriptError,
@@ -100,7 +101,9 @@ def test_limits_come_from_the_bus_config():
 def test_jog_steps_give_50_hz_frames_with_deadman_rates_and_a_final_release():
     frames = schedule("wait 0.1; jog +0.3 for 1.0; jog -0.3 for 0.5")
     decoded = jogs(frames)
-    assert len(frames) == len(decoded) == 5 + 50 + 25 + 1
+    # Every tick also carries the pendant's e-stop state (released): the e-stop is maintained.
+    assert len(frames) == 2 * len(decoded) == 2 * (5 + 50 + 25 + 1)
+    assert all(not codec.decode_estop(m).stop for _, m in frames if m.arbitration_id == IDS.estop)
     assert [t for t, _ in decoded] == pytest.approx([k * JOG_PERIOD_S for k in range(81)])
     assert [(j.deadman, j.tip_angle_rate_rad_s) for _, j in decoded] == (
         [(False, 0.0)] * 5 + [(True, 0.3)] * 50 + [(True, -0.3)] * 25 + [(False, 0.0)])
@@ -118,29 +121,36 @@ def test_durations_round_to_the_nearest_frame_period():
 def test_events_take_one_tick_each_before_that_ticks_jog_frame():
     frames = schedule("target 20deg; reset; run; stop; estop; release")
     ids_and_times = [(round(t / JOG_PERIOD_S), m.arbitration_id) for t, m in frames]
-    assert ids_and_times == [
-        (0, IDS.target), (0, IDS.jog), (1, IDS.command), (1, IDS.jog), (2, IDS.command),
-        (2, IDS.jog), (3, IDS.command), (3, IDS.jog), (4, IDS.estop), (4, IDS.jog),
-        (5, IDS.estop), (5, IDS.jog), (6, IDS.jog)]
+    # Each tick: the e-stop state, the tick's event, the Jog frame; a release takes
+    # RELEASE_TICKS ticks (the controller's maintained release), then the final tick.
+    events = [IDS.target, IDS.command, IDS.command, IDS.command, None] + [None] * RELEASE_TICKS
+    expected = []
+    for tick, event in enumerate([*events, None]):
+        expected += [(tick, IDS.estop)] + ([(tick, event)] if event else []) + [(tick, IDS.jog)]
+    assert ids_and_times == expected
     commands = [codec.decode_controller_command(m) for _, m in frames
                 if m.arbitration_id == IDS.command]
     assert [(c.command, c.counter) for c in commands] == [
         (ControllerCommandKind.RESET, 0), (ControllerCommandKind.RUN, 1),
         (ControllerCommandKind.STOP, 2)]
     estops = [codec.decode_estop(m) for _, m in frames if m.arbitration_id == IDS.estop]
-    assert [(e.stop, e.counter, e.source_node) for e in estops] == [(True, 0, 15), (False, 1, 15)]
-    target = codec.decode_target(frames[0][1])
+    assert [(e.stop, e.counter, e.source_node) for e in estops] == (
+        [(False, k, 15) for k in range(4)] + [(True, 4, 15)]
+        + [(False, 5 + k, 15) for k in range(RELEASE_TICKS + 1)])
+    target = codec.decode_target(frames[1][1])
     assert target.tip_angle_rad == pytest.approx(math.radians(20), abs=1e-6)
 
 
 def test_exact_bytes_of_a_short_script_are_deterministic():
     text = "jog +0.3 for 0.04; target 20deg; run; estop"
     expected = [
-        (0.00, 0x030, "b8 0b 01 48"), (0.02, 0x030, "b8 0b 11 85"),
-        (0.04, 0x031, "8a 53 05 00 00 83"), (0.04, 0x030, "00 00 20 b8"),
-        (0.06, 0x032, "02 00 89"), (0.06, 0x030, "00 00 30 75"),
-        (0.08, 0x010, "0f 01 c2"), (0.08, 0x030, "00 00 40 2c"),
-        (0.10, 0x030, "00 00 50 e1")]
+        (0.00, 0x010, "0f 00 df"), (0.00, 0x030, "b8 0b 01 48"),
+        (0.02, 0x010, "0f 10 12"), (0.02, 0x030, "b8 0b 11 85"),
+        (0.04, 0x010, "0f 20 58"), (0.04, 0x031, "8a 53 05 00 00 83"),
+        (0.04, 0x030, "00 00 20 b8"),
+        (0.06, 0x010, "0f 30 95"), (0.06, 0x032, "02 00 89"), (0.06, 0x030, "00 00 30 75"),
+        (0.08, 0x010, "0f 41 d1"), (0.08, 0x030, "00 00 40 2c"),
+        (0.10, 0x010, "0f 51 1c"), (0.10, 0x030, "00 00 50 e1")]
     for _, frame_id, hexdata in expected:  # the CRCs, checked by an independent CRC
         data = bytes.fromhex(hexdata)
         assert data[-1] == crc8_sae_j1850_bitwise(frame_id.to_bytes(2, "little") + data[:-1])
@@ -203,7 +213,7 @@ def test_a_late_clock_is_reported_and_no_frame_is_skipped():
     frames = schedule("jog 0.3 for 0.1")
     report = ScheduleSender(bus, clock=clock.time, sleep=clock.sleep).run(frames)
     bus.shutdown()
-    assert len(bus.sent) == len(frames) == 6
+    assert len(bus.sent) == len(frames) == 2 * 6  # Jog and EStop state every tick
     assert report.max_lateness_s == pytest.approx(0.005)
     # Absolute deadlines: the lateness does not accumulate into drift.
     assert bus.sent[-1][0] - 100.0 == pytest.approx(0.1 + 0.005)
@@ -407,15 +417,17 @@ def test_cli_sends_a_script_on_the_virtual_bus(capsys):
             received.append(msg)
     assert status == 0
     out = capsys.readouterr().out
-    assert "sent 6/6 frames" in out and "last heartbeat: no heartbeat" in out
-    assert [m.arbitration_id for m in received] == [IDS.jog] * 3 + [IDS.command, IDS.jog, IDS.jog]
+    assert "sent 11/11 frames" in out and "last heartbeat: no heartbeat" in out
+    assert [m.arbitration_id for m in received] == (
+        [IDS.estop, IDS.jog] * 3 + [IDS.estop, IDS.command, IDS.jog, IDS.estop, IDS.jog])
 
 
 def test_cli_dry_run_prints_the_frames_and_opens_no_bus(capsys):
     assert cli.main(["jog", "--sequence", "run", "--dry-run"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0].split() == ["0.000", "s", "0x032", "ControllerCommand", "02", "00", "89"]
-    assert len(lines) == 3
+    assert lines[0].split() == ["0.000", "s", "0x010", "EStop", "0f", "00", "df"]
+    assert lines[1].split() == ["0.000", "s", "0x032", "ControllerCommand", "02", "00", "89"]
+    assert len(lines) == 5
 
 
 @pytest.mark.parametrize(("argv", "message"), [
@@ -435,4 +447,4 @@ def test_cli_reads_a_script_file_one_step_per_line(tmp_path, capsys):
     path = tmp_path / "demo.jog"
     path.write_text("# a demo\nwait 0.02\njog -5deg/s for 40ms\nstop\n", encoding="utf-8")
     assert cli.main(["jog", "--script", str(path), "--dry-run"]) == 0
-    assert len(capsys.readouterr().out.splitlines()) == 1 + 2 + 2 + 1
+    assert len(capsys.readouterr().out.splitlines()) == 2 * (1 + 2 + 1 + 1) + 1  # + EStop

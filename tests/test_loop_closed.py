@@ -215,8 +215,11 @@ def test_estop_frame_stops_and_reset_recovers() -> None:
         run(loop, 2.5)
         loop.send_operator(encode_estop(IDS.estop, EStop(True, 9, 0)))
         stopped = run(loop, 0.5)
-        loop.send_operator(encode_estop(IDS.estop, EStop(False, 9, 1)))
-        still = run(loop, 0.5)
+        still = Trace()
+        for k in range(3):  # a maintained release: 3 advancing frames over 40 ms
+            loop.send_operator(encode_estop(IDS.estop, EStop(False, 9, 1 + k)))
+            run(loop, 0.02, still)
+        run(loop, 0.44, still)
         loop.send_operator(encode_controller_command(
             IDS.command, ControllerCommand(ControllerCommandKind.RESET, 0)))
         after = run(loop, 4.0)

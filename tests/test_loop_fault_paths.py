@@ -133,8 +133,10 @@ def test_reset_is_refused_while_the_estop_is_pressed_and_taken_after_release() -
         loop.send_operator(_command(ControllerCommandKind.RESET, 0))
         refused = run(loop, 0.5)
         resets_refused = loop.executive.resets_refused
-        loop.send_operator(encode_estop(IDS.estop, EStop(False, 9, 1)))
-        run(loop, 0.1)
+        for k in range(3):  # a maintained release: 3 advancing frames over 40 ms
+            loop.send_operator(encode_estop(IDS.estop, EStop(False, 9, 1 + k)))
+            run(loop, 0.02)
+        run(loop, 0.04)
         loop.send_operator(_command(ControllerCommandKind.RESET, 1))
         after = run(loop, 4.0)
     assert all(r.state is State.ESTOP for r in refused.reports)

@@ -71,6 +71,7 @@ class KeyTeleop:
         self.target_entry: str | None = None  # text typed after 't', until Enter / Esc
         self.message = ""
         self.quit = False
+        self.estop_pressed = False  # sent every tick: the e-stop is maintained (drivers.estop)
 
     def jog_command(self, now: float) -> tuple[float, bool]:
         """(rate rad/s, deadman) to send at `now`."""
@@ -82,6 +83,11 @@ class KeyTeleop:
         """This tick's Jog frame (every tick, so the controller never sees silence)."""
         rate_rad_s, deadman = self.jog_command(now)
         return self.frames.jog(rate_rad_s, deadman)
+
+    def estop_frame(self) -> can.Message:
+        """This tick's EStop frame: the e-stop state, every tick (leaving the tool stops the
+        arm: the controller takes a silent pendant for a pressed e-stop)."""
+        return self.frames.estop(self.estop_pressed)
 
     def key(self, key: str, now: float) -> list[can.Message]:
         """Handle one key ("up", "down", "enter", "escape", "backspace" or a character);
@@ -98,9 +104,11 @@ class KeyTeleop:
         elif key == " ":
             self.direction = 0
             self.message = "E-STOP sent (x releases it, then r resets)"
+            self.estop_pressed = True
             return [self.frames.estop(True)]
         elif key == "x":
             self.message = "e-stop released (r to reset)"
+            self.estop_pressed = False
             return [self.frames.estop(False)]
         elif key in _COMMAND_KEYS:
             command = _COMMAND_KEYS[key]
@@ -281,7 +289,7 @@ def run_teleop(screen: Any, bus: can.BusABC, teleop: KeyTeleop, watch: Heartbeat
             events: list[can.Message] = []
             while (key := _read_key(screen)) is not None:
                 events += teleop.key(key, now)
-            writer.send_all([*events, teleop.tick(now)], now)
+            writer.send_all([*events, teleop.estop_frame(), teleop.tick(now)], now)
             drain(bus, watch, now)
             _draw(screen, curses, (help_line, teleop.status_line(now, watch), teleop.message))
             next_tick += JOG_PERIOD_S  # absolute deadlines: the 50 Hz stream does not drift
@@ -289,7 +297,7 @@ def run_teleop(screen: Any, bus: can.BusABC, teleop: KeyTeleop, watch: Heartbeat
     finally:
         # Release the deadman on the way out: silence while jogging would be a JOG_LOST fault.
         teleop.direction = 0
-        writer.send_all([teleop.tick(clock())], clock())
+        writer.send_all([teleop.estop_frame(), teleop.tick(clock())], clock())
 
 
 def _read_key(screen: Any) -> str | None:
