@@ -8,12 +8,14 @@ owns the ID. Nothing raises out of `drain`.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable, Iterable, Sequence
 from typing import Protocol
 
 import can
 
 from drivers.health import Health, HealthState, RejectionCounter, RejectReason
+from drivers.rx_clock import ReceptionClock
 
 log = logging.getLogger("drivers.rx")
 
@@ -37,13 +39,23 @@ class BusReader:
 
     `listeners` (e.g. a `can.Logger` for recording) see every frame, valid or not.
     `max_frames` bounds one drain so a flooded bus cannot hold the loop past its deadline; the
-    rest wait for the next cycle.
+    rest wait for the next cycle. Receivers get each frame's reception time on the loop clock
+    (`drivers.rx_clock`, from `msg.timestamp`), not the drain's; with `max_age_s`, a frame
+    older than that is dropped (`stale_frame`), except on `keep_ids` (an old e-stop still
+    stops). `frame_timestamps=False` takes every frame as received at the drain: for a loop on
+    a simulated clock over a bus that stamps wall time (two clocks at different rates).
     """
 
     def __init__(self, bus: can.BusABC, receivers: Iterable[Receiver], *,
                  listeners: Sequence[Callable[[can.Message], object]] = (),
-                 max_frames: int = 256, log_interval_s: float = 1.0) -> None:
+                 max_frames: int = 256, log_interval_s: float = 1.0,
+                 max_age_s: float | None = None, keep_ids: Iterable[int] = (),
+                 frame_timestamps: bool = True) -> None:
         self._bus = bus
+        self.clock = ReceptionClock(enabled=frame_timestamps)
+        self._max_age_s = math.inf if max_age_s is None else max_age_s
+        self._keep_ids = frozenset(keep_ids)
+        self.stale_frames = 0
         # frame id -> the owning receiver's bound `handle` (looked up once, not per frame)
         self._handlers: dict[int, Callable[[can.Message, float], bool]] = {}
         for receiver in receivers:
@@ -65,6 +77,8 @@ class BusReader:
         """Receive and dispatch all pending frames (up to `max_frames`); return the count."""
         count = 0
         recv, handlers = self._bus.recv, self._handlers
+        clock, max_age_s = self.clock, self._max_age_s
+        clock.start_drain(now)
         while count < self._max_frames:
             try:
                 msg = recv(timeout=0)
@@ -74,13 +88,19 @@ class BusReader:
             if msg is None:
                 break
             count += 1
+            received_s = clock.received_s(msg.timestamp, now)
+            if now - received_s > max_age_s and msg.arbitration_id not in self._keep_ids:
+                self.stale_frames += 1
+                self.rejections.reject(RejectReason.STALE_FRAME, now, msg)
+                continue
             # `dispatch`, with its usual case (no listener, a data frame of a known ID) inline
             handle = handlers.get(msg.arbitration_id)
             if (handle is None or self._listeners or msg.is_error_frame or msg.is_remote_frame
                     or msg.is_extended_id or msg.is_fd):
-                self.dispatch(msg, now)
+                self.dispatch(msg, received_s)
             else:
-                handle(msg, now)
+                handle(msg, received_s)
+        clock.end_drain(now)
         self.frames_received += count
         self._poll_bus_state(now)
         return count

@@ -40,6 +40,7 @@ class RejectReason(enum.Enum):
     OUT_OF_RANGE = "out_of_range"
     DISCONTINUOUS = "discontinuous"  # a position further from the last than its speed allows
     RX_ERROR = "rx_error"
+    STALE_FRAME = "stale_frame"  # older than the freshness window when drained (a backlog)
     TX_QUEUE_FULL = "tx_queue_full"
     TX_ERROR = "tx_error"
     BUS_OFF = "bus_off"

@@ -4,6 +4,10 @@ A frame is used only if it decodes (DLC, CRC), its values are plausible and its 
 advanced by 1..max_step. Everything else is counted by reason and logged rate-limited; the
 caller never sees it.
 
+A counter jump is followed only after `RESYNC_FRAMES` consecutive frames advancing from it
+(none from the old counter in between) over `RESYNC_SPAN_S`: replaying two (or a burst of)
+recorded frames never moves the reference while the real sender goes on.
+
 Re-synchronisation (AUTOSAR E2E profile 1: a repeated counter is never new data) follows what the
 sender did, not whether our data is fresh: while frames keep reaching the counter check, the
 counter is kept, so a sender that only repeats one frame (a hung sensor, a gateway replaying its
@@ -42,6 +46,14 @@ log = logging.getLogger("drivers")
 COUNTER_OF: Callable[[object], int] = operator.attrgetter("counter")
 
 
+# A counter jump is followed only after this many consecutive frames advancing from the jumped
+# counter, with no frame advancing from the old one in between, spread over RESYNC_SPAN_S: a
+# replayed pair (or burst) of recorded frames never becomes the reference while the real
+# sender goes on, and a sender that really lost a burst is back after three frames.
+RESYNC_FRAMES = 3
+RESYNC_SPAN_S = 0.0015
+
+
 class CounterCheck:
     """Rolling 4-bit counter supervision (AUTOSAR E2E style): repeat and jump detection."""
 
@@ -51,24 +63,44 @@ class CounterCheck:
         self.max_step = max_step
         self.last: int | None = None
         self.lost_frames = 0  # frames skipped by accepted advances of more than 1
+        self._candidate: int | None = None  # the newest counter of a chain after a jump
+        self._candidate_run = 0
+        self._candidate_since_s = 0.0
+        self.resyncs = 0
 
-    def check(self, counter: int) -> RejectReason | None:
+    def check(self, counter: int, now: float = 0.0) -> RejectReason | None:
         """None if `counter` is acceptable (and remembered), else the reason."""
-        if self.last is None:
+        last = self.last
+        if last is None:
             self.last = counter
             return None
-        step = (counter - self.last) % COUNTER_MODULO
+        step = (counter - last) % COUNTER_MODULO
         if step == 0:
             return RejectReason.COUNTER_REPEAT
-        # A jump re-synchronises, so one lost burst costs one rejected frame, not all of them.
-        self.last = counter
-        if step > self.max_step:
-            return RejectReason.COUNTER_JUMP
-        self.lost_frames += step - 1
-        return None
+        if step <= self.max_step:
+            self.last = counter
+            self._candidate = None  # the sender we follow goes on: no chain of a jump counts
+            self.lost_frames += step - 1
+            return None
+        return self._jump(counter, now)
+
+    def _jump(self, counter: int, now: float) -> RejectReason | None:
+        candidate = self._candidate
+        if candidate is not None and 1 <= (counter - candidate) % COUNTER_MODULO <= self.max_step:
+            self._candidate_run += 1
+        else:
+            self._candidate_run, self._candidate_since_s = 1, now
+        self._candidate = counter
+        if (self._candidate_run >= RESYNC_FRAMES
+                and now - self._candidate_since_s >= RESYNC_SPAN_S):
+            self.last, self._candidate = counter, None
+            self.resyncs += 1
+            return None
+        return RejectReason.COUNTER_JUMP
 
     def reset(self) -> None:
         self.last = None
+        self._candidate = None
 
 
 class FrameSupervisor(Generic[V]):
@@ -125,7 +157,7 @@ class FrameSupervisor(Generic[V]):
             heard_s, self._heard_s = self._heard_s, now
             if heard_s is None or now - heard_s > self.stale_after_s:
                 self.counter.last = None
-            reason = self.counter.check(counter_of(value))
+            reason = self.counter.check(counter_of(value), now)
             if reason is not None:
                 if reason is RejectReason.COUNTER_REPEAT and msg.data != self._latest_data:
                     reason = RejectReason.COUNTER_CONFLICT

@@ -75,8 +75,14 @@ class Executive:
         self.load_cells = [LoadCell.from_config(bus_config, index) for index in range(2)]
         self.operator = OperatorInput.from_config(bus_config)
         self.remote_jog = remote_jog  # a second jog source (Foxglove's Teleop panel), or None
+        timing = bus_config.timing
+        # A reading older than its freshness window when drained is dropped, not used as new;
+        # operator frames are not (an e-stop or a STOP late is still one).
         self.reader = BusReader(bus, [*self.drives, *self.load_cells, self.operator],
-                                log_interval_s=bus_config.timing.log_interval_s)
+                                log_interval_s=timing.log_interval_s,
+                                max_age_s=min(timing.drive_stale_after_s,
+                                              timing.tension_stale_after_s),
+                                keep_ids=self.operator.receive_ids())
         self.writer = BusWriter(bus, send_timeout_s=bus_config.bus.send_timeout_s,
                                 log_interval_s=bus_config.timing.log_interval_s)
         # With an experiment (wirearm calibrate), RUN runs it instead of tracking the tip.

@@ -117,9 +117,10 @@ def test_counter_repeat_and_jump_are_rejected_and_counted():
     assert not drive.handle(status(3), 0.001)  # replayed counter
     assert drive.handle(status(5), 0.002)  # one lost frame is tolerated (max_counter_step 2)
     assert not drive.handle(status(9, position=0.6), 0.003)  # 4 lost frames: a jump
-    assert drive.handle(status(10), 0.004)  # the jump re-synchronised the counter
-    health = drive.health(0.004)
-    assert health.rejected == {RejectReason.COUNTER_REPEAT: 1, RejectReason.COUNTER_JUMP: 1}
+    assert not drive.handle(status(10), 0.004)  # two frames after a jump: not yet followed
+    assert drive.handle(status(11), 0.005)  # the third consecutive one re-synchronises
+    health = drive.health(0.005)
+    assert health.rejected == {RejectReason.COUNTER_REPEAT: 1, RejectReason.COUNTER_JUMP: 2}
     reading = drive.status()
     assert reading is not None and reading.position_rad == 0.5  # never the rejected 0.6
 

@@ -76,7 +76,7 @@ def test_after_a_freeze_only_a_counter_advance_resynchronises_across_the_wrap():
     assert cell.tension_n() == 12.0
 
 
-def test_after_a_freeze_a_jump_costs_one_frame_then_the_stream_is_back():
+def test_after_a_freeze_a_jump_costs_three_frames_then_the_stream_is_back():
     cell = LoadCell.from_config(CONFIG, 0)
     t = feed_stream(cell, range(14, 20), 0.0)  # counters 14, 15, 0, 1, 2, 3
     for _ in range(50):
@@ -84,8 +84,24 @@ def test_after_a_freeze_a_jump_costs_one_frame_then_the_stream_is_back():
         t += LOOP_S
     assert not cell.handle(tension(9), t)  # a jump: remembered, not used
     assert not cell.handle(tension(9), t + LOOP_S)  # and repeating it is still not new
-    assert cell.handle(tension(10, newtons=11.0), t + 2 * LOOP_S)
+    assert not cell.handle(tension(10), t + 2 * LOOP_S)  # a pair after a jump is not followed
+    assert cell.handle(tension(11, newtons=11.0), t + 3 * LOOP_S)
     assert cell.tension_n() == 11.0
+
+
+def test_a_replayed_pair_never_resynchronises_while_the_real_sender_goes_on():
+    """Finding 5: two consecutive recorded frames after a jump got the second accepted."""
+    cell = LoadCell.from_config(CONFIG, 0)
+    t = feed_stream(cell, range(0, 4), 0.0)  # real counters 0..3
+    real = 4
+    for _ in range(40):
+        replay_start = (real + 6) % COUNTER_MODULO  # an old recording, far off the live counter
+        assert not cell.handle(tension(replay_start, newtons=99.0), t)
+        assert not cell.handle(tension((replay_start + 1) % COUNTER_MODULO, newtons=99.0), t)
+        assert cell.handle(tension(real % COUNTER_MODULO), t + LOOP_S / 2)  # the real one
+        real += 1
+        t += LOOP_S
+    assert cell.tension_n() != 99.0
 
 
 def test_replayed_tension_faults_loadcell_stale_in_lock_step():

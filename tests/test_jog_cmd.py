@@ -235,7 +235,8 @@ def buses() -> Iterator[tuple[can.BusABC, can.BusABC]]:
 def test_scripted_jog_reaches_the_operator_input_and_stops_after_for(buses):
     tool, controller = buses
     operator = OperatorInput.from_config(CONFIG)
-    reader = BusReader(controller, [operator])
+    # The loop's clock is simulated, the virtual bus stamps wall time: receive at the drain.
+    reader = BusReader(controller, [operator], frame_timestamps=False)
     clock = SimClock(start_s=0.0)
     seen: list[tuple[float, JogReading, ControllerCommandKind | None, float | None]] = []
 

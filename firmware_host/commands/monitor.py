@@ -89,7 +89,7 @@ class BusMonitor:
         stats.latest = _plain(dataclasses.asdict(value))
         counter = getattr(value, "counter", None)
         if counter is not None and stats.counter is not None:
-            problem = stats.counter.check(counter)
+            problem = stats.counter.check(counter, msg.timestamp)
             return None if problem is None else problem.value
         return None
 
