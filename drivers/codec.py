@@ -61,7 +61,11 @@ class DriveFault(enum.IntFlag):
     UNDERVOLTAGE = 4
     FOLLOWING_ERROR = 8
     COMMAND_TIMEOUT = 16  # the drive's own watchdog: no valid command in time
-    COMMAND_REJECTED = 32  # the drive saw bad CRC / counter in our commands
+    COMMAND_REJECTED = 32  # the drive saw bad CRC / counter in our commands (a warning)
+
+
+# Status bits that warn but do not mean the drive is faulted: counted, never latched.
+WARNING_FAULTS = DriveFault.COMMAND_REJECTED
 
 
 class TensionFlag(enum.IntFlag):

@@ -67,8 +67,14 @@ class BusReader:
         self._max_frames = max_frames
         self.rejections = RejectionCounter("bus.rx", log_interval_s=log_interval_s, logger=log)
         self.frames_received = 0
+        # Bus-off follows the bus (not a latch): from `bus.state` where the interface tracks
+        # it, else from an error frame until a restart report or a valid frame received after
+        # it (a controller that is off the bus receives nothing: a forged error frame followed
+        # by real traffic is not a bus-off).
         self.bus_off = False
         self.error_passive = False
+        self._bus_off_from_state = False
+        self.bus_off_recoveries = 0
 
     def receive_ids(self) -> tuple[int, ...]:
         return tuple(sorted(self._handlers))
@@ -97,9 +103,13 @@ class BusReader:
             handle = handlers.get(msg.arbitration_id)
             if (handle is None or self._listeners or msg.is_error_frame or msg.is_remote_frame
                     or msg.is_extended_id or msg.is_fd):
-                self.dispatch(msg, received_s)
+                used = self.dispatch(msg, received_s)
             else:
-                handle(msg, received_s)
+                used = handle(msg, received_s)
+            if used and self.bus_off and not self._bus_off_from_state:
+                self.bus_off = self.error_passive = False
+                self.bus_off_recoveries += 1
+                log.warning("bus back: a valid frame after the bus-off report")
         clock.end_drain(now)
         self.frames_received += count
         self._poll_bus_state(now)
@@ -156,6 +166,10 @@ class BusReader:
             self.rejections.reject(RejectReason.ERROR_PASSIVE, now, None, "bus state PASSIVE")
         if bus_off or passive:
             self.bus_off, self.error_passive = bus_off, passive
+            self._bus_off_from_state = bus_off
+        elif self._bus_off_from_state:  # the interface says the controller is back
+            self.bus_off = self._bus_off_from_state = False
+            self.bus_off_recoveries += 1
 
     def health(self) -> Health:
         """FAULTED while the bus is off; bus-level rejections by reason."""

@@ -19,6 +19,7 @@ import can
 
 from drivers.codec import (
     COUNTER_MODULO,
+    WARNING_FAULTS,
     DriveControl,
     DriveFault,
     DriveState,
@@ -62,6 +63,7 @@ def reading_of(position_rad: float, velocity_rad_s: float, state: DriveState,
 # order): a `DriveStatus` per frame would cost more than the frame's decode and supervision.
 _POSITION, _VELOCITY, _STATE, _FAULTS, _ACCEPTED_COUNTER, _COUNTER = range(6)
 _COUNTER_OF = operator.itemgetter(_COUNTER)
+_FAULT_BITS = int(~WARNING_FAULTS & 0x3F)  # the DriveFault bits that are faults
 
 
 class MotorDrive(abc.ABC):
@@ -134,6 +136,7 @@ class WirearmDrive(MotorDrive):
             stale_after_s=stale_after_s, max_counter_step=max_counter_step,
             log_interval_s=log_interval_s, continuous=self._discontinuous)
         self._tx_counter = COUNTER_MODULO - 1  # so the first command carries counter 0
+        self.warning_frames = 0  # status frames with a warning bit (COMMAND_REJECTED)
         self._reset_requested = False
 
     @classmethod
@@ -163,7 +166,12 @@ class WirearmDrive(MotorDrive):
         return (self._rx.frame_id,)
 
     def handle(self, msg: can.Message, now: float) -> bool:
-        return self._rx.handle(msg, now) is not None
+        fields = self._rx.handle(msg, now)
+        if fields is None:
+            return False
+        if fields[_FAULTS] & WARNING_FAULTS:
+            self.warning_frames += 1
+        return True
 
     def command_frames(self, position_rad: float, velocity_rad_s: float, enable: bool,
                        now: float) -> list[can.Message]:
@@ -200,6 +208,9 @@ class WirearmDrive(MotorDrive):
             detail = f"drive state {latest[_STATE].name}, faults {latest[_FAULTS]!r}"
             if self._rx.conflicted(now):
                 detail += "; another node sends this drive's status (counter conflict)"
+        if self.warning_frames:
+            detail += f"{'; ' if detail else ''}{self.warning_frames} status frames warned " \
+                      "COMMAND_REJECTED"
         return Health(state, self._rx.last_valid_s, self._rx.accepted,
                       self._rx.rejections.counts(), detail)
 
@@ -210,7 +221,10 @@ class WirearmDrive(MotorDrive):
         if received_s is None or latest is None or now - received_s > rx.stale_after_s:
             return HealthState.STALE
         # `faults != 0`, not `bool(faults)`: int comparison instead of Flag.__bool__
-        if latest[_STATE] is DriveState.FAULT or latest[_FAULTS] != 0 or rx.conflicted(now):
+        # Warning bits (COMMAND_REJECTED: the drive dropped a bad command frame, which any
+        # node can cause with one garbage frame) are counted, never a drive fault.
+        if (latest[_STATE] is DriveState.FAULT or latest[_FAULTS] & _FAULT_BITS
+                or rx.conflicted(now)):
             return HealthState.FAULTED
         return HealthState.FRESH
 
