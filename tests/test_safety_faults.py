@@ -8,12 +8,12 @@ from drivers.codec import ControllerCommand, ControllerCommandKind, encode_contr
 from drivers.dispatch import CAN_ERR_BUSOFF
 from firmware_host.state_machine import FaultReason, State
 from tests.loop_support import IDS, make_loop
-from tests.test_safety_commands import run_attacked
+from tests.test_safety_commands import Attack, run_attacked
 
 ATTACK_S = 4.0  # in RUN by then
 
 
-def once_at(t_s: float, frames: list[can.Message]):  # type: ignore[no-untyped-def]
+def once_at(t_s: float, frames: list[can.Message]) -> Attack:
     sent = [False]
 
     def attack(now: float, heard: list[can.Message]) -> list[can.Message]:
