@@ -39,6 +39,7 @@ from firmware_host.drive_enable import DriveEnables
 from firmware_host.remote_jog import RemoteJog
 from firmware_host.state_machine import Event, FaultReason, State, StateMachine
 from firmware_host.telemetry import TelemetrySink
+from firmware_host.tension_check import TensionCrossCheck
 from firmware_host.watchdog import DeviceSnapshot, Watchdog
 
 log = logging.getLogger("firmware_host.executive")
@@ -106,6 +107,10 @@ class Executive:
         self._safe_mode: Mode | None = None  # chosen when a fault or e-stop begins
         self.enables = DriveEnables(self.drives)
         self.guard = CommandGuard(self.drives, control)
+        self.tension_check = TensionCrossCheck(
+            self.controller.compliance_m_per_n, arm.pulley_radius_m,
+            bound_n=control.max_tension_n - control.min_tension_n)
+        self._zero_rad: tuple[float, float] | None = None
         self._dt = control.period_s  # this cycle's period, for the guard's rate bound
         self.safe_frame_errors = 0
         self.resets_refused = 0  # RESETs while an e-stop was still pressed
@@ -240,6 +245,8 @@ class Executive:
                                                               now)
             reason = self.watchdog.check(snapshot, machine.state in _TRACKING_STATES,
                                          enabled_by_now)  # tracking, drives_enabled
+            if reason is FaultReason.NONE and self._tensions_mismatch(snapshot, now):
+                reason = FaultReason.TENSION_MISMATCH
             if reason is not FaultReason.NONE:
                 machine.fire(Event.FAULT, now, reason)
                 log.error("FAULT: %s", reason.name)
@@ -266,12 +273,29 @@ class Executive:
             self._safe_mode = None
             self.enables.end_fault()
             self.guard.restart()
+            self.tension_check.reset()
+            self._zero_rad = None
             for drive in self.drives:
                 drive.request_fault_reset()
         elif event is Event.STOP and state is State.RUN:
             # Stand still where the target is: a goal or a jog rate must not resume on RUN.
             self.targets.reset(self.targets.target_rad)
         self.machine.fire(event, now)
+
+    def _tensions_mismatch(self, snapshot: DeviceSnapshot, now: float) -> bool:
+        """The load cells against the model's prediction from the pulleys (tracking only)."""
+        last = self.last_report
+        if (self.machine.state not in _TRACKING_STATES or last is None or last.output is None
+                or not self.controller.zeroed):
+            return False
+        (t1, t2), (p1, p2) = snapshot.tension_n, snapshot.pulley_angle_rad
+        if t1 is None or t2 is None or p1 is None or p2 is None:
+            return False  # the watchdog's staleness checks cover missing readings
+        if self._zero_rad is None:
+            zero = self.controller.pulley_zero_rad
+            assert zero is not None
+            self._zero_rad = (float(zero[0]), float(zero[1]))
+        return self.tension_check.mismatch(last.output, self._zero_rad, (p1, p2), (t1, t2), now)
 
     def _wait_devices(self, snapshot: DeviceSnapshot, now: float) -> None:
         if self.watchdog.devices_present(snapshot):

@@ -48,6 +48,7 @@ class FaultReason(enum.IntEnum):
     ESTOP = 13
     FOLLOWING_ERROR = 14
     TENSION_TRACKING = 15
+    TENSION_MISMATCH = 16  # a load cell far from the tension its pulley reel-in predicts
 
 
 _ACTIVE = (State.WAIT_DEVICES, State.PRETENSION, State.READY, State.RUN)
