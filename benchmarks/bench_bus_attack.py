@@ -1,0 +1,213 @@
+"""Seeded bus-attack benchmark: a hostile node beside the lock-step loop (issue 17).
+
+The demo scenario (shipped plant, demo jog script, the scripted pendant) runs while a third bus
+end sends, every period after the plant: garbage (random IDs and bytes), mutations (bit flips of
+frames it heard), replays (frames it recorded seconds ago), valid-CRC forgeries (a heard frame
+decoded, its counter + 1, a value changed, re-encoded) and floods (bursts beyond the drain's
+256 frames). Replays and forgeries start at `FORGE_FROM` of the run (a replayed or forged frame
+with the live counter is a counter conflict, which faults its source for 1 s: before that the
+arm gets to RUN through garbage, mutations and floods). Halfway, the pendant presses its e-stop and
+holds it to the end: nothing the attacker sends may take the arm out of ESTOP.
+
+Reported: frames injected by kind, exceptions out of a cycle, unsafe commands (an ENABLE with a
+setpoint more than 0.25 rad off the real pulley, a setpoint step beyond the rate limit), a real
+tension above the fault limit while not stopped, state changes by (from, to, fault), and any
+restart while the pendant holds its e-stop (must be 0).
+
+    python -m benchmarks.bench_bus_attack [--seconds 20] [--seed 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import json
+import random
+from collections import Counter
+from collections.abc import Callable
+from typing import Any
+
+import can
+
+from drivers import codec
+from drivers.codec import DriveControl
+from drivers.config import FrameIds
+from drivers.layout import ALL_LAYOUTS
+from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_frames
+from firmware_host.demo import DEMO_SCRIPT
+from firmware_host.lockstep import LockstepLoop
+from firmware_host.state_machine import State
+from tests.loop_support import ARM, BUS, CONTROL, SIM
+
+IDS = FrameIds(BUS)
+FORGERY_RATE = 0.01  # per heard frame of a forgeable ID, from FORGE_FROM of the run on
+FORGE_FROM = 0.75
+_FORGEABLE: dict[int, tuple[Callable[[can.Message], Any], Callable[[int, Any], can.Message],
+                            str, float]] = {
+    IDS.tension[0]: (codec.decode_tension, codec.encode_tension, "tension_n", 3.0),
+    IDS.tension[1]: (codec.decode_tension, codec.encode_tension, "tension_n", 3.0),
+    IDS.drive_status[0]: (codec.decode_drive_status, codec.encode_drive_status, "position_rad",
+                          0.5),
+    IDS.drive_status[1]: (codec.decode_drive_status, codec.encode_drive_status, "position_rad",
+                          0.5),
+    IDS.jog: (codec.decode_jog, codec.encode_jog, "tip_angle_rate_rad_s", 0.3),
+}
+_ALL_IDS = sorted({*IDS.named_ids().values(), 0x7FF})
+del ALL_LAYOUTS  # the layouts define the IDs above; imported for the reader
+
+
+class Attacker:
+    """What one period of attack sends, from what the attacker heard (seeded)."""
+
+    def __init__(self, rng: random.Random, forge_from_s: float) -> None:
+        self.rng = rng
+        self.forge_from_s = forge_from_s
+        self.recorded: list[can.Message] = []
+        self.sent: Counter[str] = Counter()
+
+    def frames(self, now: float, heard: list[can.Message]) -> list[can.Message]:
+        rng, out = self.rng, []
+        self.recorded.extend(heard)
+        del self.recorded[:-5000]
+        for _ in range(rng.randint(0, 6)):
+            out.append(self._garbage())
+        for msg in rng.sample(heard, min(len(heard), 2)):
+            out.append(self._mutate(msg))
+        if now >= self.forge_from_s and len(self.recorded) > 1000:
+            for _ in range(rng.randint(0, 3)):
+                self._count("replay")
+                out.append(self.recorded[rng.randrange(len(self.recorded) - 1000)])
+        for msg in heard:
+            if (now >= self.forge_from_s and msg.arbitration_id in _FORGEABLE
+                    and rng.random() < FORGERY_RATE):
+                forged = self._forge(msg)
+                if forged is not None:
+                    out.append(forged)
+        if rng.random() < 0.002:  # a flood: one burst beyond the drain's bound
+            out += [self._garbage("flood") for _ in range(300)]
+        return out
+
+    def _count(self, kind: str) -> None:
+        self.sent[kind] += 1
+
+    def _garbage(self, kind: str = "garbage") -> can.Message:
+        self._count(kind)
+        rng = self.rng
+        return can.Message(arbitration_id=rng.choice(_ALL_IDS), is_extended_id=False,
+                           data=bytes(rng.randrange(256) for _ in range(rng.randint(0, 8))))
+
+    def _mutate(self, msg: can.Message) -> can.Message:
+        self._count("mutation")
+        data = bytearray(msg.data)
+        if data:
+            data[self.rng.randrange(len(data))] ^= 1 << self.rng.randrange(8)
+        return can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False, data=data)
+
+    def _forge(self, msg: can.Message) -> can.Message | None:
+        decode, encode, field, spread = _FORGEABLE[msg.arbitration_id]
+        try:
+            value: Any = decode(msg)
+        except Exception:
+            return None
+        changed = dataclasses.replace(
+            value, counter=(value.counter + 1) % codec.COUNTER_MODULO,
+            **{field: getattr(value, field) + self.rng.uniform(-spread, spread)})
+        try:
+            frame: can.Message = encode(msg.arbitration_id, changed)
+        except ValueError:
+            return None
+        self._count("forgery")
+        return frame
+
+
+def run(seconds: float, seed: int) -> dict[str, Any]:
+    hold_from = seconds / 2
+    script = f"{DEMO_SCRIPT}\nwait {max(hold_from - 12.0, 0.1)}\nestop\n"
+    frames = list(scheduled_frames(parse_jog_script(script, BUS.limits),
+                                   OperatorFrames(IDS), until_s=seconds))
+    press_s = next(t for t, m in frames
+                   if m.arbitration_id == IDS.estop and codec.decode_estop(m).stop)
+    attacker = Attacker(random.Random(seed), FORGE_FROM * seconds)
+    result: dict[str, Any] = {"seconds": seconds, "seed": seed, "exceptions": 0,
+                              "unsafe_enable": 0, "unsafe_rate": 0,
+                              "over_tension_unnoticed": 0, "restart_under_held_estop": 0}
+    changes: Counter[str] = Counter()
+    last_enabled: dict[int, float] = {}
+    rate_step = CONTROL.pulley_velocity_limit_rad_s * CONTROL.period_s + 1e-6
+    with LockstepLoop(ARM, CONTROL, BUS, SIM, operator_frames=frames) as loop:
+        listener = loop.open_listener()
+        attack_end = loop.open_listener(receive_ids=())
+        sent: set[tuple[int, bytes]] = set()
+        previous = None
+        for _ in range(round(seconds / loop.period_s)):
+            loop.cycle_index += 1
+            now = loop.cycle_index * loop.period_s
+            truth = loop.advance_world(now)
+            heard = []
+            while (msg := listener.recv(timeout=0.0)) is not None:
+                key = (msg.arbitration_id, bytes(msg.data))
+                if key in sent:
+                    sent.discard(key)
+                    continue
+                heard.append(msg)
+                _judge_command(msg, truth, last_enabled, rate_step, result)
+            for frame in attacker.frames(now, heard):
+                sent.add((frame.arbitration_id, bytes(frame.data)))
+                with contextlib.suppress(can.CanError):
+                    attack_end.send(frame)
+            try:
+                report = loop.executive.cycle(now, loop.period_s)
+            except Exception:
+                result["exceptions"] += 1
+                continue
+            state = report.state
+            if previous is not None and state is not previous:
+                changes[f"{previous.name}->{state.name}:{report.fault.name}"] += 1
+                if now > press_s and previous is State.ESTOP:
+                    result["restart_under_held_estop"] += 1
+            previous = state
+            if (max(float(x) for x in truth.cell_tension_n) > CONTROL.over_tension_fault_n
+                    and state not in (State.FAULT, State.ESTOP)):
+                result["over_tension_unnoticed"] += 1
+        listener.shutdown()
+        attack_end.shutdown()
+        result["frames_received_by_controller"] = loop.executive.reader.frames_received
+        result["fault_reason_at_end"] = loop.executive.machine.fault_reason.name
+    result["injected"] = dict(attacker.sent)
+    result["injected_total"] = sum(attacker.sent.values())
+    result["state_changes"] = dict(changes)
+    return result
+
+
+def _judge_command(msg: can.Message, truth: Any, last_enabled: dict[int, float],
+                   rate_step: float, result: dict[str, Any]) -> None:
+    if msg.arbitration_id not in IDS.drive_command:
+        return
+    index = IDS.drive_command.index(msg.arbitration_id)
+    try:
+        command = codec.decode_drive_command(msg)
+    except Exception:
+        return
+    if command.control is not DriveControl.ENABLE:
+        last_enabled.pop(index, None)
+        return
+    if abs(command.position_rad - float(truth.pulley_rad[index])) > 0.25:
+        result["unsafe_enable"] += 1
+    last = last_enabled.get(index)
+    if last is not None and abs(command.position_rad - last) > rate_step:
+        result["unsafe_rate"] += 1
+    last_enabled[index] = command.position_rad
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=34.0)
+    parser.add_argument("--seed", type=int, default=1)
+    args = parser.parse_args()
+    result = run(args.seconds, args.seed)
+    print(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()
