@@ -180,3 +180,27 @@ def test_travel_is_bounded_around_where_the_enable_period_began() -> None:
         drive.position_rad = setpoint  # a drive that follows
     assert drive.position_rad == pytest.approx(guard.travel_window_rad)
     assert BUS.limits.pulley_position_limit_rad > guard.travel_window_rad
+
+
+def test_odrive_and_our_status_positions_must_be_continuous() -> None:
+    """Finding 2's spoofed position, on the other protocols' status too: a jump further than
+    the velocity limit allows since the last accepted frame is rejected (`discontinuous`)."""
+    from drivers.drive import WirearmDrive
+    from drivers.health import RejectReason
+    from drivers.odrive import OdriveDrive, odrive_settings
+    from drivers.odrive_codec import EncoderEstimates, encode_encoder_estimates
+    from tests.protocol_helpers import bus_config
+
+    odrive = OdriveDrive("drive1", odrive_settings(bus_config("odrive", (10, 11)), 0))
+    assert odrive.handle(encode_encoder_estimates(10, EncoderEstimates(0.0, 0.0)), 0.0)
+    # 0.9 rad of pulley (gear 1) after 2 ms: beyond 30 rad/s x (2 + 5) ms
+    assert not odrive.handle(encode_encoder_estimates(10, EncoderEstimates(0.9 / 6.2832, 0.0)),
+                             0.002)
+    assert odrive.handle(encode_encoder_estimates(10, EncoderEstimates(0.9 / 6.2832, 0.0)),
+                         1.0)  # and after a second it is a motion the limit allows
+    ours = WirearmDrive.from_config(BUS, 0)
+    status = DriveStatus(0.0, 0.0, DriveState.ENABLED, codec.DriveFault.NONE, 0, 0)
+    assert ours.handle(codec.encode_drive_status(IDS.drive_status[0], status), 0.0)
+    jumped = dataclasses.replace(status, position_rad=0.9, counter=1)
+    assert not ours.handle(codec.encode_drive_status(IDS.drive_status[0], jumped), 0.002)
+    assert ours.health(0.002).rejected == {RejectReason.DISCONTINUOUS: 1}
