@@ -110,7 +110,6 @@ class Executive:
         self.tension_check = TensionCrossCheck(
             self.controller.compliance_m_per_n, arm.pulley_radius_m,
             bound_n=control.max_tension_n - control.min_tension_n)
-        self._zero_rad: tuple[float, float] | None = None
         self._dt = control.period_s  # this cycle's period, for the guard's rate bound
         self.safe_frame_errors = 0
         self.resets_refused = 0  # RESETs while an e-stop was still pressed
@@ -274,7 +273,6 @@ class Executive:
             self.enables.end_fault()
             self.guard.restart()
             self.tension_check.reset()
-            self._zero_rad = None
             for drive in self.drives:
                 drive.request_fault_reset()
         elif event is Event.STOP and state is State.RUN:
@@ -285,17 +283,10 @@ class Executive:
     def _tensions_mismatch(self, snapshot: DeviceSnapshot, now: float) -> bool:
         """The load cells against the model's prediction from the pulleys (tracking only)."""
         last = self.last_report
-        if (self.machine.state not in _TRACKING_STATES or last is None or last.output is None
-                or not self.controller.zeroed):
+        if self.machine.state not in _TRACKING_STATES or last is None or last.output is None:
             return False
-        (t1, t2), (p1, p2) = snapshot.tension_n, snapshot.pulley_angle_rad
-        if t1 is None or t2 is None or p1 is None or p2 is None:
-            return False  # the watchdog's staleness checks cover missing readings
-        if self._zero_rad is None:
-            zero = self.controller.pulley_zero_rad
-            assert zero is not None
-            self._zero_rad = (float(zero[0]), float(zero[1]))
-        return self.tension_check.mismatch(last.output, self._zero_rad, (p1, p2), (t1, t2), now)
+        return self.tension_check.check(last.output, self.controller,
+                                        snapshot.pulley_angle_rad, snapshot.tension_n, now)
 
     def _wait_devices(self, snapshot: DeviceSnapshot, now: float) -> None:
         if self.watchdog.devices_present(snapshot):

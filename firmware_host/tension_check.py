@@ -25,6 +25,7 @@ import math
 
 import numpy as np
 
+from controller.control_law import TensionController
 from controller.control_types import ControlOutput
 
 MISMATCH_S = 0.05  # the residual must stay beyond the bound this long (drive lag, jog steps)
@@ -41,9 +42,26 @@ class TensionCrossCheck:
         self.max_residual_n = 0.0  # the largest |residual| seen (for benchmarks and docs)
         self.residual_n = (0.0, 0.0)
         self._beyond_since_s: float | None = None
+        self._zero_rad: tuple[float, float] | None = None
 
     def reset(self) -> None:
+        """RESET: a new zero will be taken."""
         self._beyond_since_s = None
+        self._zero_rad = None
+
+    def check(self, output: ControlOutput, controller: TensionController,
+              measured_rad: tuple[float | None, float | None],
+              tension_n: tuple[float | None, float | None], now: float) -> bool:
+        """`mismatch` once the controller has its zero (read once per zero) and with both
+        readings (the watchdog's staleness checks cover missing ones)."""
+        (p1, p2), (t1, t2) = measured_rad, tension_n
+        if p1 is None or p2 is None or t1 is None or t2 is None or not controller.zeroed:
+            return False
+        if self._zero_rad is None:
+            zero = controller.pulley_zero_rad
+            assert zero is not None  # zeroed
+            self._zero_rad = (float(zero[0]), float(zero[1]))
+        return self.mismatch(output, self._zero_rad, (p1, p2), (t1, t2), now)
 
     def mismatch(self, output: ControlOutput, zero_rad: tuple[float, float],
                  measured_rad: tuple[float, float], tension_n: tuple[float, float],
