@@ -19,6 +19,7 @@ import can
 
 from drivers.codec import (
     COUNTER_MODULO,
+    WARNING_FAULTS,
     DriveControl,
     DriveFault,
     DriveState,
@@ -27,7 +28,7 @@ from drivers.codec import (
 )
 from drivers.config import BusConfig, FrameIds
 from drivers.health import Health, HealthState
-from drivers.receiver import FrameSupervisor, outside
+from drivers.receiver import FrameSupervisor, outside, position_jump
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,7 @@ def reading_of(position_rad: float, velocity_rad_s: float, state: DriveState,
 # order): a `DriveStatus` per frame would cost more than the frame's decode and supervision.
 _POSITION, _VELOCITY, _STATE, _FAULTS, _ACCEPTED_COUNTER, _COUNTER = range(6)
 _COUNTER_OF = operator.itemgetter(_COUNTER)
+_FAULT_BITS = int(~WARNING_FAULTS & 0x3F)  # the DriveFault bits that are faults
 
 
 class MotorDrive(abc.ABC):
@@ -132,8 +134,9 @@ class WirearmDrive(MotorDrive):
         self._rx = FrameSupervisor(
             name, status_id, drive_status_fields, _COUNTER_OF, self._implausible,
             stale_after_s=stale_after_s, max_counter_step=max_counter_step,
-            log_interval_s=log_interval_s)
+            log_interval_s=log_interval_s, continuous=self._discontinuous)
         self._tx_counter = COUNTER_MODULO - 1  # so the first command carries counter 0
+        self.warning_frames = 0  # status frames with a warning bit (COMMAND_REJECTED)
         self._reset_requested = False
 
     @classmethod
@@ -154,11 +157,21 @@ class WirearmDrive(MotorDrive):
             return f"velocity {velocity_rad_s:g} rad/s beyond {self._velocity_limit_rad_s:g}"
         return None
 
+    def _discontinuous(self, previous: list[Any], fields: list[Any],
+                       elapsed_s: float) -> str | None:
+        return position_jump(previous[_POSITION], fields[_POSITION], elapsed_s,
+                             self._velocity_limit_rad_s)
+
     def receive_ids(self) -> Sequence[int]:
         return (self._rx.frame_id,)
 
     def handle(self, msg: can.Message, now: float) -> bool:
-        return self._rx.handle(msg, now) is not None
+        fields = self._rx.handle(msg, now)
+        if fields is None:
+            return False
+        if fields[_FAULTS] & WARNING_FAULTS:
+            self.warning_frames += 1
+        return True
 
     def command_frames(self, position_rad: float, velocity_rad_s: float, enable: bool,
                        now: float) -> list[can.Message]:
@@ -193,6 +206,11 @@ class WirearmDrive(MotorDrive):
         latest = self._rx.latest
         if state is HealthState.FAULTED and latest is not None:
             detail = f"drive state {latest[_STATE].name}, faults {latest[_FAULTS]!r}"
+            if self._rx.conflicted(now):
+                detail += "; another node sends this drive's status (counter conflict)"
+        if self.warning_frames:
+            detail += f"{'; ' if detail else ''}{self.warning_frames} status frames warned " \
+                      "COMMAND_REJECTED"
         return Health(state, self._rx.last_valid_s, self._rx.accepted,
                       self._rx.rejections.counts(), detail)
 
@@ -203,7 +221,10 @@ class WirearmDrive(MotorDrive):
         if received_s is None or latest is None or now - received_s > rx.stale_after_s:
             return HealthState.STALE
         # `faults != 0`, not `bool(faults)`: int comparison instead of Flag.__bool__
-        if latest[_STATE] is DriveState.FAULT or latest[_FAULTS] != 0:
+        # Warning bits (COMMAND_REJECTED: the drive dropped a bad command frame, which any
+        # node can cause with one garbage frame) are counted, never a drive fault.
+        if (latest[_STATE] is DriveState.FAULT or latest[_FAULTS] & _FAULT_BITS
+                or rx.conflicted(now)):
             return HealthState.FAULTED
         return HealthState.FRESH
 

@@ -35,8 +35,12 @@ class RejectReason(enum.Enum):
     BAD_CRC = "bad_crc"
     COUNTER_REPEAT = "counter_repeat"
     COUNTER_JUMP = "counter_jump"
+    # The counter of the last accepted frame again, with other data: two senders on one ID
+    COUNTER_CONFLICT = "counter_conflict"
     OUT_OF_RANGE = "out_of_range"
+    DISCONTINUOUS = "discontinuous"  # a position further from the last than its speed allows
     RX_ERROR = "rx_error"
+    STALE_FRAME = "stale_frame"  # older than the freshness window when drained (a backlog)
     TX_QUEUE_FULL = "tx_queue_full"
     TX_ERROR = "tx_error"
     BUS_OFF = "bus_off"

@@ -33,11 +33,13 @@ from drivers.codec import ControllerCommandKind, DriveState, Heartbeat, encode_h
 from drivers.config import FrameIds
 from drivers.health import HealthState
 from drivers.jog import JogReading
+from firmware_host.command_guard import CommandGuard
 from firmware_host.cycle_report import CycleReport, telemetry_record
 from firmware_host.drive_enable import DriveEnables
 from firmware_host.remote_jog import RemoteJog
 from firmware_host.state_machine import Event, FaultReason, State, StateMachine
 from firmware_host.telemetry import TelemetrySink
+from firmware_host.tension_check import TensionCrossCheck
 from firmware_host.watchdog import DeviceSnapshot, Watchdog
 
 log = logging.getLogger("firmware_host.executive")
@@ -74,8 +76,14 @@ class Executive:
         self.load_cells = [LoadCell.from_config(bus_config, index) for index in range(2)]
         self.operator = OperatorInput.from_config(bus_config)
         self.remote_jog = remote_jog  # a second jog source (Foxglove's Teleop panel), or None
+        timing = bus_config.timing
+        # A reading older than its freshness window when drained is dropped, not used as new;
+        # operator frames are not (an e-stop or a STOP late is still one).
         self.reader = BusReader(bus, [*self.drives, *self.load_cells, self.operator],
-                                log_interval_s=bus_config.timing.log_interval_s)
+                                log_interval_s=timing.log_interval_s,
+                                max_age_s=min(timing.drive_stale_after_s,
+                                              timing.tension_stale_after_s),
+                                keep_ids=self.operator.receive_ids())
         self.writer = BusWriter(bus, send_timeout_s=bus_config.bus.send_timeout_s,
                                 log_interval_s=bus_config.timing.log_interval_s)
         # With an experiment (wirearm calibrate), RUN runs it instead of tracking the tip.
@@ -98,6 +106,11 @@ class Executive:
         self._estop_presses_seen = 0
         self._safe_mode: Mode | None = None  # chosen when a fault or e-stop begins
         self.enables = DriveEnables(self.drives)
+        self.guard = CommandGuard(self.drives, control)
+        self.tension_check = TensionCrossCheck(
+            self.controller.compliance_m_per_n, arm.pulley_radius_m,
+            bound_n=control.max_tension_n - control.min_tension_n)
+        self._dt = control.period_s  # this cycle's period, for the guard's rate bound
         self.safe_frame_errors = 0
         self.resets_refused = 0  # RESETs while an e-stop was still pressed
         _check_freshness_windows(bus_config, control)
@@ -132,6 +145,7 @@ class Executive:
         """One read -> update -> write cycle at time `now` (s) with period `dt` (s)."""
         output: ControlOutput | None = None
         snapshot: DeviceSnapshot | None = None
+        self._dt = dt
         try:
             self.reader.drain(now)
             snapshot = self._snapshot(now)  # read once: everything below uses this snapshot
@@ -209,6 +223,7 @@ class Executive:
         pending: list[Event] = []
         if self._pending:
             pending, self._pending = self._pending, []
+        operator.supervise_estop(now)
         command = operator.take_command()
         if command is not None:
             pending.append(_COMMAND_EVENTS[command])
@@ -229,6 +244,8 @@ class Executive:
                                                               now)
             reason = self.watchdog.check(snapshot, machine.state in _TRACKING_STATES,
                                          enabled_by_now)  # tracking, drives_enabled
+            if reason is FaultReason.NONE and self._tensions_mismatch(snapshot, now):
+                reason = FaultReason.TENSION_MISMATCH
             if reason is not FaultReason.NONE:
                 machine.fire(Event.FAULT, now, reason)
                 log.error("FAULT: %s", reason.name)
@@ -254,12 +271,22 @@ class Executive:
             self.controller.reset()
             self._safe_mode = None
             self.enables.end_fault()
+            self.guard.restart()
+            self.tension_check.reset()
             for drive in self.drives:
                 drive.request_fault_reset()
         elif event is Event.STOP and state is State.RUN:
             # Stand still where the target is: a goal or a jog rate must not resume on RUN.
             self.targets.reset(self.targets.target_rad)
         self.machine.fire(event, now)
+
+    def _tensions_mismatch(self, snapshot: DeviceSnapshot, now: float) -> bool:
+        """The load cells against the model's prediction from the pulleys (tracking only)."""
+        last = self.last_report
+        if self.machine.state not in _TRACKING_STATES or last is None or last.output is None:
+            return False
+        return self.tension_check.check(last.output, self.controller,
+                                        snapshot.pulley_angle_rad, snapshot.tension_n, now)
 
     def _wait_devices(self, snapshot: DeviceSnapshot, now: float) -> None:
         if self.watchdog.devices_present(snapshot):
@@ -329,11 +356,13 @@ class Executive:
             return self._safe_frames(now)
         enables = self.enables.decide(self.machine.state, self.controller.zeroed, now)
         frames: list[can.Message] = []
+        guard, dt = self.guard, self._dt
         for index, drive in enumerate(self.drives):
+            setpoint, enable = guard.bound(index, output.pulley_command_rad[index],
+                                           enables[index], dt, now)
             frames.extend(drive.poll(now))
-            frames.extend(drive.command_frames(output.pulley_command_rad[index],
-                                               output.pulley_velocity_rad_s[index],
-                                               enables[index], now))
+            frames.extend(drive.command_frames(setpoint, output.pulley_velocity_rad_s[index],
+                                               enable, now))
         return frames
 
     def _safe_frames(self, now: float, enable: bool | None = None) -> list[can.Message]:
@@ -348,8 +377,10 @@ class Executive:
         for index, drive in enumerate(self.drives):
             try:
                 position = held[index] if held is not None else _position(drive) or 0.0
+                position, enable = self.guard.bound(index, position, enables[index],
+                                                    self._dt, now)
                 frames.extend(drive.poll(now))
-                frames.extend(drive.command_frames(position, 0.0, enables[index], now))
+                frames.extend(drive.command_frames(position, 0.0, enable, now))
             except Exception:  # the fallback of the cycle boundary must not raise itself
                 self.safe_frame_errors += 1
                 log.exception("no safe frame for %s", drive.name)
