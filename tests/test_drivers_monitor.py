@@ -88,7 +88,9 @@ def test_counter_jumps_are_counted_per_id():
     for counter in (0, 1, 5, 6):  # 1 -> 5 skips more than max_counter_step
         observed.observe(codec.encode_tension(IDS.tension[0], Tension(1.0, TensionFlag.NONE,
                                                                        counter)))
-    assert observed.report(1.0)["rejected"] == {"counter_jump": 1}
+    # As the controller's receiver judges them: the jump, and the frame advancing from it
+    # before three such frames have followed it (a replayed pair must not resynchronise).
+    assert observed.report(1.0)["rejected"] == {"counter_jump": 2}
 
 
 @pytest.mark.parametrize("suffix", [".blf", ".asc", ".log"])

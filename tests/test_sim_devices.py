@@ -64,7 +64,8 @@ def test_drive_tracks_with_finite_bandwidth_velocity_limit_and_quantised_encoder
         count = 2 * math.pi / config.drives.encoder_counts_per_rev
         for _, status in statuses:
             counts = status.position_rad / count
-            assert abs(counts - round(counts)) < 2e-6 / count + 1e-9  # one count, to frame LSB
+            # One count, to two of the DriveStatus frame's 10 urad steps.
+            assert abs(counts - round(counts)) < 2e-5 / count + 1e-9
         assert abs(positions[-1] - 0.9) <= count
 
 
