@@ -18,6 +18,8 @@ from firmware_host.cli import main
 from tests.conftest import REPO
 from tests.loop_support import ARM, BUS, CONTROL, SIM
 
+pytestmark = pytest.mark.slow  # whole calibration experiments in lock-step
+
 SIM_YAML = (REPO / "configs" / "sim.yaml").read_text(encoding="utf-8")
 JSON_KEYS = {"parameters", "residual_rms", "experiments", "final_state", "out_dir"}
 

@@ -22,6 +22,8 @@ from sim.faults import parse_fault
 from sim.plant import Plant
 from sim.realtime import run_realtime
 
+pytestmark = pytest.mark.slow  # the check command against a running plant
+
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 
 

@@ -22,6 +22,8 @@ from firmware_host.cli import main
 from firmware_host.state_machine import State
 from firmware_host.telemetry import COLUMNS, read_telemetry
 
+pytestmark = pytest.mark.slow  # whole CLI runs (demo, run + sim, plot)
+
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 # The first published log format: every column up to missed_deadlines, no tip estimate.
 FIRST_COLUMNS = COLUMNS[:COLUMNS.index("missed_deadlines") + 1]

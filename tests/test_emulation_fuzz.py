@@ -14,6 +14,8 @@ from sim.cia402_slave import MODE_CSP, Cia402Slave
 from sim.devices import SimDrive
 from tests.protocol_helpers import DriveLoop, bus_config
 
+pytestmark = pytest.mark.slow  # property tests of thousands of frames per device
+
 _IDS = st.one_of(st.sampled_from([0x000, 0x080, 0x081, 0x181, 0x201, 0x301, 0x601, 0x701,
                                   0x021, 0x010, 0x067, 0x06C, 0x158, 0x14B, 0x147]),
                  st.integers(0, 0x7FF))

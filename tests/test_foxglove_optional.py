@@ -12,6 +12,8 @@ import pytest
 from firmware_host.commands.telemetry_options import parse_address
 from firmware_host.errors import UserError
 
+pytestmark = pytest.mark.slow  # demo runs in a subprocess without the extra
+
 # Run in a child whose imports of foxglove and mcap fail, as on a machine without the extra.
 _WITHOUT_EXTRA = """
 import sys

@@ -24,6 +24,8 @@ from mcap.stream_reader import StreamReader
 
 from firmware_host.foxglove_channels import CYCLE_TOPIC
 
+pytestmark = pytest.mark.slow  # lock-step runs to a file, then Ctrl-C / kill
+
 RUN_S = 3.0
 
 

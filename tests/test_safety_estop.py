@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import can
+import pytest
 
 from drivers import codec
 from drivers.codec import ControllerCommandKind, EStop
@@ -19,6 +20,8 @@ from firmware_host.lockstep import LockstepLoop
 from firmware_host.state_machine import State
 from tests.loop_support import ARM, BUS, CONTROL, IDS, SIM, make_loop
 from tests.test_safety_commands import run_attacked
+
+pytestmark = pytest.mark.slow  # lock-step runs of seconds under attack
 
 PRESS_S = 3.0
 HOLD_SCRIPT = f"wait {PRESS_S}; estop; wait 4"  # the operator presses and keeps it pressed

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import can
+import pytest
 
 from drivers.codec import ControllerCommand, ControllerCommandKind, encode_controller_command
 from drivers.dispatch import CAN_ERR_BUSOFF
 from firmware_host.state_machine import FaultReason, State
 from tests.loop_support import IDS, make_loop
 from tests.test_safety_commands import Attack, run_attacked
+
+pytestmark = pytest.mark.slow  # lock-step runs of seconds under attack
 
 ATTACK_S = 4.0  # in RUN by then
 

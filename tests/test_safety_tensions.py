@@ -14,6 +14,8 @@ from firmware_host.tension_check import TensionCrossCheck
 from tests.loop_support import CONTROL, IDS, make_loop
 from tests.test_safety_commands import Attack, run_attacked
 
+pytestmark = pytest.mark.slow  # lock-step runs of seconds under attack
+
 TAKEOVER_S = 4.0
 
 
