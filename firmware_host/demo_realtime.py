@@ -55,7 +55,7 @@ from firmware_host.realtime import (
 )
 from firmware_host.remote_jog import RemoteJog
 from firmware_host.telemetry import TelemetrySink, TelemetryWriter
-from firmware_host.timing import SPIN_MARGIN_S, CycleTiming
+from firmware_host.timing import SPIN_MARGIN_S, CycleTiming, RealClock
 from sim.config import SimConfig
 from sim.faults import FaultSpec
 from sim.ipc_bus import IpcBus
@@ -72,17 +72,17 @@ _ORIGIN, _LAST, _FROZEN, _STALLS, _LONGEST = range(5)
 _TIME, _TIP = range(2)
 
 
-class WorldClock:
+class WorldClock(RealClock):
     """One monotonic clock for both processes (zero at `start_at`), frozen during stalls of
     the whole machine. Create it before forking; both sides then share it (`Clock` protocol).
     """
 
     def __init__(self, max_gap_s: float, spin_margin_s: float = SPIN_MARGIN_S) -> None:
+        super().__init__(spin_margin_s)
         context = multiprocessing.get_context("fork")
         self._shared = context.RawArray("d", 5)
         self._lock = context.Lock()
         self.max_gap_s = max_gap_s
-        self.spin_margin_s = spin_margin_s
         self._shared[_ORIGIN] = self._shared[_LAST] = time.monotonic()
 
     def start_at(self, origin_monotonic_s: float) -> None:
@@ -103,13 +103,6 @@ class WorldClock:
             shared[_LAST] = max(shared[_LAST], wall)
             world_s: float = wall - shared[_ORIGIN] - shared[_FROZEN]
             return world_s
-
-    def sleep_until(self, deadline_s: float) -> None:
-        remaining = deadline_s - self.now()
-        if remaining > self.spin_margin_s:
-            time.sleep(remaining - self.spin_margin_s)
-        while self.now() < deadline_s:
-            pass
 
     @property
     def stalls(self) -> tuple[int, float, float]:

@@ -39,25 +39,13 @@ class RealClock:
         return time.monotonic()
 
     def sleep_until(self, deadline_s: float) -> None:
-        remaining = deadline_s - time.monotonic()
+        """Sleep to `spin_margin_s` before the deadline, then spin on `now()` (so a subclass
+        with its own time base waits on it)."""
+        remaining = deadline_s - self.now()
         if remaining > self.spin_margin_s:
             time.sleep(remaining - self.spin_margin_s)
-        while time.monotonic() < deadline_s:
+        while self.now() < deadline_s:
             pass
-
-
-class OffsetClock(RealClock):
-    """The wall clock with its zero at `origin_s` (monotonic): plant time for a co-simulation."""
-
-    def __init__(self, origin_s: float, spin_margin_s: float = SPIN_MARGIN_S) -> None:
-        super().__init__(spin_margin_s)
-        self.origin_s = origin_s
-
-    def now(self) -> float:
-        return time.monotonic() - self.origin_s
-
-    def sleep_until(self, deadline_s: float) -> None:
-        super().sleep_until(deadline_s + self.origin_s)
 
 
 @dataclass

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import can
 import numpy as np
 import pytest
@@ -19,9 +21,9 @@ pytestmark = pytest.mark.slow  # lock-step runs of seconds under attack
 TAKEOVER_S = 4.0
 
 
-def forged_cell(newtons: float, index: int = 0) -> Attack:
+def forged_cell(reading_n: Callable[[], float], index: int = 0) -> Attack:
     """From TAKEOVER_S the real load cell is silent and a forger sends in its place: valid CRC,
-    counters advancing from the real ones, a constant reading."""
+    counters advancing from the real ones, the reading `reading_n()` gives."""
     cell_id = IDS.tension[index]
     counter = [0]
 
@@ -32,29 +34,18 @@ def forged_cell(newtons: float, index: int = 0) -> Attack:
         if now < TAKEOVER_S:
             return []
         counter[0] = (counter[0] + 1) % codec.COUNTER_MODULO
-        return [codec.encode_tension(cell_id, Tension(newtons, TensionFlag.NONE, counter[0]))]
+        return [codec.encode_tension(cell_id, Tension(reading_n(), TensionFlag.NONE,
+                                                      counter[0]))]
     return attack
 
 
-def test_a_load_cell_reading_a_fifth_of_its_wire_is_a_tension_mismatch() -> None:
+def test_a_load_cell_reading_a_fifth_of_its_wire_never_takes_it_past_the_limits() -> None:
     """From TAKEOVER_S the load cell's frames (valid, advancing) read a fifth of the real tension,
     as a forger or a failed gain would: the PI then pulls the real wire to five times the desired
     tension, which no check on the reading alone can see."""
     script = "wait 3; jog 0.3 for 1.5; wait 3"
     with make_loop(script=script, faults=[f"loadcell-silent@{TAKEOVER_S}:device=1"]) as loop:
-        cell_id = IDS.tension[0]
-        counter = [0]
-
-        def attack(now: float, heard: list[can.Message]) -> list[can.Message]:
-            for msg in heard:
-                if msg.arbitration_id == cell_id:
-                    counter[0] = codec.decode_tension(msg).counter
-            if now < TAKEOVER_S:
-                return []
-            counter[0] = (counter[0] + 1) % codec.COUNTER_MODULO
-            real_n = float(loop.plant.truth().cell_tension_n[0])
-            return [codec.encode_tension(cell_id, Tension(0.2 * real_n, TensionFlag.NONE,
-                                                          counter[0]))]
+        attack = forged_cell(lambda: 0.2 * float(loop.plant.truth().cell_tension_n[0]))
         out = run_attacked(loop, TAKEOVER_S + 3.0, attack)
     after = [r for r in out["reports"] if r.time_s > TAKEOVER_S]
     peaks = [float(t.cell_tension_n[0]) for r, t in zip(out["reports"], out["truths"],
