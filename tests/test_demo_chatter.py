@@ -43,3 +43,16 @@ def test_only_run_cycles_count_and_missing_readings_are_skipped() -> None:
     assert tension_chatter_n(_samples(tension[:1])) == [None, None]
     assert all(value is None or math.isfinite(value)
                for value in tension_chatter_n(_samples([(None, None)] * 50)))
+
+
+def test_the_summary_table_prints_the_chatter(capsys: pytest.CaptureFixture[str]) -> None:
+    from firmware_host.commands.demo import _print_table
+
+    summary = {"mode": "lockstep", "cycles": 10, "run_cycles": 5, "final_state": "RUN",
+               "tension_rms_error_n": [0.05, 0.06], "tension_chatter_n": [0.0123, 0.0456],
+               "tip_angle_rms_error_rad": 0.02, "tip_angle_max_error_rad": 0.1,
+               "tip_estimate_rms_error_rad": 0.01, "tip_estimate_mean_error_rad": 0.0,
+               "max_tension_n": 6.0, "missed_deadlines": 0, "telemetry_path": "t.csv"}
+    _print_table(summary)
+    line = next(row for row in capsys.readouterr().out.splitlines() if "chatter" in row)
+    assert line.split()[-2:] == ["0.0123,", "0.0456"]

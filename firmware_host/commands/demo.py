@@ -178,6 +178,7 @@ def _print_table(summary: dict[str, Any]) -> None:
                                                        f"({summary['run_cycles']})"),
         ("final state", summary["final_state"]),
         ("tension RMS error T1, T2 (N)", summary["tension_rms_error_n"]),
+        ("tension chatter T1, T2 (N)", summary.get("tension_chatter_n")),
         ("tip angle RMS error vs truth (rad)", summary["tip_angle_rms_error_rad"]),
         ("tip angle max error vs truth (rad)", summary["tip_angle_max_error_rad"]),
         ("tip estimate error vs truth, RMS / mean (rad)",
