@@ -30,11 +30,11 @@ from typing import Any
 
 import can
 
-from drivers import codec
-from drivers.codec import DriveControl
+from drivers import wirearm_codec as codec
 from drivers.config import FrameIds
 from drivers.layout import ALL_LAYOUTS
 from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_frames
+from drivers.wirearm_codec import DriveControl
 from firmware_host.demo import DEMO_SCRIPT
 from firmware_host.lockstep import LockstepLoop
 from firmware_host.state_machine import State

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.machine_speed import in_units, speed_unit_us
-from drivers.codec import DriveControl, encode_drive_command_fields, next_counter
+from drivers.wirearm_codec import DriveControl, encode_drive_command_fields, next_counter
 from sim.config import load_sim_config
 from sim.plant import Plant
 

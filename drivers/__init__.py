@@ -10,7 +10,7 @@ frame schedule) and `teleop_sender` (sends a schedule on an injectable clock).
 from drivers.bus import BusWriter, exact_filters, open_bus
 from drivers.config import BusConfig, FrameIds, load_bus_config
 from drivers.dispatch import BusReader, Receiver
-from drivers.drive import DriveReading, MotorDrive, WirearmDrive, make_drives
+from drivers.drives.base import DriveReading, MotorDrive, WirearmDrive, make_drives
 from drivers.errors import BusOpenError, DriverError, FrameEncodeError, FrameError
 from drivers.health import Health, HealthState, RejectReason
 from drivers.jog import JogReading, OperatorInput

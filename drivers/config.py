@@ -11,8 +11,8 @@ from pathlib import Path
 
 from controller.config.paths import shipped_root
 from controller.config.schema import load_yaml, spec
-from drivers.cia402_codec import VELOCITY_UNITS, cia402_frame_ids, interpolation_time_period
-from drivers.odrive_codec import CMD_MASK, odrive_frame_ids, odrive_id_block
+from drivers.drives.cia402.codec import VELOCITY_UNITS, cia402_frame_ids, interpolation_time_period
+from drivers.drives.odrive.codec import CMD_MASK, odrive_frame_ids, odrive_id_block
 
 DRIVE_PROTOCOLS = ("wirearm", "cia402", "odrive")
 CONFIG_ROOT = shipped_root()  # relative paths in the configs resolve against it
@@ -280,7 +280,7 @@ class FrameIds:
         return (self.estop, *self.drive_command, self.heartbeat, *self.protocol_to_drives)
 
 
-# Protocol frame names (drivers.cia402_codec / odrive_codec) that travel drive -> controller.
+# Protocol frame names (drivers.drives.cia402.codec / odrive_codec) that travel drive -> controller.
 _TO_CONTROLLER = frozenset({"EMCY", "TPDO1", "TPDO2", "SDO response", "Heartbeat",
                             "HEARTBEAT", "GET_ENCODER_ESTIMATES"})
 

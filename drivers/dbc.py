@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import enum
 
-from drivers.codec import ControllerCommandKind, DriveControl, DriveState, HeartbeatState
 from drivers.config import BusConfig, FrameIds
 from drivers.layout import (
     CONTROLLER_COMMAND,
@@ -26,6 +25,7 @@ from drivers.layout import (
     Layout,
     Signal,
 )
+from drivers.wirearm_codec import ControllerCommandKind, DriveControl, DriveState, HeartbeatState
 
 _NODES = ("Controller", "Drive1", "Drive2", "LoadCell1", "LoadCell2", "Operator", "Plant")
 _NOBODY = "Vector__XXX"

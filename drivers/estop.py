@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import can
 
-from drivers.codec import COUNTER_MODULO, EStop
+from drivers.wirearm_codec import COUNTER_MODULO, EStop
 
 log = logging.getLogger("drivers")
 

@@ -8,7 +8,11 @@ from dataclasses import dataclass
 
 import can
 
-from drivers.codec import (
+from drivers.config import BusConfig, FrameIds
+from drivers.estop import EStopSupervisor
+from drivers.frame_supervisor import COUNTER_OF, FrameSupervisor, V, log, outside
+from drivers.health import Health, RejectionCounter
+from drivers.wirearm_codec import (
     ControllerCommandKind,
     Jog,
     decode_controller_command,
@@ -16,10 +20,6 @@ from drivers.codec import (
     decode_jog,
     decode_target,
 )
-from drivers.config import BusConfig, FrameIds
-from drivers.estop import EStopSupervisor
-from drivers.health import Health, RejectionCounter
-from drivers.receiver import COUNTER_OF, FrameSupervisor, V, log, outside
 
 
 @dataclass(frozen=True)

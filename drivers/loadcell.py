@@ -9,10 +9,10 @@ from typing import Any
 
 import can
 
-from drivers.codec import TensionFlag, tension_fields
 from drivers.config import BusConfig, FrameIds
+from drivers.frame_supervisor import FrameSupervisor
 from drivers.health import Health, HealthState
-from drivers.receiver import FrameSupervisor
+from drivers.wirearm_codec import TensionFlag, tension_fields
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,10 @@ from dataclasses import dataclass
 
 import can
 
-from drivers.codec import (
+from drivers.config import FrameIds, LimitsConfig
+from drivers.errors import DriverError
+from drivers.estop import RELEASE_FRAMES
+from drivers.wirearm_codec import (
     ControllerCommand,
     ControllerCommandKind,
     EStop,
@@ -44,9 +47,6 @@ from drivers.codec import (
     encode_target,
     next_counter,
 )
-from drivers.config import FrameIds, LimitsConfig
-from drivers.errors import DriverError
-from drivers.estop import RELEASE_FRAMES
 
 JOG_PERIOD_S = 0.02  # 50 Hz: well inside the controller's 80 ms jog staleness window
 OPERATOR_NODE_ID = 0x0F  # EStop source_node of the jog tool (bus config pendant_node_id)

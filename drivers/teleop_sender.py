@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import can
 
 from drivers.bus import BusWriter
-from drivers.codec import Heartbeat, HeartbeatState, decode_heartbeat
 from drivers.errors import FrameError
+from drivers.wirearm_codec import Heartbeat, HeartbeatState, decode_heartbeat
 
 
 class HeartbeatWatch:

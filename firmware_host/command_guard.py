@@ -24,8 +24,8 @@ from collections.abc import Sequence
 
 from controller.control_config import ControlConfig
 from drivers import MotorDrive
-from drivers.codec import DriveState
 from drivers.health import HealthState
+from drivers.wirearm_codec import DriveState
 
 log = logging.getLogger("firmware_host.executive")
 

@@ -12,8 +12,8 @@ import logging
 from collections.abc import Sequence
 
 from drivers import MotorDrive
-from drivers.codec import DriveState
 from drivers.health import HealthState
+from drivers.wirearm_codec import DriveState
 from firmware_host.state_machine import State
 
 log = logging.getLogger("firmware_host.executive")

@@ -29,10 +29,10 @@ from drivers import (
     OperatorInput,
     make_drives,
 )
-from drivers.codec import ControllerCommandKind, DriveState, Heartbeat, encode_heartbeat
 from drivers.config import FrameIds
 from drivers.health import HealthState
 from drivers.jog import JogReading
+from drivers.wirearm_codec import ControllerCommandKind, DriveState, Heartbeat, encode_heartbeat
 from firmware_host.command_guard import CommandGuard
 from firmware_host.cycle_report import CycleReport, telemetry_record
 from firmware_host.drive_enable import DriveEnables

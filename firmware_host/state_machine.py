@@ -1,6 +1,6 @@
 """The executive's state machine: states, events, fault reasons and one transition table.
 
-`State` is `drivers.codec.HeartbeatState` (the heartbeat's state byte), re-exported here.
+`State` is `drivers.wirearm_codec.HeartbeatState` (the heartbeat's state byte), re-exported here.
 
 Only the table decides what follows what (canopen's p402 TRANSITIONTABLE style). FAULT and
 ESTOP are left only by an explicit RESET; every other state goes to FAULT on any fault and to
@@ -13,7 +13,7 @@ import enum
 from dataclasses import dataclass, field
 
 # The executive's states are the heartbeat's state byte: one enum, defined with the frame.
-from drivers.codec import HeartbeatState as State
+from drivers.wirearm_codec import HeartbeatState as State
 
 __all__ = ["TRANSITIONS", "Event", "FaultReason", "State", "StateMachine", "Transition"]
 

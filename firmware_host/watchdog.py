@@ -22,8 +22,8 @@ import math
 from dataclasses import dataclass
 
 from controller.control_config import ControlConfig
-from drivers.codec import DriveState
 from drivers.health import HealthState
+from drivers.wirearm_codec import DriveState
 from firmware_host.state_machine import FaultReason
 
 SLACK_CYCLES = 10

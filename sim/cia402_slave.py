@@ -3,9 +3,9 @@
 `sim.canopen_device` is the CiA 301 node (NMT, SDO, SYNC, PDOs, rejections); this module is
 the drive behind it:
 
-- the power state machine (`drivers.cia402_states`) acts on the controlword when it is written,
-  whatever wrote it and in any NMT state the master can reach (an SDO, an event-driven RPDO on
-  arrival, a synchronous RPDO at its SYNC);
+- the power state machine (`drivers.drives.cia402.states`) acts on the controlword when it
+  is written, whatever wrote it and in any NMT state the master can reach (an SDO, an
+  event-driven RPDO on arrival, a synchronous RPDO at its SYNC);
 - CSP (8) is synchronous: at each SYNC the target position 0x607A becomes the end of a new
   segment, which the drive interpolates to linearly over the interpolation time period 0x60C2
   (velocity feed-forward = the segment's slope), then holds; statusword bit 12 (follows the
@@ -27,8 +27,8 @@ from pathlib import Path
 import can
 from canopen.sdo.exceptions import SdoAbortedError
 
-from drivers.cia402_codec import increments_per_rad, velocity_units_per_rad_s
-from drivers.cia402_states import (
+from drivers.drives.cia402.codec import increments_per_rad, velocity_units_per_rad_s
+from drivers.drives.cia402.states import (
     CW_PP_NEW_SETPOINT,
     STATE_STATUSWORD,
     SW_PP_SETPOINT_ACK,
@@ -39,7 +39,7 @@ from drivers.cia402_states import (
     command_of_controlword,
     drive_transition,
 )
-from drivers.codec import DriveControl, DriveFault
+from drivers.wirearm_codec import DriveControl, DriveFault
 from sim.canopen_device import CanopenSlave
 from sim.canopen_network import ABORT_VALUE_RANGE
 from sim.devices import SimDrive
@@ -73,7 +73,7 @@ class Cia402Slave(CanopenSlave):
                  mode_display_lag_reads: int = 0, velocity_unit: str = "inc/s") -> None:
         """`mode_display_lag_reads`: after a write of 0x6060, this many reads of 0x6061 still
         show the previous mode (a drive that switches modes in its own time).
-        `velocity_unit`: of 0x606C, as `drivers.cia402_codec.VELOCITY_UNITS`."""
+        `velocity_unit`: of 0x606C, as `drivers.drives.cia402.codec.VELOCITY_UNITS`."""
         self.link = MotorLink(motor)
         self.state = State402.NOT_READY_TO_SWITCH_ON
         self._supported_modes = supported_modes

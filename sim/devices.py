@@ -1,6 +1,6 @@
 """The simulated motor drives and load cells: what they do and which frames they send.
 
-Frames are built and parsed only with `drivers.codec`, so the plant speaks exactly the DBC.
+Frames are built and parsed only with `drivers.wirearm_codec`, so the plant speaks exactly the DBC.
 Nothing here reads a clock: every method takes `now_s` from the plant.
 """
 
@@ -11,7 +11,8 @@ import math
 import can
 import numpy as np
 
-from drivers.codec import (
+from drivers.errors import FrameError
+from drivers.wirearm_codec import (
     COUNTER_MODULO,
     DriveControl,
     DriveFault,
@@ -24,7 +25,6 @@ from drivers.codec import (
     encode_tension,
     next_counter,
 )
-from drivers.errors import FrameError
 from sim.config import DriveSimConfig, LoadCellSimConfig
 
 LATCHED_FAULTS = ~DriveFault.COMMAND_REJECTED  # COMMAND_REJECTED is a warning, not latched

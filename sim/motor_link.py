@@ -10,7 +10,7 @@ own command watchdog never trips behind a firmware that is alive: the protocol's
 
 from __future__ import annotations
 
-from drivers.codec import (
+from drivers.wirearm_codec import (
     COUNTER_MODULO,
     DriveCommand,
     DriveControl,

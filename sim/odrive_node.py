@@ -9,8 +9,8 @@ the watchdog is checked in every state: it expires in IDLE too, latching
 WATCHDOG_TIMER_EXPIRED until Clear_Errors. A watchdog expiry, Estop, the wirearm e-stop or a
 motor fault latch an axis error and drop to IDLE; Clear_Errors clears it. It sends Heartbeat
 every `heartbeat_period_s` and Get_Encoder_Estimates on the plant's status schedule
-(`encoder_msg_rate_ms`). Frames are built and parsed with `drivers.odrive_codec` only; a frame
-it cannot use is counted in `rejections` (by reason) and ignored, never raised.
+(`encoder_msg_rate_ms`). Frames are built and parsed with `drivers.drives.odrive.codec` only;
+a frame it cannot use is counted in `rejections` (by reason) and ignored, never raised.
 """
 
 from __future__ import annotations
@@ -21,9 +21,7 @@ import math
 
 import can
 
-from drivers.codec import DriveControl, DriveFault
-from drivers.errors import FrameError
-from drivers.odrive_codec import (
+from drivers.drives.odrive.codec import (
     CMD_MASK,
     TORQUE_FF_SCALE,
     VEL_FF_SCALE,
@@ -42,6 +40,8 @@ from drivers.odrive_codec import (
     rad_from_turns,
     turns_from_rad,
 )
+from drivers.errors import FrameError
+from drivers.wirearm_codec import DriveControl, DriveFault
 from sim.devices import SimDrive
 from sim.motor_link import MotorLink
 

@@ -18,9 +18,9 @@ import can
 import numpy as np
 
 from controller.statics import NO_LOAD, TipLoad
-from drivers.codec import DriveFault, TensionFlag, decode_estop
 from drivers.config import BusConfig, FrameIds
 from drivers.errors import FrameError
+from drivers.wirearm_codec import DriveFault, TensionFlag, decode_estop
 from sim.config import SimConfig
 from sim.devices import SimDrive, SimLoadCell
 from sim.equilibrium import CoupledArm, Equilibrium, wire_stiffness_n_per_m

@@ -1,7 +1,7 @@
 """The plant's truth: an in-process snapshot, and its debug frames in the truth ID range.
 
-`drivers.codec` has TruthTipAngle (truth_base) and TruthTipPosition (truth_base + 1). The shape
-and the arm-side tensions need two more frames, defined here with the codec's conventions
+`drivers.wirearm_codec` has TruthTipAngle (truth_base) and TruthTipPosition (truth_base + 1).
+The shape and the arm-side tensions need two more frames, defined here with the codec's conventions
 (`drivers.layout.Layout`, little-endian signals, `pack`/`unpack`): TruthJoints (truth_base + 2,
 multiplexed by joint pair) and TruthTension (truth_base + 3). Truth frames are unprotected:
 only tests and plots read them, never the controller.
@@ -15,13 +15,13 @@ import can
 
 from controller.kinematics import FloatArray, TipPose
 from controller.statics import TipLoad
-from drivers.codec import (
+from drivers.layout import Layout, Signal, unpack
+from drivers.wirearm_codec import (
     TruthTipAngle,
     TruthTipPosition,
     encode_truth_tip_angle,
     encode_truth_tip_position,
 )
-from drivers.layout import Layout, Signal, unpack
 
 TRUTH_JOINTS_OFFSET = 2
 TRUTH_TENSION_OFFSET = 3

@@ -19,7 +19,8 @@ import can
 from controller.config import ArmConfig
 from controller.control_config import ControlConfig
 from drivers import BusConfig
-from drivers.codec import (
+from drivers.config import FrameIds
+from drivers.wirearm_codec import (
     DriveControl,
     DriveFault,
     DriveState,
@@ -31,7 +32,6 @@ from drivers.codec import (
     encode_tension,
     next_counter,
 )
-from drivers.config import FrameIds
 from firmware_host.executive import CycleReport, Executive
 from firmware_host.telemetry import TelemetryWriter
 

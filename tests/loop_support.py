@@ -11,9 +11,9 @@ import can
 from controller.config import ArmConfig, load_arm_config
 from controller.control_config import ControlConfig, load_control_config
 from drivers import BusConfig, MotorDrive, load_bus_config
-from drivers.codec import decode_heartbeat
 from drivers.config import FrameIds
 from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_frames
+from drivers.wirearm_codec import decode_heartbeat
 from firmware_host.executive import CycleReport
 from firmware_host.lockstep import LockstepLoop
 from firmware_host.state_machine import State

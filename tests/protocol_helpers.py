@@ -11,7 +11,7 @@ import can
 
 from drivers.config import BusConfig, DriveConfig
 from drivers.dispatch import BusReader
-from drivers.drive import MotorDrive, make_drives
+from drivers.drives.base import MotorDrive, make_drives
 from sim.config import SimConfig, load_sim_config
 from sim.lockstep import LockstepBus
 from sim.plant import Plant

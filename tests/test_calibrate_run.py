@@ -100,7 +100,7 @@ def test_lockstep_calibration_writes_loadable_configs_close_to_the_plant(tmp_pat
 
 
 def test_an_estop_during_an_experiment_aborts_with_the_drives_disabled() -> None:
-    from drivers.codec import DriveState, EStop, encode_estop
+    from drivers.wirearm_codec import DriveState, EStop, encode_estop
     from firmware_host.calibrate import CalibrationSession, make_program
     from firmware_host.lockstep import LockstepLoop
     from firmware_host.state_machine import State

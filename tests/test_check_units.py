@@ -11,10 +11,18 @@ import pytest
 
 from controller.config import load_arm_config
 from controller.control_config import load_control_config
-from drivers import codec
-from drivers.codec import DriveFault, DriveState, DriveStatus, EStop, Heartbeat, Jog, Tension
-from drivers.codec import TensionFlag as Flag
+from drivers import wirearm_codec as codec
 from drivers.config import FrameIds, load_bus_config
+from drivers.wirearm_codec import (
+    DriveFault,
+    DriveState,
+    DriveStatus,
+    EStop,
+    Heartbeat,
+    Jog,
+    Tension,
+)
+from drivers.wirearm_codec import TensionFlag as Flag
 from firmware_host.preflight import Report, RigConfigs, Severity, Verdict, build_report
 from firmware_host.preflight.interface import _sysfs_link_state, link_findings, parse_ip_link
 from firmware_host.preflight.sdo import decode_upload_response, encode_upload_request

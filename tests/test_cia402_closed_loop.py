@@ -12,8 +12,8 @@ import pytest
 
 from controller.config import load_arm_config
 from controller.control_config import load_control_config
-from drivers.codec import DriveFault
 from drivers.config import BusConfig, DriveConfig
+from drivers.wirearm_codec import DriveFault
 from firmware_host.executive import Executive
 from firmware_host.state_machine import FaultReason, State
 from sim.config import load_sim_config

@@ -7,7 +7,7 @@ import math
 import can
 import pytest
 
-from drivers.cia402_codec import (
+from drivers.drives.cia402.codec import (
     Emcy,
     NmtState,
     Rpdo1,
@@ -29,7 +29,7 @@ from drivers.cia402_codec import (
     rad_from_increments,
     velocity_units_per_rad_s,
 )
-from drivers.cia402_states import (
+from drivers.drives.cia402.states import (
     CW_DISABLE_VOLTAGE,
     CW_ENABLE_OPERATION,
     CW_FAULT_RESET,
@@ -44,9 +44,9 @@ from drivers.cia402_states import (
     drive_transition,
     state_from_statusword,
 )
-from drivers.codec import DriveFault
 from drivers.errors import FrameEncodeError, FrameError
 from drivers.health import RejectReason
+from drivers.wirearm_codec import DriveFault
 
 
 @pytest.mark.parametrize(("frame", "frame_id", "data"), [

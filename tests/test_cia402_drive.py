@@ -10,8 +10,7 @@ from pathlib import Path
 import can
 import pytest
 
-from drivers.cia402 import FAULT_RESET_TIMEOUT_S, Cia402Drive, cia402_settings
-from drivers.cia402_codec import (
+from drivers.drives.cia402.codec import (
     Emcy,
     NmtState,
     Tpdo1,
@@ -20,10 +19,11 @@ from drivers.cia402_codec import (
     encode_tpdo1,
     encode_tpdo2,
 )
-from drivers.cia402_startup import MODE_CSP, MODE_PROFILE_POSITION
-from drivers.cia402_states import STATE_STATUSWORD, State402
-from drivers.codec import DriveFault, DriveState
+from drivers.drives.cia402.drive import FAULT_RESET_TIMEOUT_S, Cia402Drive, cia402_settings
+from drivers.drives.cia402.startup import MODE_CSP, MODE_PROFILE_POSITION
+from drivers.drives.cia402.states import STATE_STATUSWORD, State402
 from drivers.health import HealthState
+from drivers.wirearm_codec import DriveFault, DriveState
 from sim.cia402_slave import Cia402Slave
 from sim.protocols import StartupBus
 from tests.protocol_helpers import DriveLoop, bus_config, quiet_sim
@@ -311,8 +311,8 @@ def test_heartbeat_loss_and_a_rebooted_node_are_faults() -> None:
 def test_sdo_timeout_comes_from_the_bus_config() -> None:
     import dataclasses
 
-    from drivers.cia402 import cia402_settings
     from drivers.config import BusConfig, DriveConfig
+    from drivers.drives.cia402.drive import cia402_settings
 
     drives = (DriveConfig(node_id=1, protocol="cia402", sdo_timeout_s=2.5),
               DriveConfig(node_id=2, protocol="cia402"))

@@ -13,16 +13,16 @@ from can.interfaces.virtual import VirtualBus
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from drivers import codec
+from drivers import wirearm_codec as codec
 from drivers.bus import BusWriter, open_bus
-from drivers.codec import DriveFault, DriveState, DriveStatus, Tension, TensionFlag
 from drivers.config import BusConfig, FrameIds, InterfaceConfig
 from drivers.dispatch import BusReader
-from drivers.drive import MotorDrive, make_drives
+from drivers.drives.base import MotorDrive, make_drives
 from drivers.errors import BusOpenError
 from drivers.health import HealthState, RejectReason
 from drivers.jog import OperatorInput
 from drivers.loadcell import LoadCell
+from drivers.wirearm_codec import DriveFault, DriveState, DriveStatus, Tension, TensionFlag
 from tests.crc_reference import reference_frame_crc
 
 CONFIG = BusConfig()

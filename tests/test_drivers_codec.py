@@ -9,8 +9,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers import codec
-from drivers.codec import (
+from drivers import wirearm_codec as codec
+from drivers.crc import crc8_j1850, frame_crc
+from drivers.errors import FrameEncodeError, FrameError
+from drivers.health import RejectReason
+from drivers.wirearm_codec import (
     DriveCommand,
     DriveControl,
     DriveFault,
@@ -25,9 +28,6 @@ from drivers.codec import (
     TruthTipAngle,
     TruthTipPosition,
 )
-from drivers.crc import crc8_j1850, frame_crc
-from drivers.errors import FrameEncodeError, FrameError
-from drivers.health import RejectReason
 
 # (frame id, value, encoder, decoder, exact bytes). Values are exactly representable at the
 # field resolution, so decode(encode(v)) == v holds with float equality.

@@ -5,14 +5,14 @@ from __future__ import annotations
 import can
 import pytest
 
-from drivers import codec
-from drivers.codec import ControllerCommand, ControllerCommandKind
+from drivers import wirearm_codec as codec
 from drivers.config import BusConfig, FrameIds
 from drivers.crc import frame_crc
 from drivers.errors import FrameError
 from drivers.health import RejectReason
 from drivers.jog import OperatorInput
 from drivers.layout import ALL_LAYOUTS, CONTROLLER_COMMAND
+from drivers.wirearm_codec import ControllerCommand, ControllerCommandKind
 
 CONFIG = BusConfig()
 IDS = FrameIds(CONFIG)
@@ -154,9 +154,9 @@ def test_command_id_is_configurable_and_checked_for_collisions():
 
 
 def test_estops_from_two_nodes_with_the_same_counter_both_stop() -> None:
-    from drivers.codec import EStop, encode_estop
     from drivers.config import BusConfig, FrameIds
     from drivers.jog import OperatorInput
+    from drivers.wirearm_codec import EStop, encode_estop
 
     config = BusConfig()
     operator = OperatorInput.from_config(config)

@@ -10,8 +10,12 @@ import can
 import cantools
 import pytest
 
-from drivers import codec
-from drivers.codec import (
+from drivers import wirearm_codec as codec
+from drivers.config import FrameIds, load_bus_config
+from drivers.crc import frame_crc
+from drivers.dbc import render_dbc
+from drivers.layout import ALL_LAYOUTS
+from drivers.wirearm_codec import (
     ControllerCommand,
     ControllerCommandKind,
     DriveCommand,
@@ -28,10 +32,6 @@ from drivers.codec import (
     TruthTipAngle,
     TruthTipPosition,
 )
-from drivers.config import FrameIds, load_bus_config
-from drivers.crc import frame_crc
-from drivers.dbc import render_dbc
-from drivers.layout import ALL_LAYOUTS
 
 LAYOUT_BY_NAME = {layout.name: layout for layout in ALL_LAYOUTS}
 

@@ -7,8 +7,13 @@ import dataclasses
 import can
 import pytest
 
-from drivers import codec
-from drivers.codec import (
+from drivers import wirearm_codec as codec
+from drivers.config import BusConfig, FrameIds
+from drivers.drives.base import DriveReading, WirearmDrive, make_drives
+from drivers.health import HealthState, RejectionCounter, RejectReason
+from drivers.jog import OperatorInput
+from drivers.loadcell import LoadCell
+from drivers.wirearm_codec import (
     DriveControl,
     DriveFault,
     DriveState,
@@ -19,11 +24,6 @@ from drivers.codec import (
     Tension,
     TensionFlag,
 )
-from drivers.config import BusConfig, FrameIds
-from drivers.drive import DriveReading, WirearmDrive, make_drives
-from drivers.health import HealthState, RejectionCounter, RejectReason
-from drivers.jog import OperatorInput
-from drivers.loadcell import LoadCell
 
 CONFIG = BusConfig()
 IDS = FrameIds(CONFIG)

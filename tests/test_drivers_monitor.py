@@ -11,10 +11,10 @@ from pathlib import Path
 import can
 import pytest
 
-from drivers import codec
+from drivers import wirearm_codec as codec
 from drivers.bus import open_bus
-from drivers.codec import EStop, Heartbeat, Tension, TensionFlag
 from drivers.config import BusConfig, FrameIds, InterfaceConfig, load_bus_config
+from drivers.wirearm_codec import EStop, Heartbeat, Tension, TensionFlag
 from firmware_host.commands import monitor
 from firmware_host.errors import UserError
 from tests.conftest import REPO

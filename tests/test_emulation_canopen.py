@@ -16,8 +16,8 @@ import pytest
 from canopen.profiles.p402 import BaseNode402
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
-from drivers.cia402_states import State402
-from drivers.codec import DriveFault, DriveState
+from drivers.drives.cia402.states import State402
+from drivers.wirearm_codec import DriveFault, DriveState
 from sim.cia402_slave import Cia402Slave
 from sim.config import load_sim_config
 from sim.devices import SimDrive

@@ -9,8 +9,8 @@ import struct
 import can
 
 from benchmarks.bench_emulation_fuzz import configured_cia402, sdo, sim_config
-from drivers.cia402_states import State402
-from drivers.codec import DriveState
+from drivers.drives.cia402.states import State402
+from drivers.wirearm_codec import DriveState
 from sim.cia402_slave import Cia402Slave
 from sim.devices import SimDrive
 

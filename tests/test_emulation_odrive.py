@@ -14,10 +14,8 @@ import can
 import cantools
 import pytest
 
-from drivers.codec import DriveState
 from drivers.config import BusConfig, DriveConfig
-from drivers.odrive import OdriveDrive, odrive_settings
-from drivers.odrive_codec import (
+from drivers.drives.odrive.codec import (
     AxisError,
     AxisState,
     OdriveHeartbeat,
@@ -25,6 +23,8 @@ from drivers.odrive_codec import (
     decode_set_input_pos,
     encode_heartbeat,
 )
+from drivers.drives.odrive.drive import OdriveDrive, odrive_settings
+from drivers.wirearm_codec import DriveState
 from sim.config import load_sim_config
 from sim.devices import SimDrive
 from sim.odrive_node import OdriveNode

@@ -239,9 +239,9 @@ def test_remote_jog_unit_rules() -> None:
 
 
 def test_a_can_estop_overrides_a_remote_session() -> None:
-    from drivers import codec
-    from drivers.codec import EStop
+    from drivers import wirearm_codec as codec
     from drivers.config import FrameIds
+    from drivers.wirearm_codec import EStop
 
     with _live_run(allowed=True) as run:
         executive = run.loop.executive

@@ -10,9 +10,8 @@ from collections.abc import Callable, Iterator
 import can
 import pytest
 
-from drivers import codec
+from drivers import wirearm_codec as codec
 from drivers.bus import open_bus
-from drivers.codec import ControllerCommandKind, Heartbeat
 from drivers.config import BusConfig, FrameIds, InterfaceConfig
 from drivers.dispatch import BusReader
 from drivers.jog import JogReading, OperatorInput
@@ -31,6 +30,7 @@ from drivers.teleop_script import (
     script_duration_s,
 )
 from drivers.teleop_sender import HeartbeatWatch, ScheduleSender
+from drivers.wirearm_codec import ControllerCommandKind, Heartbeat
 from firmware_host import cli
 from firmware_host.commands.jog import KeyTeleop, describe_heartbeat, run_teleop
 from tests.test_drivers_command import crc8_sae_j1850_bitwise

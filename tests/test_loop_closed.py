@@ -15,7 +15,7 @@ import pytest
 
 from controller.config import ConfigError
 from drivers import DriveReading, WirearmDrive
-from drivers.codec import (
+from drivers.wirearm_codec import (
     ControllerCommand,
     ControllerCommandKind,
     DriveControl,

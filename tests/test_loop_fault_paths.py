@@ -11,8 +11,11 @@ import can
 import pytest
 
 from drivers import DriveReading, WirearmDrive, make_drives
-from drivers.cia402_states import State402
-from drivers.codec import (
+from drivers.config import BusConfig, DriveConfig
+from drivers.drives.cia402.states import State402
+from drivers.drives.odrive.codec import AxisState
+from drivers.teleop_script import OperatorFrames
+from drivers.wirearm_codec import (
     ControllerCommand,
     ControllerCommandKind,
     DriveControl,
@@ -24,9 +27,6 @@ from drivers.codec import (
     encode_estop,
     encode_target,
 )
-from drivers.config import BusConfig, DriveConfig
-from drivers.odrive_codec import AxisState
-from drivers.teleop_script import OperatorFrames
 from firmware_host.lockstep import LockstepLoop
 from firmware_host.state_machine import FaultReason, State
 from sim.cia402_slave import Cia402Slave

@@ -17,8 +17,8 @@ from controller.forward import forward_statics
 from controller.kinematics import pulley_reel_in_m, wire_length_change_m
 from controller.teleop import TargetGenerator
 from controller.tip_observer import tip_angle_from_wires
-from drivers.codec import DriveState
 from drivers.health import HealthState
+from drivers.wirearm_codec import DriveState
 from firmware_host.state_machine import TRANSITIONS, Event, FaultReason, State, StateMachine
 from firmware_host.telemetry import COLUMNS, TelemetryWriter, read_telemetry
 from firmware_host.timing import DeadlineSchedule

@@ -14,10 +14,10 @@ pytest.importorskip("foxglove")
 pytest.importorskip("mcap")
 from mcap.reader import make_reader
 
-from drivers import codec
+from drivers import wirearm_codec as codec
 from drivers.bus import open_bus
-from drivers.codec import EStop, Heartbeat, Tension, TensionFlag
 from drivers.config import BusConfig, FrameIds, InterfaceConfig
+from drivers.wirearm_codec import EStop, Heartbeat, Tension, TensionFlag
 from firmware_host.commands import monitor
 
 IDS = FrameIds(BusConfig())

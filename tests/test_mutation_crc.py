@@ -12,11 +12,11 @@ import dataclasses
 import can
 import pytest
 
-from drivers import codec
-from drivers.codec import Tension, TensionFlag
+from drivers import wirearm_codec as codec
 from drivers.config import BusConfig, FrameIds, IdConfig
 from drivers.crc import crc8_j1850, frame_crc
 from drivers.loadcell import LoadCell
+from drivers.wirearm_codec import Tension, TensionFlag
 from tests.crc_reference import reference_crc8_j1850, reference_frame_crc
 
 # AUTOSAR "Specification of CRC Routines", CRC8 (SAE J1850) check values.

@@ -12,7 +12,7 @@ import threading
 import pytest
 
 from controller.control_config import ControlConfig
-from drivers.codec import DriveControl, Target, encode_target
+from drivers.wirearm_codec import DriveControl, Target, encode_target
 from firmware_host.executive import CycleReport, Executive
 from firmware_host.realtime import run_loop
 from firmware_host.state_machine import TRANSITIONS, Event, FaultReason, State, StateMachine

@@ -8,11 +8,7 @@ import struct
 import can
 import pytest
 
-from drivers.codec import DriveFault, DriveState
-from drivers.errors import FrameEncodeError
-from drivers.health import HealthState
-from drivers.odrive import OdriveDrive, odrive_settings
-from drivers.odrive_codec import (
+from drivers.drives.odrive.codec import (
     AxisError,
     AxisState,
     ControlMode,
@@ -34,6 +30,10 @@ from drivers.odrive_codec import (
     rad_from_turns,
     turns_from_rad,
 )
+from drivers.drives.odrive.drive import OdriveDrive, odrive_settings
+from drivers.errors import FrameEncodeError
+from drivers.health import HealthState
+from drivers.wirearm_codec import DriveFault, DriveState
 from sim.odrive_node import OdriveNode
 from tests.protocol_helpers import DriveLoop, bus_config
 

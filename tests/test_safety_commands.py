@@ -13,9 +13,9 @@ from typing import Any
 import can
 import pytest
 
-from drivers import codec
-from drivers.codec import DriveControl, DriveState, DriveStatus
+from drivers import wirearm_codec as codec
 from drivers.health import HealthState
+from drivers.wirearm_codec import DriveControl, DriveState, DriveStatus
 from firmware_host.command_guard import CommandGuard
 from firmware_host.lockstep import LockstepLoop
 from firmware_host.state_machine import State
@@ -185,10 +185,10 @@ def test_travel_is_bounded_around_where_the_enable_period_began() -> None:
 def test_odrive_and_our_status_positions_must_be_continuous() -> None:
     """Finding 2's spoofed position, on the other protocols' status too: a jump further than
     the velocity limit allows since the last accepted frame is rejected (`discontinuous`)."""
-    from drivers.drive import WirearmDrive
+    from drivers.drives.base import WirearmDrive
+    from drivers.drives.odrive.codec import EncoderEstimates, encode_encoder_estimates
+    from drivers.drives.odrive.drive import OdriveDrive, odrive_settings
     from drivers.health import RejectReason
-    from drivers.odrive import OdriveDrive, odrive_settings
-    from drivers.odrive_codec import EncoderEstimates, encode_encoder_estimates
     from tests.protocol_helpers import bus_config
 
     odrive = OdriveDrive("drive1", odrive_settings(bus_config("odrive", (10, 11)), 0))

@@ -5,8 +5,7 @@ from __future__ import annotations
 import can
 import pytest
 
-from drivers import codec
-from drivers.codec import ControllerCommandKind, EStop
+from drivers import wirearm_codec as codec
 from drivers.config import FrameIds
 from drivers.estop import EStopSupervisor
 from drivers.teleop_script import (
@@ -15,6 +14,7 @@ from drivers.teleop_script import (
     parse_jog_script,
     scheduled_frames,
 )
+from drivers.wirearm_codec import ControllerCommandKind, EStop
 from firmware_host.cycle_report import CycleReport
 from firmware_host.lockstep import LockstepLoop
 from firmware_host.state_machine import State

@@ -5,8 +5,12 @@ from __future__ import annotations
 import can
 import pytest
 
-from drivers.codec import ControllerCommand, ControllerCommandKind, encode_controller_command
 from drivers.dispatch import CAN_ERR_BUSOFF
+from drivers.wirearm_codec import (
+    ControllerCommand,
+    ControllerCommandKind,
+    encode_controller_command,
+)
 from firmware_host.state_machine import FaultReason, State
 from tests.loop_support import IDS, make_loop
 from tests.test_safety_commands import Attack, run_attacked

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import can
 
-from drivers import codec
-from drivers.codec import Tension, TensionFlag
+from drivers import wirearm_codec as codec
 from drivers.config import BusConfig, FrameIds
 from drivers.dispatch import BusReader
 from drivers.health import HealthState, RejectReason
 from drivers.loadcell import LoadCell
 from drivers.rx_clock import REANCHOR_AFTER_S, ReceptionClock
+from drivers.wirearm_codec import Tension, TensionFlag
 
 CONFIG = BusConfig()
 IDS = FrameIds(CONFIG)

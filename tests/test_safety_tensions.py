@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from controller.control_types import ControlOutput
-from drivers import codec
-from drivers.codec import Tension, TensionFlag
+from drivers import wirearm_codec as codec
+from drivers.wirearm_codec import Tension, TensionFlag
 from firmware_host.state_machine import FaultReason, State
 from firmware_host.tension_check import TensionCrossCheck
 from tests.loop_support import CONTROL, IDS, make_loop

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from drivers.codec import (
+from drivers.wirearm_codec import (
     DriveControl,
     DriveFault,
     DriveState,

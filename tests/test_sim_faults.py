@@ -8,15 +8,15 @@ import itertools
 import numpy as np
 import pytest
 
-from drivers.codec import (
+from drivers.errors import FrameError
+from drivers.health import RejectReason
+from drivers.wirearm_codec import (
     DriveFault,
     DriveState,
     TensionFlag,
     decode_drive_status,
     decode_tension,
 )
-from drivers.errors import FrameError
-from drivers.health import RejectReason
 from sim.faults import FaultKind, FaultSpec, parse_fault
 from sim.lockstep import LockstepBus
 from sim.plant import Plant

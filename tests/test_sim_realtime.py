@@ -14,7 +14,7 @@ from collections import deque
 
 import can
 
-from drivers.codec import (
+from drivers.wirearm_codec import (
     DriveCommand,
     DriveControl,
     decode_drive_status,

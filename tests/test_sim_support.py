@@ -8,7 +8,7 @@ from pathlib import Path
 
 import can
 
-from drivers.codec import DriveCommand, DriveControl, encode_drive_command, next_counter
+from drivers.wirearm_codec import DriveCommand, DriveControl, encode_drive_command, next_counter
 from sim.config import SimConfig, load_sim_config
 from sim.lockstep import LockstepBus
 

@@ -25,7 +25,6 @@ import can
 
 from controller.config.paths import default_config_path
 from drivers.bus import BusWriter, open_bus
-from drivers.codec import ControllerCommandKind
 from drivers.config import BusConfig, FrameIds, load_bus_config
 from drivers.errors import DriverError
 from drivers.teleop_script import (
@@ -36,6 +35,7 @@ from drivers.teleop_script import (
     script_duration_s,
 )
 from drivers.teleop_sender import HeartbeatWatch, ScheduleSender, drain
+from drivers.wirearm_codec import ControllerCommandKind
 from firmware_host.errors import UserError
 
 DEFAULT_CONFIG = default_config_path("bus.yaml")

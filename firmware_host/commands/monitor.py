@@ -24,11 +24,11 @@ from typing import Any
 import can
 
 from controller.config.paths import default_config_path
-from drivers import codec
+from drivers import wirearm_codec as codec
 from drivers.bus import open_bus
 from drivers.config import BusConfig, FrameIds, load_bus_config
 from drivers.errors import DriverError, FrameError
-from drivers.receiver import CounterCheck
+from drivers.frame_supervisor import CounterCheck
 from firmware_host.errors import UserError
 
 DEFAULT_CONFIG = default_config_path("bus.yaml")

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import struct
 
-from drivers.cia402_codec import (
+from drivers.config import DriveConfig
+from drivers.drives.cia402.codec import (
     EMCY_BASE,
     HEARTBEAT_BASE,
     SDO_RESPONSE_BASE,
@@ -17,8 +18,7 @@ from drivers.cia402_codec import (
     describe_emcy,
     rad_from_increments,
 )
-from drivers.cia402_states import State402, state_from_statusword
-from drivers.config import DriveConfig
+from drivers.drives.cia402.states import State402, state_from_statusword
 from drivers.errors import FrameError
 from firmware_host.preflight.drive_common import RESET_ADVICE, heartbeat_timing, position_findings
 from firmware_host.preflight.findings import Finding, error, info, ok, warning

@@ -12,11 +12,9 @@ from __future__ import annotations
 
 import statistics
 
-from drivers import codec
-from drivers.codec import DriveFault, DriveState
+from drivers import wirearm_codec as codec
 from drivers.config import DriveConfig
-from drivers.errors import FrameError
-from drivers.odrive_codec import (
+from drivers.drives.odrive.codec import (
     AxisError,
     AxisState,
     Cmd,
@@ -26,7 +24,9 @@ from drivers.odrive_codec import (
     odrive_id_block,
     rad_from_turns,
 )
-from drivers.odrive_codec import decode_heartbeat as decode_odrive_heartbeat
+from drivers.drives.odrive.codec import decode_heartbeat as decode_odrive_heartbeat
+from drivers.errors import FrameError
+from drivers.wirearm_codec import DriveFault, DriveState
 from firmware_host.preflight.cia402_checks import check_cia402
 from firmware_host.preflight.drive_common import RESET_ADVICE, heartbeat_timing, position_findings
 from firmware_host.preflight.findings import Finding, error, ok, warning

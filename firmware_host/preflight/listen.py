@@ -14,8 +14,8 @@ from collections.abc import Callable, Iterable
 
 import can
 
-from drivers import codec
-from drivers.codec import DriveCommand, DriveControl
+from drivers import wirearm_codec as codec
+from drivers.wirearm_codec import DriveCommand, DriveControl
 from firmware_host.preflight.sdo import (
     PROBE_OBJECTS,
     NodeProbe,

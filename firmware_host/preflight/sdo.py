@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import can
 
-from drivers.cia402_codec import SDO_REQUEST_BASE, SDO_RESPONSE_BASE
+from drivers.drives.cia402.codec import SDO_REQUEST_BASE, SDO_RESPONSE_BASE
 
 SDO_UPLOAD_REQUEST = 0x40  # ccs 2: initiate upload
 SDO_ABORT = 0x80

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import statistics
 
-from drivers import codec
-from drivers.codec import HeartbeatState, TensionFlag
+from drivers import wirearm_codec as codec
 from drivers.errors import FrameError
+from drivers.wirearm_codec import HeartbeatState, TensionFlag
 from firmware_host.preflight.findings import Finding, error, info, ok, warning
 from firmware_host.preflight.rig import DeviceResult, RigConfigs, cell_name
 from firmware_host.preflight.streams import counter_findings, decode_findings, period_findings

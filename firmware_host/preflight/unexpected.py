@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import can
 
-from drivers.codec import decode_tension
+from drivers.drives.odrive.codec import Cmd, split_frame_id
 from drivers.errors import FrameError
-from drivers.odrive_codec import Cmd, split_frame_id
+from drivers.wirearm_codec import decode_tension
 from firmware_host.preflight.findings import Finding, error, info, warning
 from firmware_host.preflight.rig import DeviceResult, RigConfigs, cell_name, drive_name
 from firmware_host.preflight.traffic import Traffic

@@ -22,7 +22,9 @@ import can
 import pytest
 import yaml
 
-from drivers.codec import (
+from drivers.config import FrameIds, load_bus_config
+from drivers.errors import FrameError
+from drivers.wirearm_codec import (
     ControllerCommand,
     ControllerCommandKind,
     DriveFault,
@@ -33,8 +35,6 @@ from drivers.codec import (
     decode_heartbeat,
     encode_controller_command,
 )
-from drivers.config import FrameIds, load_bus_config
-from drivers.errors import FrameError
 from firmware_host.state_machine import FaultReason, State
 from tests.vcan.processes import ProcessGroup
 

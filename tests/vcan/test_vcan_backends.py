@@ -19,8 +19,8 @@ from typing import Any
 import pytest
 import yaml
 
-from drivers.cia402_codec import SYNC_ID, cia402_frame_ids
-from drivers.odrive_codec import odrive_frame_ids
+from drivers.drives.cia402.codec import SYNC_ID, cia402_frame_ids
+from drivers.drives.odrive.codec import odrive_frame_ids
 from firmware_host.state_machine import FaultReason, State
 from tests.vcan.closed_loop import (
     EXIT_S,

@@ -1,7 +1,7 @@
 """Pure encode/decode of the CANopen frames a CiA 402 drive exchanges with us.
 
 COB-IDs follow CiA 301's predefined connection set (function code + node id). The PDO layouts
-are the ones `drivers.cia402_startup` maps by SDO:
+are the ones `drivers.drives.cia402.startup` maps by SDO:
 
     RPDO1 (0x200 + id, 6 bytes): controlword U16 | target position I32         (0x6040, 0x607A)
     TPDO1 (0x180 + id, 6 bytes): statusword U16 | position actual I32          (0x6041, 0x6064)
@@ -24,9 +24,9 @@ from dataclasses import dataclass
 
 import can
 
-from drivers.codec import DriveFault
 from drivers.errors import FrameEncodeError, FrameError
 from drivers.health import RejectReason
+from drivers.wirearm_codec import DriveFault
 
 NMT_ID = 0x000
 SYNC_ID = 0x080

@@ -9,8 +9,12 @@ from __future__ import annotations
 import can
 import pytest
 
-from drivers import codec
-from drivers.codec import (
+from drivers import wirearm_codec as codec
+from drivers.config import BusConfig, FrameIds
+from drivers.health import HealthState, RejectReason
+from drivers.jog import OperatorInput
+from drivers.loadcell import LoadCell
+from drivers.wirearm_codec import (
     COUNTER_MODULO,
     ControllerCommand,
     ControllerCommandKind,
@@ -19,10 +23,6 @@ from drivers.codec import (
     Tension,
     TensionFlag,
 )
-from drivers.config import BusConfig, FrameIds
-from drivers.health import HealthState, RejectReason
-from drivers.jog import OperatorInput
-from drivers.loadcell import LoadCell
 from firmware_host.state_machine import FaultReason, State
 from tests.loop_support import make_loop
 

@@ -1,6 +1,6 @@
 """`Cia402Drive`: a CiA 402 servo (EPOS4, Faulhaber, Copley, ...) behind `MotorDrive`.
 
-Start-up (blocking, before the loop) is `drivers.cia402_startup`. In the loop, each cycle:
+Start-up (blocking, before the loop) is `drivers.drives.cia402.startup`. In the loop, each cycle:
 
 - `handle` decodes TPDO1 (statusword, position), TPDO2 (velocity), the heartbeat and EMCY;
 - `command_frames` returns RPDO1 (controlword from the power-state table + target position),
@@ -25,7 +25,9 @@ from pathlib import Path
 
 import can
 
-from drivers.cia402_codec import (
+from drivers.config import BusConfig
+from drivers.drives.base import DriveReading, MotorDrive, reading_of
+from drivers.drives.cia402.codec import (
     EMCY_BASE,
     HEARTBEAT_BASE,
     TPDO1_BASE,
@@ -45,13 +47,13 @@ from drivers.cia402_codec import (
     rad_from_increments,
     velocity_units_per_rad_s,
 )
-from drivers.cia402_startup import (
+from drivers.drives.cia402.startup import (
     MODE_PROFILE_POSITION,
     DriveStartupError,
     StartupSettings,
     configure_drive,
 )
-from drivers.cia402_states import (
+from drivers.drives.cia402.states import (
     CW_FAULT_RESET,
     CW_PP_CHANGE_IMMEDIATELY,
     CW_PP_NEW_SETPOINT,
@@ -60,12 +62,10 @@ from drivers.cia402_states import (
     controlword_toward,
     state_from_statusword,
 )
-from drivers.codec import DriveFault, DriveState
-from drivers.config import BusConfig
-from drivers.drive import DriveReading, MotorDrive, reading_of
 from drivers.errors import FrameError
+from drivers.frame_supervisor import FrameSupervisor, outside, position_jump
 from drivers.health import Health, HealthState, RejectionCounter, RejectReason
-from drivers.receiver import FrameSupervisor, outside, position_jump
+from drivers.wirearm_codec import DriveFault, DriveState
 
 log = logging.getLogger("drivers.cia402")
 
@@ -106,7 +106,7 @@ class Cia402Settings:
     stale_after_s: float
     log_interval_s: float = 1.0
     sdo_timeout_s: float = 0.3
-    velocity_unit: str = "inc/s"  # of 0x606C and 0x6081 (drivers.cia402_codec.VELOCITY_UNITS)
+    velocity_unit: str = "inc/s"  # of 0x606C and 0x6081 (codec.VELOCITY_UNITS)
 
 
 class Cia402Drive(MotorDrive):

@@ -30,9 +30,9 @@ from typing import Generic, TypeVar
 
 import can
 
-from drivers.codec import COUNTER_MODULO
 from drivers.errors import FrameError
 from drivers.health import HealthState, RejectionCounter, RejectReason, freshness
+from drivers.wirearm_codec import COUNTER_MODULO
 
 V = TypeVar("V")
 

@@ -40,12 +40,9 @@ from dataclasses import dataclass
 
 import can
 
-from drivers.codec import DriveFault, DriveState
 from drivers.config import BusConfig
-from drivers.drive import DriveReading, MotorDrive, reading_of
-from drivers.errors import FrameError
-from drivers.health import Health, HealthState, RejectionCounter
-from drivers.odrive_codec import (
+from drivers.drives.base import DriveReading, MotorDrive, reading_of
+from drivers.drives.odrive.codec import (
     INT16_MAX,
     TORQUE_FF_SCALE,
     VEL_FF_SCALE,
@@ -70,7 +67,10 @@ from drivers.odrive_codec import (
     saturated,
     turns_from_rad,
 )
-from drivers.receiver import FrameSupervisor, outside, position_jump
+from drivers.errors import FrameError
+from drivers.frame_supervisor import FrameSupervisor, outside, position_jump
+from drivers.health import Health, HealthState, RejectionCounter
+from drivers.wirearm_codec import DriveFault, DriveState
 
 log = logging.getLogger("drivers.odrive")
 

@@ -17,7 +17,10 @@ from typing import Any
 
 import can
 
-from drivers.codec import (
+from drivers.config import BusConfig, FrameIds
+from drivers.frame_supervisor import FrameSupervisor, outside, position_jump
+from drivers.health import Health, HealthState
+from drivers.wirearm_codec import (
     COUNTER_MODULO,
     WARNING_FAULTS,
     DriveControl,
@@ -26,9 +29,6 @@ from drivers.codec import (
     drive_status_fields,
     encode_drive_command_fields,
 )
-from drivers.config import BusConfig, FrameIds
-from drivers.health import Health, HealthState
-from drivers.receiver import FrameSupervisor, outside, position_jump
 
 
 @dataclass(frozen=True)
@@ -237,8 +237,8 @@ def make_drives(config: BusConfig) -> list[MotorDrive]:
     drive applies the previous cycle's RPDO at it, whatever order the controller transmits.
     """
     # Imported here: the back-end modules build on this one (MotorDrive, DriveReading).
-    from drivers.cia402 import Cia402Drive, cia402_settings
-    from drivers.odrive import OdriveDrive, odrive_settings
+    from drivers.drives.cia402.drive import Cia402Drive, cia402_settings
+    from drivers.drives.odrive.drive import OdriveDrive, odrive_settings
 
     cia402 = [i for i, d in enumerate(config.drives) if d.protocol == "cia402"]
     drives: list[MotorDrive] = []

@@ -31,7 +31,7 @@ import canopen
 from canopen.pdo.base import PdoMap
 from canopen.sdo.exceptions import SdoError
 
-from drivers.cia402_codec import (
+from drivers.drives.cia402.codec import (
     RPDO1_BASE,
     SYNC_ID,
     TPDO1_BASE,

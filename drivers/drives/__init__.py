@@ -1,0 +1,1 @@
+"""Motor-drive back-ends: the interface (`base`) and one module or package per protocol."""

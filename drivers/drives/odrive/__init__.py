@@ -1,0 +1,1 @@
+"""The ODrive drive protocol (CAN Simple)."""
