@@ -6,16 +6,16 @@ bases and node IDs into the concrete 11-bit IDs every other module uses.
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-from controller.config.paths import shipped_root
-from controller.config.schema import load_yaml, spec
-from drivers.drives.cia402.codec import VELOCITY_UNITS, cia402_frame_ids, interpolation_time_period
-from drivers.drives.odrive.codec import CMD_MASK, odrive_frame_ids, odrive_id_block
+from controller.config.schema import ConfigError, load_section, load_yaml, spec
+from drivers.drives.registry import PROTOCOLS, drive_protocol, protocol_names
 
-DRIVE_PROTOCOLS = ("wirearm", "cia402", "odrive")
-CONFIG_ROOT = shipped_root()  # relative paths in the configs resolve against it
+DRIVE_PROTOCOLS = protocol_names()  # the registered protocols when this module was loaded
 MAX_STD_ID = 0x7FF
 
 
@@ -51,68 +51,93 @@ class IdConfig:
 
 @dataclass(frozen=True)
 class DriveConfig:
-    node_id: int = spec(min=1, max=15, doc="drive node id (low nibble of its frame ids)")
-    protocol: str = spec(default="wirearm", choices=DRIVE_PROTOCOLS, doc="drive back-end")
-    # Back-end settings (cia402, odrive); the wirearm protocol ignores them.
-    gear_ratio: float = spec(default=1.0, min=0.001, max=1000.0,
-                             doc="motor revolutions per pulley revolution (cia402, odrive)")
-    counts_per_rev: int = spec(default=16384, min=4, max=1 << 24,
-                               doc="drive increments per motor revolution (cia402)")
-    velocity_unit: str = spec(
-        default="inc/s", choices=tuple(VELOCITY_UNITS),
-        doc="unit of the drive's velocities, 0x606C (TPDO2) and 0x6081 (profile velocity): "
-            "inc/s (CiA 402's increments per second), or motor rpm, 0.1rpm, 0.01rpm, 0.001rpm "
-            "(as the drive's own setting, e.g. an EPOS4's 0x60A9, says) (cia402)")
-    eds: str = spec(default="configs/cia402_servo.eds",
-                    doc="the drive's EDS file, relative to the directory holding configs/ "
-                        "(the repository, or an install's share/wirearm) (cia402)")
-    cycle_period_s: float = spec(default=0.002, unit="s", min=0.0001, max=0.1,
-                                 doc="the control loop period: SYNC period 0x1006 and, in CSP, "
-                                     "interpolation time period 0x60C2 (cia402)")
-    heartbeat_period_s: float = spec(
-        default=0.02, unit="s", min=0.001, max=10.0,
-        doc="the drive's heartbeat period (cia402: written to 0x1017; odrive: "
-            "axis.config.can.heartbeat_msg_rate_ms, set over USB)")
-    heartbeat_timeout_s: float = spec(
-        default=0.1, unit="s", min=0.002, max=30.0,
-        doc="no heartbeat this long: drive FAULTED (cia402, odrive); > heartbeat_period_s")
-    watchdog_timeout_s: float = spec(
-        default=0.05, unit="s", min=0.0, max=10.0,
-        doc="drive-side setpoint watchdog (cia402: RPDO deadline 0x1400:05, 0 = off; "
-            "odrive: axis.config.watchdog_timeout, set over USB)")
-    input_vel_scale: float = spec(
-        default=0.001, unit="rev/s", min=1e-6, max=1.0,
-        doc="odrive: Vel_FF of Set_Input_Pos per count, axis.config.can.input_vel_scale "
-            "(0.6.x; 0.001 by default, set over USB)")
-    input_torque_scale: float = spec(
-        default=0.001, unit="Nm", min=1e-6, max=1.0,
-        doc="odrive: Torque_FF of Set_Input_Pos per count, axis.config.can.input_torque_scale "
-            "(0.6.x; 0.001 by default)")
-    sdo_timeout_s: float = spec(
-        default=0.3, unit="s", min=0.01, max=30.0,
-        doc="cia402: how long start-up waits for each SDO answer (canopen retries once)")
+    """One `drives:` entry: node id, protocol, and that protocol's own keys (`settings`, an
+    instance of its registry entry's `settings` dataclass, defaults if not given).
 
-    def eds_path(self) -> Path:
-        path = Path(self.eds)
-        return path if path.is_absolute() else CONFIG_ROOT / path
+    In YAML the protocol's keys stand beside `node_id` and `protocol` (as they always have), or
+    in a section named after the protocol: `{node_id: 1, protocol: cia402, cia402: {...}}`.
+    A key the protocol does not have is an error naming it.
+    """
+
+    node_id: int = spec(min=1, max=15, doc="drive node id (low nibble of its frame ids)")
+    protocol: str = spec(default="wirearm",
+                         doc="drive back-end, a name in drivers.drives.registry (wirearm, "
+                             "cia402, odrive)")
+    settings: Any = spec(default=None,  # noqa: RUF009 - a frozen dataclass or None
+                         doc="the protocol's own keys (its defaults if None)")
+
+    def __post_init__(self) -> None:
+        entry = drive_protocol(self.protocol)
+        if self.settings is None:
+            object.__setattr__(self, "settings", entry.settings())
+        elif not isinstance(self.settings, entry.settings):
+            raise TypeError(f"a {self.protocol} drive takes {entry.settings.__name__} settings, "
+                            f"got {type(self.settings).__name__}")
+
+    @classmethod
+    def of(cls, node_id: int, protocol: str = "wirearm", **settings: Any) -> DriveConfig:
+        """A drive with these keys of its protocol (as a bus.yaml entry would give them)."""
+        return cls(node_id, protocol, drive_protocol(protocol).settings(**settings))
+
+    @classmethod
+    def from_config_mapping(cls, data: Mapping[str, Any], *, source: str,
+                            prefix: str) -> DriveConfig:
+        """The schema loader's hook: node_id and protocol, then the protocol's own section."""
+        name = data.get("protocol", "wirearm")
+        if name not in PROTOCOLS:
+            raise ConfigError(source, f"{prefix}protocol", name,
+                              "one of " + ", ".join(repr(n) for n in protocol_names()))
+        head = load_section(cls, {k: data[k] for k in _HEAD_KEYS if k in data},
+                            source=source, prefix=prefix)
+        entry = drive_protocol(name)
+        section = {k: v for k, v in data.items() if k not in _HEAD_KEYS}
+        section_prefix = prefix
+        if name in section:  # the section form
+            nested = section.pop(name)
+            for key, value in section.items():
+                raise ConfigError(source, f"{prefix}{key}", value,
+                                  f"beside a `{name}:` section, only node_id and protocol")
+            if not isinstance(nested, Mapping):
+                raise ConfigError(source, f"{prefix}{name}", nested, "must be a mapping")
+            section, section_prefix = dict(nested), f"{prefix}{name}."
+        known = [f.name for f in dataclasses.fields(entry.settings)]
+        for key, value in section.items():
+            if key not in known:
+                raise ConfigError(source, f"{section_prefix}{key}", value,
+                                  _unknown_drive_key(key, name, known))
+        settings = load_section(entry.settings, section, source=source, prefix=section_prefix)
+        return dataclasses.replace(head, settings=settings)
+
+    def on_protocol(self, protocol: str, node_id: int) -> DriveConfig:
+        """This drive speaking `protocol` at `node_id`: the keys both protocols have keep
+        their values, the others take the new protocol's defaults."""
+        new = drive_protocol(protocol).settings
+        kept = {f.name: getattr(self.settings, f.name) for f in dataclasses.fields(new)
+                if hasattr(self.settings, f.name)}
+        return DriveConfig(node_id, protocol, new(**kept))
 
     def protocol_frame_ids(self) -> dict[str, int]:
         """The frame ids this drive's own protocol uses (empty for wirearm: in `FrameIds`)."""
-        if self.protocol == "cia402":
-            return cia402_frame_ids(self.node_id)
-        if self.protocol == "odrive":
-            return odrive_frame_ids(self.node_id)
-        return {}
+        return drive_protocol(self.protocol).frame_ids(self.node_id)
 
     def claimed_frame_ids(self) -> dict[str, int]:
-        """Every id this drive's protocol reacts to (for the clash check): its frames, and for
-        an ODrive its whole block node_id << 5 .. + 31 (all of them are commands to it)."""
-        ids = self.protocol_frame_ids()
-        if self.protocol != "odrive":
-            return ids
-        names = {frame_id: name for name, frame_id in ids.items()}
-        return {names.get(frame_id, f"cmd 0x{frame_id & CMD_MASK:02x}"): frame_id
-                for frame_id in odrive_id_block(self.node_id)}
+        """Every id this drive's protocol reacts to (for the clash check): its frames, or the
+        whole id block a node of its protocol takes as its own (an ODrive's node_id << 5 ..
+        + 31: all of them are commands to it)."""
+        id_block = drive_protocol(self.protocol).id_block
+        return self.protocol_frame_ids() if id_block is None else id_block(self.node_id)
+
+
+_HEAD_KEYS = ("node_id", "protocol")
+
+
+def _unknown_drive_key(key: str, protocol: str, known: list[str]) -> str:
+    owners = [name for name, entry in PROTOCOLS.items() if name != protocol
+              and key in {f.name for f in dataclasses.fields(entry.settings)}]
+    keys = ", ".join([*_HEAD_KEYS, *known])
+    if owners:
+        return f"a key of {', '.join(owners)}, not of protocol {protocol!r}; its keys: {keys}"
+    return f"unknown key for protocol {protocol!r}; known keys: {keys}"
 
 
 @dataclass(frozen=True)
@@ -195,7 +220,8 @@ class BusConfig:
         # Our own frames, minus the DriveCommand/DriveStatus of drives that do not speak them.
         used = {frame_id: name for name, frame_id in ids.items()
                 if not any(name == f"Drive{kind}{i + 1}" for kind in ("Command", "Status")
-                           for i, d in enumerate(self.drives) if d.protocol != "wirearm")}
+                           for i, d in enumerate(self.drives)
+                           if not drive_protocol(d.protocol).wirearm_frames)}
         truth = self.ids.truth_base
         for frame_id in range(truth, truth + 16):  # reserved whole, for the simulated plant
             used.setdefault(frame_id, f"the truth range 0x{truth:03x}-0x{truth + 15:03x}")
@@ -203,13 +229,14 @@ class BusConfig:
         for index, drive in enumerate(self.drives):
             key = f"drives[{index}]"
             label, scope = f"drive{index + 1} {drive.protocol}", ""
-            if drive.protocol == "odrive":
-                block = odrive_id_block(drive.node_id)
-                span = f"0x{block[0]:03x}-0x{block[-1]:03x}"
+            entry = drive_protocol(drive.protocol)
+            claimed = drive.claimed_frame_ids()
+            if entry.id_block is not None and claimed:
+                span = f"0x{min(claimed.values()):03x}-0x{max(claimed.values()):03x}"
                 label += f" node {drive.node_id} (ids {span})"
                 scope = f" takes every id {span} as a command to itself:"
             clashes = []
-            for name, frame_id in drive.claimed_frame_ids().items():
+            for name, frame_id in claimed.items():
                 other = used.get(frame_id)
                 if other is not None and not (name in shared and other.endswith(name)):
                     clashes.append(f"{name} 0x{frame_id:03x} is already used by {other}")
@@ -218,20 +245,7 @@ class BusConfig:
                 more = f" (and {len(clashes) - 1} more)" if len(clashes) > 1 else ""
                 problems.append((f"{key}.node_id", drive.node_id,
                                  f"{drive.protocol}{scope} {clashes[0]}{more}"))
-            if drive.protocol == "wirearm":
-                continue
-            if drive.heartbeat_timeout_s <= drive.heartbeat_period_s:
-                problems.append((f"{key}.heartbeat_timeout_s", drive.heartbeat_timeout_s,
-                                 f"must exceed heartbeat_period_s ({drive.heartbeat_period_s})"))
-            if drive.protocol == "cia402":
-                if not drive.eds_path().is_file():
-                    problems.append((f"{key}.eds", drive.eds,
-                                     f"no such file: {drive.eds_path()}"))
-                try:  # CSP's interpolation time period 0x60C2 = the cycle period, exactly
-                    interpolation_time_period(round(drive.cycle_period_s * 1e6))
-                except ValueError as err:
-                    problems.append((f"{key}.cycle_period_s", drive.cycle_period_s,
-                                     f"{err}, e.g. 0.002 or 0.0025"))
+            problems.extend(entry.validate(drive.settings, key))
         return problems
 
 
@@ -251,13 +265,14 @@ class FrameIds:
         self.drive_status = tuple(ids.drive_status_base + d.node_id for d in config.drives)
         self.tension = tuple(ids.tension_base + n for n in config.load_cell_node_ids)
         # Frames of cia402/odrive drives that we receive, and that their drives receive.
-        protocol = [d.protocol_frame_ids() for d in config.drives]
+        protocol = [(d.protocol_frame_ids(), drive_protocol(d.protocol).to_controller)
+                    for d in config.drives]
         self.protocol_to_controller = tuple(sorted({
-            f for p in protocol for name, f in p.items()
-            if name in _TO_CONTROLLER}))
+            f for p, to_controller in protocol for name, f in p.items()
+            if name in to_controller}))
         self.protocol_to_drives = tuple(sorted({
-            f for p in protocol for name, f in p.items()
-            if name not in _TO_CONTROLLER}))
+            f for p, to_controller in protocol for name, f in p.items()
+            if name not in to_controller}))
 
     def named_ids(self) -> dict[str, int]:
         """Every frame name (as in the DBC) and its ID, in priority order."""
@@ -278,11 +293,6 @@ class FrameIds:
     def plant_receive_ids(self) -> tuple[int, ...]:
         """What a simulated plant (drives + load cells) listens to."""
         return (self.estop, *self.drive_command, self.heartbeat, *self.protocol_to_drives)
-
-
-# Protocol frame names (drivers.drives.cia402.codec / odrive_codec) that travel drive -> controller.
-_TO_CONTROLLER = frozenset({"EMCY", "TPDO1", "TPDO2", "SDO response", "Heartbeat",
-                            "HEARTBEAT", "GET_ENCODER_ESTIMATES"})
 
 
 def load_bus_config(path: str | Path) -> BusConfig:

@@ -16,6 +16,10 @@ from typing import Any, Generic, TypeVar
 
 import can
 
+# The protocol-neutral drive state and faults (re-exported: DriveStatus carries them as is).
+from drivers.drives.base import WARNING_FAULTS as WARNING_FAULTS  # noqa: PLC0414
+from drivers.drives.base import DriveFault as DriveFault  # noqa: PLC0414
+from drivers.drives.base import DriveState as DriveState  # noqa: PLC0414
 from drivers.errors import FrameEncodeError, FrameError
 from drivers.health import RejectReason
 from drivers.layout import (
@@ -45,27 +49,6 @@ class DriveControl(enum.IntEnum):
     DISABLE = 0
     ENABLE = 1  # track position_setpoint_rad with velocity_ff_rad_s feedforward
     FAULT_RESET = 2  # clear latched faults; the drive stays disabled
-
-
-class DriveState(enum.IntEnum):
-    DISABLED = 0
-    ENABLED = 1
-    FAULT = 2
-    STARTING = 3
-
-
-class DriveFault(enum.IntFlag):
-    NONE = 0
-    OVERCURRENT = 1
-    OVERTEMPERATURE = 2
-    UNDERVOLTAGE = 4
-    FOLLOWING_ERROR = 8
-    COMMAND_TIMEOUT = 16  # the drive's own watchdog: no valid command in time
-    COMMAND_REJECTED = 32  # the drive saw bad CRC / counter in our commands (a warning)
-
-
-# Status bits that warn but do not mean the drive is faulted: counted, never latched.
-WARNING_FAULTS = DriveFault.COMMAND_REJECTED
 
 
 class TensionFlag(enum.IntFlag):

@@ -27,6 +27,8 @@ from pathlib import Path
 import can
 from canopen.sdo.exceptions import SdoAbortedError
 
+from drivers.config import DriveConfig
+from drivers.drives.base import DriveFault
 from drivers.drives.cia402.codec import increments_per_rad, velocity_units_per_rad_s
 from drivers.drives.cia402.states import (
     CW_PP_NEW_SETPOINT,
@@ -39,7 +41,7 @@ from drivers.drives.cia402.states import (
     command_of_controlword,
     drive_transition,
 )
-from drivers.wirearm_codec import DriveControl, DriveFault
+from drivers.wirearm_codec import DriveControl
 from sim.canopen_device import CanopenSlave
 from sim.canopen_network import ABORT_VALUE_RANGE
 from sim.devices import SimDrive
@@ -314,3 +316,12 @@ def _clamp_i32(value: float) -> int:
     if not math.isfinite(value):
         return 0
     return max(-(1 << 31), min((1 << 31) - 1, round(value)))
+
+
+def emulate_cia402(motor: SimDrive, drive: DriveConfig, start_s: float) -> Cia402Slave:
+    """The CiA 402 protocol's emulation (its registry entry's `emulation`): a slave with the
+    drive's EDS and scaling in front of `motor`."""
+    settings = drive.settings
+    return Cia402Slave(motor, drive.node_id, settings.eds_path(),
+                       counts_per_rev=settings.counts_per_rev, gear_ratio=settings.gear_ratio,
+                       start_s=start_s, velocity_unit=settings.velocity_unit)

@@ -21,6 +21,8 @@ import math
 
 import can
 
+from drivers.config import DriveConfig
+from drivers.drives.base import DriveFault
 from drivers.drives.odrive.codec import (
     CMD_MASK,
     TORQUE_FF_SCALE,
@@ -41,7 +43,7 @@ from drivers.drives.odrive.codec import (
     turns_from_rad,
 )
 from drivers.errors import FrameError
-from drivers.wirearm_codec import DriveControl, DriveFault
+from drivers.wirearm_codec import DriveControl
 from sim.devices import SimDrive
 from sim.motor_link import MotorLink
 
@@ -207,3 +209,14 @@ class OdriveNode:
         if not (math.isfinite(position) and math.isfinite(velocity)):
             return []
         return [encode_encoder_estimates(self.node_id, EncoderEstimates(position, velocity))]
+
+
+def emulate_odrive(motor: SimDrive, drive: DriveConfig, start_s: float) -> OdriveNode:
+    """The ODrive protocol's emulation (its registry entry's `emulation`): an axis with the
+    drive's settings in front of `motor`."""
+    settings = drive.settings
+    return OdriveNode(motor, drive.node_id, gear_ratio=settings.gear_ratio,
+                      heartbeat_period_s=settings.heartbeat_period_s,
+                      watchdog_timeout_s=settings.watchdog_timeout_s, start_s=start_s,
+                      input_vel_scale=settings.input_vel_scale,
+                      input_torque_scale=settings.input_torque_scale)

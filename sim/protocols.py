@@ -1,8 +1,9 @@
 """The plant's emulated drive firmwares per `protocol` in bus.yaml, and a start-up bus.
 
 `make_protocol_devices` gives, per plant motor, the device that speaks the configured protocol
-in front of it: None for our own protocol (the plant's `SimDrive` speaks it), a `Cia402Slave`
-for "cia402", an `OdriveNode` for "odrive". The plant routes their frames and ticks them.
+in front of it, as the protocol's registry entry names it (`DriveProtocol.emulation`): None
+for our own protocol (the plant's `SimDrive` speaks it), a `Cia402Slave` for "cia402", an
+`OdriveNode` for "odrive". The plant routes their frames and ticks them.
 
 `StartupBus` lets a blocking CiA 402 start-up (`MotorDrive.startup`: SDO round trips) run
 against a lock-step plant, which only moves when its caller steps it: every frame sent is
@@ -13,15 +14,14 @@ plant's clock standing still. So the start-up takes no simulated time and is det
 from __future__ import annotations
 
 import queue
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any, Protocol
 
 import can
 
-from drivers.config import BusConfig
-from sim.cia402_slave import Cia402Slave
+from drivers.config import BusConfig, DriveConfig
+from drivers.drives.registry import drive_protocol, load_reference
 from sim.devices import SimDrive
-from sim.odrive_node import OdriveNode
 
 
 class ProtocolDevice(Protocol):
@@ -38,24 +38,21 @@ class ProtocolDevice(Protocol):
     def status_frames(self, now_s: float) -> list[can.Message]: ...
 
 
+# A drive protocol's `emulation` ("module:function" in its registry entry) names one of these.
+EmulationFactory = Callable[[SimDrive, DriveConfig, float], ProtocolDevice]
+
+
 def make_protocol_devices(bus_config: BusConfig, motors: Sequence[SimDrive],
                           start_s: float = 0.0) -> list[ProtocolDevice | None]:
     """One entry per motor: the emulated firmware of its configured protocol, or None."""
     devices: list[ProtocolDevice | None] = []
     for drive, motor in zip(bus_config.drives, motors, strict=True):
-        if drive.protocol == "cia402":
-            devices.append(Cia402Slave(motor, drive.node_id, drive.eds_path(),
-                                       counts_per_rev=drive.counts_per_rev,
-                                       gear_ratio=drive.gear_ratio, start_s=start_s,
-                                       velocity_unit=drive.velocity_unit))
-        elif drive.protocol == "odrive":
-            devices.append(OdriveNode(motor, drive.node_id, gear_ratio=drive.gear_ratio,
-                                      heartbeat_period_s=drive.heartbeat_period_s,
-                                      watchdog_timeout_s=drive.watchdog_timeout_s,
-                                      start_s=start_s, input_vel_scale=drive.input_vel_scale,
-                                      input_torque_scale=drive.input_torque_scale))
-        else:
+        reference = drive_protocol(drive.protocol).emulation
+        if reference is None:
             devices.append(None)
+            continue
+        emulate: EmulationFactory = load_reference(reference)
+        devices.append(emulate(motor, drive, start_s))
     return devices
 
 

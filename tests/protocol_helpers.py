@@ -11,7 +11,8 @@ import can
 
 from drivers.config import BusConfig, DriveConfig
 from drivers.dispatch import BusReader
-from drivers.drives.base import MotorDrive, make_drives
+from drivers.drives.base import MotorDrive
+from drivers.drives.registry import make_drives
 from sim.config import SimConfig, load_sim_config
 from sim.lockstep import LockstepBus
 from sim.plant import Plant
@@ -29,8 +30,7 @@ def quiet_sim() -> SimConfig:
 
 
 def bus_config(protocol: str, node_ids: tuple[int, int], **drive: object) -> BusConfig:
-    drives = tuple(DriveConfig(node_id=n, protocol=protocol, **drive)  # type: ignore[arg-type]
-                   for n in node_ids)
+    drives = tuple(DriveConfig.of(n, protocol, **drive) for n in node_ids)
     return BusConfig(drives=drives)  # type: ignore[arg-type]
 
 

@@ -40,8 +40,7 @@ def rig(bus: BusConfig = BUS) -> RigConfigs:
 
 
 def drives(protocol: str, node_ids: tuple[int, int], **settings: object) -> BusConfig:
-    configs = tuple(DriveConfig(node_id=n, protocol=protocol, **settings)  # type: ignore[arg-type]
-                    for n in node_ids)
+    configs = tuple(DriveConfig.of(n, protocol, **settings) for n in node_ids)
     return dataclasses.replace(BUS, drives=configs)  # type: ignore[arg-type]
 
 

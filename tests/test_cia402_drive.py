@@ -314,7 +314,7 @@ def test_sdo_timeout_comes_from_the_bus_config() -> None:
     from drivers.config import BusConfig, DriveConfig
     from drivers.drives.cia402.drive import cia402_settings
 
-    drives = (DriveConfig(node_id=1, protocol="cia402", sdo_timeout_s=2.5),
+    drives = (DriveConfig.of(1, "cia402", sdo_timeout_s=2.5),
               DriveConfig(node_id=2, protocol="cia402"))
     config = dataclasses.replace(BusConfig(), drives=drives)
     assert cia402_settings(config, 0).sdo_timeout_s == 2.5

@@ -17,7 +17,8 @@ from drivers import wirearm_codec as codec
 from drivers.bus import BusWriter, open_bus
 from drivers.config import BusConfig, FrameIds, InterfaceConfig
 from drivers.dispatch import BusReader
-from drivers.drives.base import MotorDrive, make_drives
+from drivers.drives.base import MotorDrive
+from drivers.drives.registry import make_drives
 from drivers.errors import BusOpenError
 from drivers.health import HealthState, RejectReason
 from drivers.jog import OperatorInput

@@ -106,9 +106,11 @@ def test_a_cia402_cycle_period_the_interpolation_period_cannot_hold_is_refused(t
 
 def test_the_cia402_velocity_unit_defaults_to_increments_per_second(tmp_path):
     config = load_bus_config(write(tmp_path, "drives: [{node_id: 1, protocol: cia402,"
-                                             " velocity_unit: 0.1rpm}, {node_id: 2}]\n"))
-    assert [d.velocity_unit for d in config.drives] == ["0.1rpm", "inc/s"]
+                                             " velocity_unit: 0.1rpm},"
+                                             " {node_id: 2, protocol: cia402}]\n"))
+    assert [d.settings.velocity_unit for d in config.drives] == ["0.1rpm", "inc/s"]
     with pytest.raises(ConfigError) as info:
-        load_bus_config(write(tmp_path, "drives: [{node_id: 1, velocity_unit: rad/s},"
+        load_bus_config(write(tmp_path, "drives: [{node_id: 1, protocol: cia402,"
+                                        " velocity_unit: rad/s},"
                                         " {node_id: 2}]\n"))
     assert (info.value.key, info.value.value) == ("drives[0].velocity_unit", "rad/s")

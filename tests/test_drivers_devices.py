@@ -9,7 +9,9 @@ import pytest
 
 from drivers import wirearm_codec as codec
 from drivers.config import BusConfig, FrameIds
-from drivers.drives.base import DriveReading, WirearmDrive, make_drives
+from drivers.drives.base import DriveReading
+from drivers.drives.registry import make_drives
+from drivers.drives.wirearm import WirearmDrive
 from drivers.health import HealthState, RejectionCounter, RejectReason
 from drivers.jog import OperatorInput
 from drivers.loadcell import LoadCell

@@ -150,7 +150,7 @@ def test_calibration_and_unknown_states_decode_and_read_as_starting(
 
 def _config(**drive: object) -> BusConfig:
     return BusConfig(drives=tuple(  # type: ignore[arg-type]
-        DriveConfig(node_id=n, protocol="odrive", **drive) for n in (1, 2)))  # type: ignore[arg-type]
+        DriveConfig.of(n, "odrive", **drive) for n in (1, 2)))
 
 
 def test_vel_ff_scale_is_a_config_key_used_by_driver_and_emulation() -> None:

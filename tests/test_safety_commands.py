@@ -185,9 +185,9 @@ def test_travel_is_bounded_around_where_the_enable_period_began() -> None:
 def test_odrive_and_our_status_positions_must_be_continuous() -> None:
     """Finding 2's spoofed position, on the other protocols' status too: a jump further than
     the velocity limit allows since the last accepted frame is rejected (`discontinuous`)."""
-    from drivers.drives.base import WirearmDrive
     from drivers.drives.odrive.codec import EncoderEstimates, encode_encoder_estimates
     from drivers.drives.odrive.drive import OdriveDrive, odrive_settings
+    from drivers.drives.wirearm import WirearmDrive
     from drivers.health import RejectReason
     from tests.protocol_helpers import bus_config
 

@@ -108,6 +108,11 @@ def _convert(source: str, key: str, value: object, hint: Any, fs: FieldSpec) -> 
     if dataclasses.is_dataclass(hint) and isinstance(hint, type):
         if not isinstance(value, Mapping):
             raise ConfigError(source, key, value, "must be a mapping")
+        # A section whose keys depend on one of its values (a drive's on its `protocol`)
+        # loads itself, with this loader's checks and errors.
+        loader = getattr(hint, "from_config_mapping", None)
+        if loader is not None:
+            return loader(value, source=source, prefix=f"{key}.")
         return load_section(hint, value, source=source, prefix=f"{key}.")
     if origin in (types.UnionType, typing.Union):
         options = [a for a in typing.get_args(hint) if a is not type(None)]

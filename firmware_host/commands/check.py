@@ -95,7 +95,8 @@ def _probe(bus: can.BusABC, rig: RigConfigs, heard: list[Heard],
     another controller was heard (it commands them: ours would fight its commands)."""
     drives = rig.bus.drives
     cia402 = [d.node_id for d in drives if d.protocol == "cia402"]
-    timeout = max((d.sdo_timeout_s for d in drives), default=0.3)
+    timeout = max((d.settings.sdo_timeout_s for d in drives if d.protocol == "cia402"),
+                  default=0.3)
     probes, more = probe_cia402(bus, cia402, timeout)
     heard.extend(more)
     ids = rig.ids

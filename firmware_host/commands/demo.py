@@ -15,6 +15,7 @@ from typing import Any
 
 from drivers import BusConfig
 from drivers.config import DRIVE_PROTOCOLS
+from drivers.drives.registry import drive_protocol
 from firmware_host.commands.common import (
     CONFIG_DIR,
     add_config_arguments,
@@ -119,14 +120,11 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-# ODrive ids are node << 5 | cmd: nodes 1 and 2 would overlap our 0x040..0x05F frames.
-_NODE_IDS = {"wirearm": (1, 2), "cia402": (1, 2), "odrive": (10, 11)}
-
-
 def with_drive_protocol(bus: BusConfig, protocol: str) -> BusConfig:
     """Both drives on `protocol`, at node ids that fit beside our frames (re-validated)."""
-    first, second = (dataclasses.replace(drive, protocol=protocol, node_id=node)
-                     for drive, node in zip(bus.drives, _NODE_IDS[protocol], strict=True))
+    node_ids = drive_protocol(protocol).default_node_ids
+    first, second = (drive.on_protocol(protocol, node)
+                     for drive, node in zip(bus.drives, node_ids, strict=True))
     drives = (first, second)
     candidate = dataclasses.replace(bus, drives=drives)
     for key, value, allowed in candidate.validate():

@@ -143,7 +143,7 @@ def _probe_findings(device: str, label: str, probe: NodeProbe, drive: DriveConfi
     if position is not None:
         increments = position - (1 << 32) if position & 0x80000000 else position
         findings.extend(position_findings(device, rad_from_increments(
-            increments, drive.counts_per_rev, drive.gear_ratio), None, rig))
+            increments, drive.settings.counts_per_rev, drive.settings.gear_ratio), None, rig))
     for answer in probe.failed():
         findings.append(info("sdo-refused", device, f"0x{answer.index:04X}:{answer.subindex} "
                              f"{answer.describe()}"))

@@ -46,7 +46,8 @@ def heartbeat_timing(traffic: Traffic, heartbeat_id: int, device: str, drive: Dr
     period_s = None if heard is None else heard.median_period_s()
     if period_s is None:
         return []
-    timeout_s, configured_s = drive.heartbeat_timeout_s, drive.heartbeat_period_s
+    timeout_s = drive.settings.heartbeat_timeout_s
+    configured_s = drive.settings.heartbeat_period_s
     setting = ("axis.config.can.heartbeat_msg_rate_ms" if protocol == "odrive"
                else "0x1017 (start-up writes it from heartbeat_period_s)")
     findings: list[Finding] = []

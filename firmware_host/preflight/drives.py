@@ -236,6 +236,6 @@ def _odrive_encoder(traffic: Traffic, rig: RigConfigs, device: str, drive: Drive
     if values:
         latest = values[-1][1]
         findings.extend(position_findings(
-            device, rad_from_turns(latest.position_turns, drive.gear_ratio),
-            rad_from_turns(latest.velocity_turns_s, drive.gear_ratio), rig))
+            device, rad_from_turns(latest.position_turns, drive.settings.gear_ratio),
+            rad_from_turns(latest.velocity_turns_s, drive.settings.gear_ratio), rig))
     return findings

@@ -24,9 +24,9 @@ from dataclasses import dataclass
 
 import can
 
+from drivers.drives.base import DriveFault
 from drivers.errors import FrameEncodeError, FrameError
 from drivers.health import RejectReason
-from drivers.wirearm_codec import DriveFault
 
 NMT_ID = 0x000
 SYNC_ID = 0x080

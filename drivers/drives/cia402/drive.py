@@ -22,11 +22,11 @@ import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import can
 
-from drivers.config import BusConfig
-from drivers.drives.base import DriveReading, MotorDrive, reading_of
+from drivers.drives.base import DriveFault, DriveReading, DriveState, MotorDrive, reading_of
 from drivers.drives.cia402.codec import (
     EMCY_BASE,
     HEARTBEAT_BASE,
@@ -65,7 +65,9 @@ from drivers.drives.cia402.states import (
 from drivers.errors import FrameError
 from drivers.frame_supervisor import FrameSupervisor, outside, position_jump
 from drivers.health import Health, HealthState, RejectionCounter, RejectReason
-from drivers.wirearm_codec import DriveFault, DriveState
+
+if TYPE_CHECKING:  # only for the settings functions: config.py builds on this package
+    from drivers.config import BusConfig
 
 log = logging.getLogger("drivers.cia402")
 
@@ -364,9 +366,9 @@ class Cia402Drive(MotorDrive):
 
 def cia402_settings(config: BusConfig, index: int) -> Cia402Settings:
     """The settings of drive `index` (0 or 1) of a bus configuration."""
-    drive = config.drives[index]
+    node_id, drive = config.drives[index].node_id, config.drives[index].settings
     return Cia402Settings(
-        node_id=drive.node_id, eds_path=drive.eds_path(), counts_per_rev=drive.counts_per_rev,
+        node_id=node_id, eds_path=drive.eds_path(), counts_per_rev=drive.counts_per_rev,
         gear_ratio=drive.gear_ratio, cycle_period_s=drive.cycle_period_s,
         heartbeat_producer_ms=max(1, round(drive.heartbeat_period_s * 1000)),
         heartbeat_timeout_s=drive.heartbeat_timeout_s,
@@ -377,3 +379,12 @@ def cia402_settings(config: BusConfig, index: int) -> Cia402Settings:
         stale_after_s=config.timing.drive_stale_after_s,
         log_interval_s=config.timing.log_interval_s)
 
+
+def make_cia402_drive(config: BusConfig, index: int) -> Cia402Drive:
+    """Drive `index` of a bus configuration. Of the CiA 402 drives, the first one produces the
+    bus's SYNC (one per cycle, before every RPDO of the cycle: the executive asks the drives
+    for their frames in order), so every drive applies the previous cycle's RPDO at it,
+    whatever order the controller transmits."""
+    first = next(i for i, d in enumerate(config.drives) if d.protocol == "cia402")
+    return Cia402Drive(f"drive{index + 1}", cia402_settings(config, index),
+                       produces_sync=index == first)

@@ -37,11 +37,11 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import can
 
-from drivers.config import BusConfig
-from drivers.drives.base import DriveReading, MotorDrive, reading_of
+from drivers.drives.base import DriveFault, DriveReading, DriveState, MotorDrive, reading_of
 from drivers.drives.odrive.codec import (
     INT16_MAX,
     TORQUE_FF_SCALE,
@@ -70,7 +70,9 @@ from drivers.drives.odrive.codec import (
 from drivers.errors import FrameError
 from drivers.frame_supervisor import FrameSupervisor, outside, position_jump
 from drivers.health import Health, HealthState, RejectionCounter
-from drivers.wirearm_codec import DriveFault, DriveState
+
+if TYPE_CHECKING:  # only for the settings functions: config.py builds on this package
+    from drivers.config import BusConfig
 
 log = logging.getLogger("drivers.odrive")
 
@@ -348,9 +350,9 @@ class OdriveDrive(MotorDrive):
 
 def odrive_settings(config: BusConfig, index: int) -> OdriveSettings:
     """The settings of drive `index` (0 or 1) of a bus configuration."""
-    drive = config.drives[index]
+    node_id, drive = config.drives[index].node_id, config.drives[index].settings
     return OdriveSettings(
-        node_id=drive.node_id, gear_ratio=drive.gear_ratio,
+        node_id=node_id, gear_ratio=drive.gear_ratio,
         heartbeat_timeout_s=drive.heartbeat_timeout_s,
         position_limit_rad=config.limits.pulley_position_limit_rad,
         velocity_limit_rad_s=config.limits.pulley_velocity_limit_rad_s,
@@ -358,3 +360,7 @@ def odrive_settings(config: BusConfig, index: int) -> OdriveSettings:
         log_interval_s=config.timing.log_interval_s,
         input_vel_scale=drive.input_vel_scale, input_torque_scale=drive.input_torque_scale)
 
+
+def make_odrive_drive(config: BusConfig, index: int) -> OdriveDrive:
+    """Drive `index` of a bus configuration."""
+    return OdriveDrive(f"drive{index + 1}", odrive_settings(config, index))
