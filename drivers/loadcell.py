@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import operator
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
-
-import can
 
 from drivers.config import BusConfig, FrameIds
 from drivers.frame_supervisor import FrameSupervisor
 from drivers.health import Health, HealthState
+from drivers.supervised import SupervisedDevice
 from drivers.wirearm_codec import TensionFlag, tension_fields
 
 
@@ -31,7 +29,7 @@ _TENSION_N, _FLAGS, _COUNTER = 0, 1, 2
 _COUNTER_OF = operator.itemgetter(_COUNTER)
 
 
-class LoadCell:
+class LoadCell(SupervisedDevice[list[Any]]):
     """One wire's load cell. Implausible, corrupted, repeated or jumped frames are never used."""
 
     def __init__(self, name: str, frame_id: int, *, tension_min_n: float, tension_max_n: float,
@@ -62,17 +60,12 @@ class LoadCell:
             return f"{tension_n:g} N outside [{self._min_n:g}, {self._max_n:g}] N"
         return None
 
-    def receive_ids(self) -> Sequence[int]:
-        return (self._rx.frame_id,)
-
-    def handle(self, msg: can.Message, now: float) -> bool:
-        return self._rx.handle(msg, now) is not None
-
     def reading(self) -> TensionReading | None:
         """The latest valid tension, or None before the first. Check `health` for its age."""
-        latest, received_s = self._rx.latest, self._rx.last_valid_s
-        if latest is None or received_s is None:
+        reading = self.latest_reading()
+        if reading is None:
             return None
+        latest, received_s = reading
         flags = int(latest[_FLAGS])  # plain int masks: an IntFlag `&` costs ~0.5 us a test
         return TensionReading(latest[_TENSION_N], received_s, bool(flags & _SATURATED),
                               bool(flags & _SENSOR_FAULT))
@@ -90,8 +83,7 @@ class LoadCell:
         detail = ""
         if state is HealthState.FAULTED and latest is not None:
             detail = f"flags {latest[_FLAGS]!r}"
-        return Health(state, self._rx.last_valid_s, self._rx.accepted,
-                      self._rx.rejections.counts(), detail)
+        return self.health_record(state, detail)
 
     def health_state(self, now: float) -> HealthState:
         """`health(now).state` alone, without building the `Health` (the loop's fast path)."""

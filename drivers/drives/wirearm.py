@@ -4,7 +4,6 @@ and the protocol's registry entry."""
 from __future__ import annotations
 
 import operator
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -20,6 +19,7 @@ from drivers.drives.base import (
 )
 from drivers.frame_supervisor import FrameSupervisor, outside, position_jump
 from drivers.health import Health, HealthState
+from drivers.supervised import SupervisedDevice
 from drivers.wirearm_codec import (
     COUNTER_MODULO,
     DriveControl,
@@ -38,7 +38,7 @@ _FAULT_BITS = int(~WARNING_FAULTS & 0x3F)  # the DriveFault bits that are faults
 
 
 
-class WirearmDrive(MotorDrive):
+class WirearmDrive(SupervisedDevice[list[Any]], MotorDrive):
     """A drive speaking the wirearm DBC protocol (`DriveCommand` / `DriveStatus` frames)."""
 
     def __init__(self, name: str, command_id: int, status_id: int, *,
@@ -80,9 +80,6 @@ class WirearmDrive(MotorDrive):
                        elapsed_s: float) -> str | None:
         return position_jump(previous[_POSITION], fields[_POSITION], elapsed_s,
                              self._velocity_limit_rad_s)
-
-    def receive_ids(self) -> Sequence[int]:
-        return (self._rx.frame_id,)
 
     def handle(self, msg: can.Message, now: float) -> bool:
         fields = self._rx.handle(msg, now)
@@ -130,8 +127,7 @@ class WirearmDrive(MotorDrive):
         if self.warning_frames:
             detail += f"{'; ' if detail else ''}{self.warning_frames} status frames warned " \
                       "COMMAND_REJECTED"
-        return Health(state, self._rx.last_valid_s, self._rx.accepted,
-                      self._rx.rejections.counts(), detail)
+        return self.health_record(state, detail)
 
     def health_state(self, now: float) -> HealthState:
         rx = self._rx

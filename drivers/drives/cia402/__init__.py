@@ -7,10 +7,10 @@ configuration), `drive` (`Cia402Drive`), `config` (its keys in bus.yaml).
 from drivers.drives.base import DriveProtocol
 from drivers.drives.cia402.codec import cia402_frame_ids
 from drivers.drives.cia402.config import Cia402Config, cia402_problems
-from drivers.drives.cia402.drive import make_cia402_drive
+from drivers.drives.cia402.drive import Cia402Drive
 
 PROTOCOL = DriveProtocol(
-    name="cia402", settings=Cia402Config, make_driver=make_cia402_drive,
+    name="cia402", settings=Cia402Config, make_driver=Cia402Drive.from_config,
     frame_ids=cia402_frame_ids,
     to_controller=frozenset({"EMCY", "TPDO1", "TPDO2", "SDO response", "Heartbeat"}),
     validate=cia402_problems, emulation="sim.cia402_slave:emulate_cia402")

@@ -65,6 +65,7 @@ from drivers.drives.cia402.states import (
 from drivers.errors import FrameError
 from drivers.frame_supervisor import FrameSupervisor, outside, position_jump
 from drivers.health import Health, HealthState, RejectionCounter, RejectReason
+from drivers.supervised import SupervisedDevice
 
 if TYPE_CHECKING:  # only for the settings functions: config.py builds on this package
     from drivers.config import BusConfig
@@ -111,7 +112,7 @@ class Cia402Settings:
     velocity_unit: str = "inc/s"  # of 0x606C and 0x6081 (codec.VELOCITY_UNITS)
 
 
-class Cia402Drive(MotorDrive):
+class Cia402Drive(SupervisedDevice[Cia402Feedback], MotorDrive):
     """One CiA 402 drive; `produces_sync` for exactly one drive on the bus."""
 
     def __init__(self, name: str, settings: Cia402Settings, *, produces_sync: bool) -> None:
@@ -128,6 +129,7 @@ class Cia402Drive(MotorDrive):
             stale_after_s=settings.stale_after_s, max_counter_step=2,
             log_interval_s=settings.log_interval_s, rejections=self.rejections,
             continuous=self._discontinuous)
+        self._rx = self._tpdo1  # the reading and freshness of `SupervisedDevice`
         self._velocity_rad_s = 0.0
         self._heartbeat_s: float | None = None
         self.nmt_state: NmtState | None = None
@@ -144,6 +146,16 @@ class Cia402Drive(MotorDrive):
         self.syncs_sent = 0
 
     # -- start-up -------------------------------------------------------------------------------
+    @classmethod
+    def from_config(cls, config: BusConfig, index: int) -> Cia402Drive:
+        """Drive `index` of a bus configuration. Of the CiA 402 drives, the first one produces
+        the bus's SYNC (one per cycle, before every RPDO of the cycle: the executive asks the
+        drives for their frames in order), so every drive applies the previous cycle's RPDO at
+        it, whatever order the controller transmits."""
+        first = next(i for i, d in enumerate(config.drives) if d.protocol == "cia402")
+        return cls(f"drive{index + 1}", cia402_settings(config, index),
+                   produces_sync=index == first)
+
     def startup(self, bus: can.BusABC) -> None:
         """NMT/SDO configuration (blocks). A failure is logged and reported by `health`
         (FAULTED with the step that failed) rather than raised: a fault changes state, not
@@ -321,9 +333,10 @@ class Cia402Drive(MotorDrive):
 
     # -- what the controller sees ---------------------------------------------------------------
     def status(self) -> DriveReading | None:
-        latest, received_s = self._tpdo1.latest, self._tpdo1.last_valid_s
-        if latest is None or received_s is None:
+        reading = self.latest_reading()
+        if reading is None:
             return None
+        latest, received_s = reading
         state = _DRIVE_STATE.get(latest.state, DriveState.DISABLED)
         faults = DriveFault.NONE if self.emcy is None else drive_fault_of_emcy(
             self.emcy.error_code)
@@ -333,8 +346,7 @@ class Cia402Drive(MotorDrive):
 
     def health(self, now: float) -> Health:
         state, detail = self._health_state(now)
-        return Health(state, self._tpdo1.last_valid_s, self._tpdo1.accepted,
-                      self.rejections.counts(), detail)
+        return self.health_record(state, detail)
 
     def health_state(self, now: float) -> HealthState:
         return self._health_state(now)[0]
@@ -378,13 +390,3 @@ def cia402_settings(config: BusConfig, index: int) -> Cia402Settings:
         velocity_limit_rad_s=config.limits.pulley_velocity_limit_rad_s,
         stale_after_s=config.timing.drive_stale_after_s,
         log_interval_s=config.timing.log_interval_s)
-
-
-def make_cia402_drive(config: BusConfig, index: int) -> Cia402Drive:
-    """Drive `index` of a bus configuration. Of the CiA 402 drives, the first one produces the
-    bus's SYNC (one per cycle, before every RPDO of the cycle: the executive asks the drives
-    for their frames in order), so every drive applies the previous cycle's RPDO at it,
-    whatever order the controller transmits."""
-    first = next(i for i, d in enumerate(config.drives) if d.protocol == "cia402")
-    return Cia402Drive(f"drive{index + 1}", cia402_settings(config, index),
-                       produces_sync=index == first)

@@ -6,7 +6,7 @@
 from drivers.drives.base import DriveProtocol
 from drivers.drives.odrive.codec import CMD_MASK, odrive_frame_ids, odrive_id_block
 from drivers.drives.odrive.config import OdriveConfig, odrive_problems
-from drivers.drives.odrive.drive import make_odrive_drive
+from drivers.drives.odrive.drive import OdriveDrive
 
 
 def odrive_claimed_ids(node_id: int) -> dict[str, int]:
@@ -18,7 +18,7 @@ def odrive_claimed_ids(node_id: int) -> dict[str, int]:
 
 # ODrive ids are node << 5 | cmd: nodes 1 and 2 would overlap our 0x040..0x05F frames.
 PROTOCOL = DriveProtocol(
-    name="odrive", settings=OdriveConfig, make_driver=make_odrive_drive,
+    name="odrive", settings=OdriveConfig, make_driver=OdriveDrive.from_config,
     frame_ids=odrive_frame_ids,
     to_controller=frozenset({"HEARTBEAT", "GET_ENCODER_ESTIMATES"}),
     id_block=odrive_claimed_ids, validate=odrive_problems,

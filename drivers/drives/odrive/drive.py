@@ -70,6 +70,7 @@ from drivers.drives.odrive.codec import (
 from drivers.errors import FrameError
 from drivers.frame_supervisor import FrameSupervisor, outside, position_jump
 from drivers.health import Health, HealthState, RejectionCounter
+from drivers.supervised import SupervisedDevice
 
 if TYPE_CHECKING:  # only for the settings functions: config.py builds on this package
     from drivers.config import BusConfig
@@ -118,7 +119,7 @@ def drive_fault_of_axis_error(error: int) -> DriveFault:
     return fault
 
 
-class OdriveDrive(MotorDrive):
+class OdriveDrive(SupervisedDevice[OdriveFeedback], MotorDrive):
     """One ODrive axis (each axis is its own CAN node)."""
 
     def __init__(self, name: str, settings: OdriveSettings) -> None:
@@ -131,6 +132,7 @@ class OdriveDrive(MotorDrive):
             None, self._implausible, stale_after_s=settings.stale_after_s, max_counter_step=2,
             log_interval_s=settings.log_interval_s, rejections=self.rejections,
             continuous=self._discontinuous)
+        self._rx = self._encoder  # the reading and freshness of `SupervisedDevice`
         self._heartbeat_id = frame_id(self.node_id, Cmd.HEARTBEAT)
         self.heartbeat: OdriveHeartbeat | None = None
         self._heartbeat_s: float | None = None
@@ -145,6 +147,11 @@ class OdriveDrive(MotorDrive):
         self._estop_requested = False
         self.setpoints_sent = 0
         self.vel_ff_saturated = 0  # setpoints whose velocity feed-forward was clipped
+
+    @classmethod
+    def from_config(cls, config: BusConfig, index: int) -> OdriveDrive:
+        """Drive `index` of a bus configuration."""
+        return cls(f"drive{index + 1}", odrive_settings(config, index))
 
     # -- receive --------------------------------------------------------------------------------
     def receive_ids(self) -> Sequence[int]:
@@ -318,17 +325,17 @@ class OdriveDrive(MotorDrive):
         return DriveState.STARTING
 
     def status(self) -> DriveReading | None:
-        latest, received_s = self._encoder.latest, self._encoder.last_valid_s
-        if latest is None or received_s is None:
+        reading = self.latest_reading()
+        if reading is None:
             return None
+        latest, received_s = reading
         error = 0 if self.expected_idle_error else self.axis_error
         return reading_of(latest.position_rad, latest.velocity_rad_s, self._drive_state(),
                           drive_fault_of_axis_error(error), received_s, 0)
 
     def health(self, now: float) -> Health:
         state, detail = self._health_state(now)
-        return Health(state, self._encoder.last_valid_s, self._encoder.accepted,
-                      self.rejections.counts(), detail)
+        return self.health_record(state, detail)
 
     def health_state(self, now: float) -> HealthState:
         return self._health_state(now)[0]
@@ -359,8 +366,3 @@ def odrive_settings(config: BusConfig, index: int) -> OdriveSettings:
         stale_after_s=config.timing.drive_stale_after_s,
         log_interval_s=config.timing.log_interval_s,
         input_vel_scale=drive.input_vel_scale, input_torque_scale=drive.input_torque_scale)
-
-
-def make_odrive_drive(config: BusConfig, index: int) -> OdriveDrive:
-    """Drive `index` of a bus configuration."""
-    return OdriveDrive(f"drive{index + 1}", odrive_settings(config, index))
