@@ -31,7 +31,7 @@ timing:
   drive_stale_after_s: 0.02   # 10 cycles at 500 Hz
   tension_stale_after_s: 0.02
   jog_stale_after_s: 0.08     # the target stops within 100 ms of the last jog frame
-  max_counter_step: 2         # one lost frame is tolerated (and counted)
+  max_counter_step: 2         # one lost frame is tolerated
   log_interval_s: 1.0
 
 limits:

@@ -62,7 +62,6 @@ class CounterCheck:
             raise ValueError(f"max_step must be in 1..{COUNTER_MODULO - 2}, got {max_step}")
         self.max_step = max_step
         self.last: int | None = None
-        self.lost_frames = 0  # frames skipped by accepted advances of more than 1
         self._candidate: int | None = None  # the newest counter of a chain after a jump
         self._candidate_run = 0
         self._candidate_since_s = 0.0
@@ -80,7 +79,6 @@ class CounterCheck:
         if step <= self.max_step:
             self.last = counter
             self._candidate = None  # the sender we follow goes on: no chain of a jump counts
-            self.lost_frames += step - 1
             return None
         return self._jump(counter, now)
 
@@ -177,9 +175,6 @@ class FrameSupervisor(Generic[V]):
 
     def freshness(self, now: float) -> HealthState:
         return freshness(self.last_valid_s, now, self.stale_after_s)
-
-    def age_s(self, now: float) -> float | None:
-        return None if self.last_valid_s is None else now - self.last_valid_s
 
 
 # Besides the speed limit times the time between two accepted frames: two frames of one

@@ -140,7 +140,6 @@ class Cia402Drive(SupervisedDevice[Cia402Feedback], MotorDrive):
         self._reset_requested = False
         self._reset_since_s: float | None = None  # the first cycle of the pending request
         self._reset_saw_fault = False  # the drive was seen faulted since the request
-        self._quick_stop = False
         self._pp_toggle = False
         self.last_controlword: int | None = None
         self.syncs_sent = 0
@@ -248,8 +247,7 @@ class Cia402Drive(SupervisedDevice[Cia402Feedback], MotorDrive):
         sent: a CSP drive derives it from consecutive targets (its 0x1006 period)."""
         del velocity_rad_s
         state = self.state402()
-        goal = Goal.QUICK_STOP if self._quick_stop else (
-            Goal.ENABLED if enable else Goal.DISABLED)
+        goal = Goal.ENABLED if enable else Goal.DISABLED
         controlword = controlword_toward(state, goal,
                                          fault_reset=self._fault_reset_now(state, now))
         latest = self._tpdo1.latest
@@ -324,12 +322,6 @@ class Cia402Drive(SupervisedDevice[Cia402Feedback], MotorDrive):
         self._reset_requested = True
         self._reset_since_s = None
         self._reset_saw_fault = False
-        self._quick_stop = False
-
-    def request_quick_stop(self, active: bool = True) -> None:
-        """Quick stop (decelerate on the drive's quick-stop ramp and hold) until released;
-        after a release the drive re-enables through SWITCH ON DISABLED."""
-        self._quick_stop = active
 
     # -- what the controller sees ---------------------------------------------------------------
     def status(self) -> DriveReading | None:
