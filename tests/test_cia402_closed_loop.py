@@ -13,6 +13,7 @@ import pytest
 from controller.config import load_arm_config
 from controller.control_config import load_control_config
 from drivers.config import BusConfig, DriveConfig
+from drivers.drives.registry import drive_protocol
 from drivers.wirearm_codec import DriveFault
 from firmware_host.executive import Executive
 from firmware_host.state_machine import FaultReason, State
@@ -24,13 +25,13 @@ from sim.protocols import start_drives
 pytestmark = pytest.mark.slow  # every test here steps the plant for seconds
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
-NODES = {"cia402": (1, 2), "odrive": (10, 11)}
 
 
 def _run(protocol: str, seconds: float, fault_at_s: float | None = None
          ) -> tuple[list[tuple[float, State, FaultReason]], Executive, Plant]:
+    node_ids = drive_protocol(protocol).default_node_ids  # ids that fit beside ours
     bus_config = BusConfig(drives=tuple(  # type: ignore[arg-type]
-        DriveConfig(node_id=n, protocol=protocol) for n in NODES[protocol]))
+        DriveConfig(node_id=n, protocol=protocol) for n in node_ids))
     assert bus_config.validate() == []
     plant = Plant(load_sim_config(CONFIGS / "sim.yaml"), bus_config)
     control = load_control_config(CONFIGS / "control.yaml")

@@ -14,6 +14,7 @@ from drivers import DriveReading, WirearmDrive, make_drives
 from drivers.config import BusConfig, DriveConfig
 from drivers.drives.cia402.states import State402
 from drivers.drives.odrive.codec import AxisState
+from drivers.drives.registry import drive_protocol
 from drivers.teleop_script import OperatorFrames
 from drivers.wirearm_codec import (
     ControllerCommand,
@@ -35,7 +36,6 @@ from tests.loop_support import BUS, CONTROL, IDS, PERIOD_S, make_loop, no_weight
 
 pytestmark = pytest.mark.slow  # every test here is a lock-step closed-loop run
 
-NODES = {"cia402": (1, 2), "odrive": (10, 11)}
 
 
 def _command(kind: ControllerCommandKind, counter: int) -> can.Message:
@@ -54,8 +54,9 @@ def _drop_out(loop: LockstepLoop, protocol: str) -> None:
 
 
 def _standard_drives(protocol: str) -> BusConfig:
+    node_ids = drive_protocol(protocol).default_node_ids  # ids that fit beside ours
     return BusConfig(drives=tuple(  # type: ignore[arg-type]
-        DriveConfig(node_id=node, protocol=protocol) for node in NODES[protocol]))
+        DriveConfig(node_id=node, protocol=protocol) for node in node_ids))
 
 
 @pytest.mark.parametrize("protocol", ["cia402", "odrive"])
