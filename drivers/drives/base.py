@@ -3,10 +3,10 @@
 registers (`drivers.drives.registry`); this module imports no back-end.
 
 The executive only ever talks to `MotorDrive`: `startup()` once, then every cycle `handle()`
-for received frames (through the `BusReader`), `poll(now)` and `command_frames(...)` for the
-frames to send (through one `BusWriter.send_all`), and `status()`/`health()` for the
-controller. CiA 402 (NMT/SDO start-up, SYNC per cycle) and ODrive (axis-state requests) fit the
-same shape: their extra traffic goes out through `poll`, their readiness through `health`.
+for received frames (through the `BusReader`), `command_frames(...)` for the frames to send
+(through one `BusWriter.send_all`), and `status()`/`health()` for the controller. CiA 402
+(NMT/SDO start-up, SYNC per cycle) and ODrive (axis-state requests) fit the same shape: their
+extra traffic goes out with `command_frames`, their readiness through `health`.
 """
 
 from __future__ import annotations
@@ -122,8 +122,9 @@ class MotorDrive(abc.ABC):
         del bus
 
     def poll(self, now: float) -> list[can.Message]:
-        """Extra frames this cycle besides the setpoints, sent with them (none so far: the
-        CiA 402 SYNC goes out with the first CiA 402 drive's `command_frames`)."""
+        """Always empty: no back-end overrides it (the CiA 402 SYNC goes out with the first
+        CiA 402 drive's `command_frames`). Kept only while firmware_host/executive.py calls it;
+        remove both together."""
         del now
         return []
 
