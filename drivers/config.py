@@ -132,6 +132,8 @@ _HEAD_KEYS = ("node_id", "protocol")
 
 
 def _unknown_drive_key(key: str, protocol: str, known: list[str]) -> str:
+    if key in PROTOCOLS:
+        return f"a section for protocol {key!r}, but this drive's protocol is {protocol!r}"
     owners = [name for name, entry in PROTOCOLS.items() if name != protocol
               and key in {f.name for f in dataclasses.fields(entry.settings)}]
     keys = ", ".join([*_HEAD_KEYS, *known])

@@ -7,7 +7,10 @@ from pathlib import Path
 import pytest
 
 from controller.config.schema import ConfigError
-from drivers.config import BusConfig, FrameIds, load_bus_config
+from drivers.config import BusConfig, DriveConfig, FrameIds, load_bus_config
+from drivers.drives.cia402.config import Cia402Config
+from drivers.drives.odrive.config import OdriveConfig
+from drivers.drives.wirearm import WirearmSettings
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -114,3 +117,42 @@ def test_the_cia402_velocity_unit_defaults_to_increments_per_second(tmp_path):
                                         " velocity_unit: rad/s},"
                                         " {node_id: 2}]\n"))
     assert (info.value.key, info.value.value) == ("drives[0].velocity_unit", "rad/s")
+
+
+def test_a_drive_takes_its_protocol_keys_beside_node_id_or_in_a_section_named_after_it(
+        tmp_path):
+    flat = load_bus_config(write(tmp_path, "drives: [{node_id: 1, protocol: cia402,"
+                                           " gear_ratio: 35}, {node_id: 2}]\n"))
+    nested = load_bus_config(write(tmp_path, "drives: [{node_id: 1, protocol: cia402,"
+                                             " cia402: {gear_ratio: 35}}, {node_id: 2}]\n"))
+    assert flat == nested
+    assert flat.drives[0].settings == Cia402Config(gear_ratio=35.0)
+    assert flat.drives[1].settings == WirearmSettings()
+
+
+@pytest.mark.parametrize(("drive", "key", "why"), [
+    ("{node_id: 1, protocol: odrive, counts_per_rev: 4096}", "drives[0].counts_per_rev",
+     "a key of cia402, not of protocol 'odrive'"),
+    ("{node_id: 1, protocol: cia402, gear_ratoi: 35}", "drives[0].gear_ratoi",
+     "unknown key for protocol 'cia402'"),
+    ("{node_id: 1, protocol: cia402, cia402: {gear_ratoi: 35}}", "drives[0].cia402.gear_ratoi",
+     "unknown key for protocol 'cia402'"),
+    ("{node_id: 1, protocol: cia402, cia402: {}, gear_ratio: 2}", "drives[0].gear_ratio",
+     "beside a `cia402:` section, only node_id and protocol"),
+    ("{node_id: 1, protocol: odrive, cia402: {}}", "drives[0].cia402",
+     "a section for protocol 'cia402', but this drive's protocol is 'odrive'"),
+    ("{node_id: 1, protocol: canopen}", "drives[0].protocol", "one of 'wirearm', 'cia402'"),
+])
+def test_a_key_the_drive_protocol_does_not_have_is_named(tmp_path, drive, key, why):
+    with pytest.raises(ConfigError) as info:
+        load_bus_config(write(tmp_path, f"drives: [{drive}, {{node_id: 2}}]\n"))
+    assert info.value.key == key
+    assert why in info.value.allowed
+
+
+def test_switching_a_drive_protocol_keeps_the_keys_both_have():
+    drive = DriveConfig.of(1, "cia402", gear_ratio=35.0, counts_per_rev=4096)
+    odrive = drive.on_protocol("odrive", 10)
+    assert (odrive.node_id, odrive.protocol) == (10, "odrive")
+    assert odrive.settings == OdriveConfig(gear_ratio=35.0)
+    assert drive.on_protocol("wirearm", 1).settings == WirearmSettings()
