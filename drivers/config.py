@@ -7,6 +7,7 @@ bases and node IDs into the concrete 11-bit IDs every other module uses.
 from __future__ import annotations
 
 import dataclasses
+import logging
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +18,7 @@ from drivers.drives.registry import PROTOCOLS, drive_protocol, protocol_names
 
 DRIVE_PROTOCOLS = protocol_names()  # the registered protocols when this module was loaded
 MAX_STD_ID = 0x7FF
+log = logging.getLogger("drivers.config")
 
 
 @dataclass(frozen=True)
@@ -56,7 +58,9 @@ class DriveConfig:
 
     In YAML the protocol's keys stand beside `node_id` and `protocol` (as they always have), or
     in a section named after the protocol: `{node_id: 1, protocol: cia402, cia402: {...}}`.
-    A key the protocol does not have is an error naming it.
+    A key no protocol has is an error naming it; so is, in the section, a key of another
+    protocol. Beside `node_id` (the old form) another protocol's key is ignored with a
+    warning, as old files had them (every entry used to take every protocol's keys).
     """
 
     node_id: int = spec(min=1, max=15, doc="drive node id (low nibble of its frame ids)")
@@ -101,6 +105,8 @@ class DriveConfig:
                 raise ConfigError(source, f"{prefix}{name}", nested, "must be a mapping")
             section, section_prefix = dict(nested), f"{prefix}{name}."
         known = [f.name for f in dataclasses.fields(entry.settings)]
+        if section_prefix == prefix:
+            section = _without_other_protocols_keys(section, name, known, source, prefix)
         for key, value in section.items():
             if key not in known:
                 raise ConfigError(source, f"{section_prefix}{key}", value,
@@ -131,11 +137,35 @@ class DriveConfig:
 _HEAD_KEYS = ("node_id", "protocol")
 
 
+def _without_other_protocols_keys(section: dict[str, Any], protocol: str, known: list[str],
+                                  source: str, prefix: str) -> dict[str, Any]:
+    """The flat form without the keys only other protocols have, each logged as ignored.
+
+    Before each protocol had its own section, every drive entry accepted every protocol's
+    keys and ignored the others' (documented so): files written then keep loading. The
+    section form, new, takes only the protocol's own keys."""
+    kept = {}
+    for key, value in section.items():
+        owners = _owners(key, protocol)
+        if key not in known and owners:
+            log.warning("%s: %s%s = %r ignored: a key of %s, not of protocol %r (the `%s:` "
+                        "section form refuses it)", source, prefix, key, value,
+                        ", ".join(owners), protocol, protocol)
+        else:
+            kept[key] = value
+    return kept
+
+
+def _owners(key: str, protocol: str) -> list[str]:
+    """The other registered protocols that have the drive key `key`."""
+    return [name for name, entry in PROTOCOLS.items() if name != protocol
+            and key in {f.name for f in dataclasses.fields(entry.settings)}]
+
+
 def _unknown_drive_key(key: str, protocol: str, known: list[str]) -> str:
     if key in PROTOCOLS:
         return f"a section for protocol {key!r}, but this drive's protocol is {protocol!r}"
-    owners = [name for name, entry in PROTOCOLS.items() if name != protocol
-              and key in {f.name for f in dataclasses.fields(entry.settings)}]
+    owners = _owners(key, protocol)
     keys = ", ".join([*_HEAD_KEYS, *known])
     if owners:
         return f"a key of {', '.join(owners)}, not of protocol {protocol!r}; its keys: {keys}"

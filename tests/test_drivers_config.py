@@ -131,8 +131,8 @@ def test_a_drive_takes_its_protocol_keys_beside_node_id_or_in_a_section_named_af
 
 
 @pytest.mark.parametrize(("drive", "key", "why"), [
-    ("{node_id: 1, protocol: odrive, counts_per_rev: 4096}", "drives[0].counts_per_rev",
-     "a key of cia402, not of protocol 'odrive'"),
+    ("{node_id: 1, protocol: odrive, odrive: {counts_per_rev: 4096}}",
+     "drives[0].odrive.counts_per_rev", "a key of cia402, not of protocol 'odrive'"),
     ("{node_id: 1, protocol: cia402, gear_ratoi: 35}", "drives[0].gear_ratoi",
      "unknown key for protocol 'cia402'"),
     ("{node_id: 1, protocol: cia402, cia402: {gear_ratoi: 35}}", "drives[0].cia402.gear_ratoi",
@@ -156,3 +156,17 @@ def test_switching_a_drive_protocol_keeps_the_keys_both_have():
     assert (odrive.node_id, odrive.protocol) == (10, "odrive")
     assert odrive.settings == OdriveConfig(gear_ratio=35.0)
     assert drive.on_protocol("wirearm", 1).settings == WirearmSettings()
+
+
+def test_an_old_file_with_another_protocols_key_beside_node_id_loads_with_a_warning(
+        tmp_path, caplog):
+    # Every drive entry used to take every protocol's keys, documented as ignored.
+    config = load_bus_config(write(tmp_path, "drives: [{node_id: 1, protocol: wirearm,"
+                                             " gear_ratio: 35, counts_per_rev: 4096},"
+                                             " {node_id: 11, protocol: odrive,"
+                                             " cycle_period_s: 0.002}]\n"))
+    assert config.drives[0].settings == WirearmSettings()
+    assert config.drives[1].settings == OdriveConfig()
+    warned = [r.getMessage() for r in caplog.records if r.name == "drivers.config"]
+    assert len(warned) == 3
+    assert "drives[1].cycle_period_s = 0.002 ignored: a key of cia402" in warned[2]

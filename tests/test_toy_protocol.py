@@ -241,9 +241,13 @@ def test_bus_yaml_loads_the_toy_section_and_names_a_bad_key(toy, tmp_path) -> No
                             " {node_id: 2, protocol: toy, gear_ratio: 2.0}]")
     assert [d.settings for d in config.drives] == [ToyConfig(4.0), ToyConfig(2.0)]
     with pytest.raises(ConfigError) as info:
-        _bus(tmp_path, "[{node_id: 1, protocol: toy, counts_per_rev: 4096}, {node_id: 2}]")
-    assert (info.value.key, info.value.value) == ("drives[0].counts_per_rev", 4096)
+        _bus(tmp_path, "[{node_id: 1, protocol: toy, toy: {counts_per_rev: 4096}},"
+                       " {node_id: 2}]")
+    assert (info.value.key, info.value.value) == ("drives[0].toy.counts_per_rev", 4096)
     assert "a key of cia402, not of protocol 'toy'" in info.value.allowed
+    with pytest.raises(ConfigError) as info:
+        _bus(tmp_path, "[{node_id: 1, protocol: toy, gear_ratoi: 2}, {node_id: 2}]")
+    assert info.value.key == "drives[0].gear_ratoi"
     with pytest.raises(ConfigError) as info:  # the entry's own validation runs on load
         _bus(tmp_path, "[{node_id: 1, protocol: toy, gear_ratio: 13}, {node_id: 2}]")
     assert info.value.key == "drives[0].gear_ratio"

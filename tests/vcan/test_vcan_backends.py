@@ -58,9 +58,10 @@ def write_backend_configs(folder: Path, channel: str, protocol: str) -> LoopConf
     """The relaxed loop configs, with both drives on ``protocol`` and TCG-proof drive timing."""
     configs = write_loop_configs(folder, channel)
     bus: dict[str, Any] = yaml.safe_load(configs.bus.read_text(encoding="utf-8"))
+    # cycle_period_s is CiA 402's alone (SYNC period): an ODrive entry may not carry it
+    cycle = {"cycle_period_s": 1.0 / LOOP_RATE_HZ} if protocol == "cia402" else {}
     bus["drives"] = [{
-        "node_id": node_id, "protocol": protocol,
-        "cycle_period_s": 1.0 / LOOP_RATE_HZ,
+        "node_id": node_id, "protocol": protocol, **cycle,
         "heartbeat_period_s": HEARTBEAT_PERIOD_S,
         "heartbeat_timeout_s": STALE_S,
         "watchdog_timeout_s": WATCHDOG_S,
