@@ -98,7 +98,8 @@ class DriveConfig:
         section_prefix = prefix
         if name in section:  # the section form
             nested = section.pop(name)
-            for key, value in section.items():
+            if section:
+                key, value = next(iter(section.items()))
                 raise ConfigError(source, f"{prefix}{key}", value,
                                   f"beside a `{name}:` section, only node_id and protocol")
             if not isinstance(nested, Mapping):
