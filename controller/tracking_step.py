@@ -89,21 +89,26 @@ class TrackingKernel:
         """The pose at `angles` less the step x_i = z_i - z_{i-1} that `rows` (from
         `_eliminate`) and dM give, z_i = (y_g + dM y_b + D_i z_{i-1}) / pivot_i (z_{-1} = 0):
         the substitution runs outward from the base with the pose's own chain of links."""
-        exp = cmath.exp
+        # rect(1, a/2) is exp(i a/2) to the bit (cmath.exp of a pure imaginary number is
+        # cos + i sin as well) without the complex product that forms the exponent.
+        rect = cmath.rect
         length = self._link_m
         direction = self._base
-        new_angles, halves, links = [], [], []
+        new_angles: list[float] = []
+        halves: list[complex] = []
+        links: list[complex] = []
+        add_angle, add_half, add_link = new_angles.append, halves.append, links.append
         previous = 0.0
         for old_angle, (inverse_pivot, value_g, value_b, diagonal) in zip(
                 angles, reversed(rows), strict=True):
             partial = (value_g + delta_moment * value_b + diagonal * previous) * inverse_pivot
             angle = old_angle - (partial - previous)
             previous = partial
-            half = exp(0.5j * angle)
+            half = rect(1.0, 0.5 * angle)
             direction *= half * half
-            new_angles.append(angle)
-            halves.append(half)
-            links.append(length * direction)
+            add_angle(angle)
+            add_half(half)
+            add_link(length * direction)
         if theta is None:  # a stepped pose: its angles as a read-only array, for the cache
             theta = np.array(new_angles)
             theta.flags.writeable = False
@@ -147,6 +152,7 @@ class TrackingKernel:
         couple = load.me_nm
         stiffness = model.stiffness
         rows: list[_Row] = []
+        add_row = rows.append
         lever = 0j
         next_g = next_b = next_d = next_dot = 0.0  # joint i+1's values (0 past the tip)
         inverse_pivot = last_g = last_b = 0.0
@@ -180,7 +186,7 @@ class TrackingKernel:
             tip_u += weight * value_g
             tip_v += weight * value_b
             weight_product *= diagonal * inverse_pivot
-            rows.append((inverse_pivot, value_g, value_b, diagonal))
+            add_row((inverse_pivot, value_g, value_b, diagonal))
             next_g, next_b, next_d, next_dot = gradient, rate_term, diagonal, dot
             last_g, last_b = value_g, value_b
         return rows, tip_u, tip_v, residual

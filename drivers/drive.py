@@ -64,6 +64,10 @@ def reading_of(position_rad: float, velocity_rad_s: float, state: DriveState,
 _POSITION, _VELOCITY, _STATE, _FAULTS, _ACCEPTED_COUNTER, _COUNTER = range(6)
 _COUNTER_OF = operator.itemgetter(_COUNTER)
 _FAULT_BITS = int(~WARNING_FAULTS & 0x3F)  # the DriveFault bits that are faults
+_WARNING_BITS = int(WARNING_FAULTS)
+# `faults & bits` on a DriveFault runs Flag.__and__ in Python and builds a new member (~1 us);
+# the int operation on the same value is one C call. Four of these run every cycle.
+_bits_of = int.__and__
 
 
 class MotorDrive(abc.ABC):
@@ -169,7 +173,7 @@ class WirearmDrive(MotorDrive):
         fields = self._rx.handle(msg, now)
         if fields is None:
             return False
-        if fields[_FAULTS] & WARNING_FAULTS:
+        if _bits_of(fields[_FAULTS], _WARNING_BITS):
             self.warning_frames += 1
         return True
 
@@ -223,7 +227,7 @@ class WirearmDrive(MotorDrive):
         # `faults != 0`, not `bool(faults)`: int comparison instead of Flag.__bool__
         # Warning bits (COMMAND_REJECTED: the drive dropped a bad command frame, which any
         # node can cause with one garbage frame) are counted, never a drive fault.
-        if (latest[_STATE] is DriveState.FAULT or latest[_FAULTS] & _FAULT_BITS
+        if (latest[_STATE] is DriveState.FAULT or _bits_of(latest[_FAULTS], _FAULT_BITS)
                 or rx.conflicted(now)):
             return HealthState.FAULTED
         return HealthState.FRESH
