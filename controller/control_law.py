@@ -26,7 +26,7 @@ import numpy as np
 from controller import control_setup as setup
 from controller.config import ArmConfig
 from controller.control_config import ControlConfig
-from controller.control_types import ControlInput, ControlOutput, Mode, Pair
+from controller.control_types import ControlInput, ControlOutput, Mode, Pair, output_of
 from controller.experiment import ExperimentProgram
 from controller.forward import forward_statics
 from controller.inverse import InverseSolution, InverseStatics, Target
@@ -204,8 +204,9 @@ class TensionController:
         model_target = self._corrected_target(target_rad, inputs, dt)
         load = self._correction.load
         solution = self.inverse.update(self._solution, Target.tip_angle(model_target), load)
-        # The sum is finite exactly when every joint angle is (angles cannot overflow it).
-        if not math.isfinite(solution.theta_rad.sum()) or abs(solution.target_error[0]) > 1e-3:
+        # The tip angle (base + the joint angles' sum) is finite exactly when every joint
+        # angle is (angles cannot overflow it): a float test, not a numpy sum.
+        if not math.isfinite(solution.tip.angle_rad) or abs(solution.target_error[0]) > 1e-3:
             # A large jump of the target: re-solve by continuation from the last solution.
             solution = self.inverse.solve(Target.tip_angle(model_target), load,
                                           previous=self._solution)
@@ -462,7 +463,7 @@ class TensionController:
         velocity = self._velocity_feedforward(feedforward, dt) if tracking else (0.0, 0.0)
         if not tracking:
             self._last_feedforward_rad = None
-        return ControlOutput(
+        return output_of(
             pulley_command_rad=new_command,
             pulley_velocity_rad_s=velocity,
             desired_tension_n=desired,

@@ -35,7 +35,12 @@ from controller.inverse_types import (
     solution_of,
     target_error,
 )
-from controller.kinematics import FloatArray, TipPose, wire_length_change_from_half_sum
+from controller.kinematics import (
+    FloatArray,
+    TipPose,
+    tip_pose_of,
+    wire_length_change_from_half_sum,
+)
 from controller.statics import NO_LOAD, Evaluation, Geometry, StaticsModel, TipLoad
 from controller.tracking_step import ScalarPose, TrackingKernel, TrackingStep
 
@@ -385,7 +390,7 @@ class InverseStatics:
         tip_point = pose.tip
         error_rad = pose.tip_angle_rad - target.value[0]
         return self._solution(pose.theta, moment_nm, tensions, sides,
-                              TipPose(tip_point.real, tip_point.imag, pose.tip_angle_rad),
+                              tip_pose_of(tip_point.real, tip_point.imag, pose.tip_angle_rad),
                               np.array((error_rad,)), abs(error_rad) <= self._reach_tolerance(1),
                               pose.half_sum, converged, iterations,
                               step.equilibrium_residual_nm, pose)

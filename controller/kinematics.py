@@ -46,6 +46,10 @@ def joint_positions_m(
     return points
 
 
+_new_instance = object.__new__
+_store = object.__setattr__
+
+
 @dataclass(frozen=True)
 class TipPose:
     """Tip position (m) and orientation a_N (rad) in the base frame."""
@@ -56,6 +60,14 @@ class TipPose:
 
     def as_dict(self) -> dict[str, float]:
         return {"x_m": self.x_m, "y_m": self.y_m, "angle_rad": self.angle_rad}
+
+
+def tip_pose_of(x_m: float, y_m: float, angle_rad: float) -> TipPose:
+    """`TipPose(x_m, y_m, angle_rad)` stored in one step (the inverse update builds one per
+    cycle; the frozen dataclass's `__init__` costs three `object.__setattr__` calls)."""
+    pose = _new_instance(TipPose)
+    _store(pose, "__dict__", {"x_m": x_m, "y_m": y_m, "angle_rad": angle_rad})
+    return pose
 
 
 def tip_pose(theta_rad: FloatArray, arm: ArmConfig) -> TipPose:

@@ -17,7 +17,8 @@ import can
 
 from controller.config import ArmConfig, ConfigError
 from controller.control_config import ControlConfig
-from controller.control_law import ControlInput, ControlOutput, Mode, TensionController
+from controller.control_law import ControlOutput, Mode, TensionController
+from controller.control_types import input_of
 from controller.experiment import ExperimentProgram
 from controller.teleop import TargetGenerator
 from drivers import (
@@ -340,7 +341,7 @@ class Executive:
             return None
         tension1, tension2 = snapshot.tension_n
         cell1, cell2 = snapshot.load_cell_health
-        inputs = ControlInput(
+        inputs = input_of(
             mode=mode,
             target_tip_angle_rad=self.targets.target_rad,
             tension_n=(tension1 or 0.0, tension2 or 0.0),
