@@ -28,7 +28,7 @@ from drivers.codec import (
 )
 from drivers.config import BusConfig, FrameIds
 from drivers.health import Health, HealthState
-from drivers.receiver import FrameSupervisor, outside, position_jump
+from drivers.receiver import CONTINUITY_MARGIN_S, FrameSupervisor, position_jump
 
 
 @dataclass(frozen=True)
@@ -142,6 +142,8 @@ class WirearmDrive(MotorDrive):
         self._tx_counter = COUNTER_MODULO - 1  # so the first command carries counter 0
         self.warning_frames = 0  # status frames with a warning bit (COMMAND_REJECTED)
         self._reset_requested = False
+        self._reading_key: tuple[list[Any], float, int] | None = None
+        self._reading: DriveReading | None = None
 
     @classmethod
     def from_config(cls, config: BusConfig, index: int) -> WirearmDrive:
@@ -155,16 +157,22 @@ class WirearmDrive(MotorDrive):
 
     def _implausible(self, fields: list[Any]) -> str | None:
         position_rad, velocity_rad_s = fields[_POSITION], fields[_VELOCITY]
-        if outside(position_rad, self._position_limit_rad):
+        # `outside(value, limit)` inline (abs(value) > limit): two status frames every cycle
+        if abs(position_rad) > self._position_limit_rad:
             return f"position {position_rad:g} rad beyond {self._position_limit_rad:g}"
-        if outside(velocity_rad_s, self._velocity_limit_rad_s):
+        if abs(velocity_rad_s) > self._velocity_limit_rad_s:
             return f"velocity {velocity_rad_s:g} rad/s beyond {self._velocity_limit_rad_s:g}"
         return None
 
     def _discontinuous(self, previous: list[Any], fields: list[Any],
                        elapsed_s: float) -> str | None:
-        return position_jump(previous[_POSITION], fields[_POSITION], elapsed_s,
-                             self._velocity_limit_rad_s)
+        # `position_jump`'s test inline for the usual frame (a step within the limit, which
+        # the function would pass as well); any other frame gets the function's verdict.
+        limit = self._velocity_limit_rad_s
+        if (abs(fields[_POSITION] - previous[_POSITION])
+                <= limit * ((elapsed_s if elapsed_s > 0.0 else 0.0) + CONTINUITY_MARGIN_S)):
+            return None
+        return position_jump(previous[_POSITION], fields[_POSITION], elapsed_s, limit)
 
     def receive_ids(self) -> Sequence[int]:
         return (self._rx.frame_id,)
@@ -200,9 +208,19 @@ class WirearmDrive(MotorDrive):
         latest, received_s = self._rx.latest, self._rx.last_valid_s
         if latest is None or received_s is None:
             return None
+        # Asked twice a cycle (snapshot, command guard) between the same frame and command:
+        # the reading is immutable, so it is built once per (frame, command counter). The
+        # cache holds the frame's list, so no later frame can take its identity.
+        key = (latest, received_s, self._tx_counter)
+        cached = self._reading_key
+        if (cached is not None and cached[0] is latest and cached[1] == received_s
+                and cached[2] == key[2]):
+            return self._reading
         lag = (self._tx_counter - latest[_ACCEPTED_COUNTER]) % COUNTER_MODULO
-        return reading_of(latest[_POSITION], latest[_VELOCITY], latest[_STATE],
-                          latest[_FAULTS], received_s, lag)
+        reading = reading_of(latest[_POSITION], latest[_VELOCITY], latest[_STATE],
+                             latest[_FAULTS], received_s, lag)
+        self._reading_key, self._reading = key, reading
+        return reading
 
     def health(self, now: float) -> Health:
         state = self.health_state(now)
