@@ -37,7 +37,8 @@ from controller.kinematics import (
 )
 from controller.model_correction import ModelCorrection
 from controller.statics import TipLoad
-from controller.tip_observer import TipAngleLoop, tip_angle_from_wires
+from controller.tip_observer import TipAngleLoop, tip_angle_from_wire_sums, tip_angle_from_wires
+from controller.tracking_step import ScalarPose
 
 TAKE_UP_FRACTION = 0.25  # a wire carrying a quarter of the pretension is taut
 REACH_LIMIT_TOLERANCE_RAD = 1e-5  # well above the inverse update's 1 urad tolerance
@@ -267,8 +268,14 @@ class TensionController:
         radius = self._pulley_radius_m
         reel_in = ((float(measured1) - zero1) * radius + reference1,
                    (float(measured2) - zero2) * radius + reference2)
-        self.tip_estimate_rad = tip_angle_from_wires(reel_in, inputs.tension_n,
-                                                     solution.theta_rad, self.arm)
+        pose = solution.geometry  # the scalar update's pose holds the sums the estimate needs
+        if isinstance(pose, ScalarPose) and pose.theta is solution.theta_rad:
+            self.tip_estimate_rad = tip_angle_from_wire_sums(
+                reel_in, inputs.tension_n, pose.tip_angle_rad, pose.half_sum,
+                len(pose.angles), self.arm)
+        else:
+            self.tip_estimate_rad = tip_angle_from_wires(reel_in, inputs.tension_n,
+                                                         solution.theta_rad, self.arm)
         return self.tip_estimate_rad
 
     def _corrected_target(self, target_rad: float, inputs: ControlInput, dt: float) -> float:

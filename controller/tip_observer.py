@@ -34,12 +34,23 @@ def tip_angle_from_wires(reel_in_m: FloatArray | tuple[float, float],
         angle_sum += angle
         sin_sum += math.sin(0.5 * angle)
         cos_sum += math.cos(0.5 * angle)
+    return tip_angle_from_wire_sums(reel_in_m, tension_n, arm.base_angle_rad + angle_sum,
+                                    complex(cos_sum, sin_sum), len(angles), arm)
+
+
+def tip_angle_from_wire_sums(reel_in_m: FloatArray | tuple[float, float],
+                             tension_n: FloatArray | tuple[float, float],
+                             near_tip_angle_rad: float, half_sum: complex, joint_count: int,
+                             arm: ArmConfig) -> float:
+    """`tip_angle_from_wires` about a shape given by its tip angle a_N (rad) and half-angle
+    phasor sum sum_i exp(i theta_i / 2) over its `joint_count` joints: what the tracking
+    update's pose already holds (`tracking_step.ScalarPose.tip_angle_rad`, `.half_sum`), so
+    the loop does not take the nine sines and cosines again."""
     measured_difference = float(reel_in_m[1] - reel_in_m[0]) \
         + float(tension_n[0] - tension_n[1]) * arm.wire_compliance_m_per_n
-    near_difference = -2.0 * arm.wire_spacing_m * sin_sum
-    slope = -arm.wire_spacing_m * cos_sum / len(angles)
-    near_angle = arm.base_angle_rad + angle_sum
-    return near_angle + (measured_difference - near_difference) / slope
+    near_difference = -2.0 * arm.wire_spacing_m * half_sum.imag
+    slope = -arm.wire_spacing_m * half_sum.real / joint_count
+    return near_tip_angle_rad + (measured_difference - near_difference) / slope
 
 
 class TipAngleLoop:
