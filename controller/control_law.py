@@ -26,7 +26,7 @@ import numpy as np
 from controller import control_setup as setup
 from controller.config import ArmConfig
 from controller.control_config import ControlConfig
-from controller.control_types import ControlInput, ControlOutput, Mode, Pair
+from controller.control_types import ControlInput, ControlOutput, Mode, Pair, output_of
 from controller.experiment import ExperimentProgram
 from controller.forward import forward_statics
 from controller.inverse import InverseSolution, InverseStatics, Target
@@ -37,7 +37,8 @@ from controller.kinematics import (
 )
 from controller.model_correction import ModelCorrection
 from controller.statics import TipLoad
-from controller.tip_observer import TipAngleLoop, tip_angle_from_wires
+from controller.tip_observer import TipAngleLoop, tip_angle_from_wire_sums, tip_angle_from_wires
+from controller.tracking_step import ScalarPose
 
 TAKE_UP_FRACTION = 0.25  # a wire carrying a quarter of the pretension is taut
 REACH_LIMIT_TOLERANCE_RAD = 1e-5  # well above the inverse update's 1 urad tolerance
@@ -204,8 +205,9 @@ class TensionController:
         model_target = self._corrected_target(target_rad, inputs, dt)
         load = self._correction.load
         solution = self.inverse.update(self._solution, Target.tip_angle(model_target), load)
-        # The sum is finite exactly when every joint angle is (angles cannot overflow it).
-        if not math.isfinite(solution.theta_rad.sum()) or abs(solution.target_error[0]) > 1e-3:
+        # The tip angle (base + the joint angles' sum) is finite exactly when every joint
+        # angle is (angles cannot overflow it): a float test, not a numpy sum.
+        if not math.isfinite(solution.tip.angle_rad) or abs(solution.target_error[0]) > 1e-3:
             # A large jump of the target: re-solve by continuation from the last solution.
             solution = self.inverse.solve(Target.tip_angle(model_target), load,
                                           previous=self._solution)
@@ -266,8 +268,14 @@ class TensionController:
         radius = self._pulley_radius_m
         reel_in = ((float(measured1) - zero1) * radius + reference1,
                    (float(measured2) - zero2) * radius + reference2)
-        self.tip_estimate_rad = tip_angle_from_wires(reel_in, inputs.tension_n,
-                                                     solution.theta_rad, self.arm)
+        pose = solution.geometry  # the scalar update's pose holds the sums the estimate needs
+        if isinstance(pose, ScalarPose) and pose.theta is solution.theta_rad:
+            self.tip_estimate_rad = tip_angle_from_wire_sums(
+                reel_in, inputs.tension_n, pose.tip_angle_rad, pose.half_sum,
+                len(pose.angles), self.arm)
+        else:
+            self.tip_estimate_rad = tip_angle_from_wires(reel_in, inputs.tension_n,
+                                                         solution.theta_rad, self.arm)
         return self.tip_estimate_rad
 
     def _corrected_target(self, target_rad: float, inputs: ControlInput, dt: float) -> float:
@@ -462,7 +470,7 @@ class TensionController:
         velocity = self._velocity_feedforward(feedforward, dt) if tracking else (0.0, 0.0)
         if not tracking:
             self._last_feedforward_rad = None
-        return ControlOutput(
+        return output_of(
             pulley_command_rad=new_command,
             pulley_velocity_rad_s=velocity,
             desired_tension_n=desired,

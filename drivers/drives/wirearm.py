@@ -17,7 +17,11 @@ from drivers.drives.base import (
     MotorDrive,
     reading_of,
 )
-from drivers.frame_supervisor import FrameSupervisor, outside, position_jump
+from drivers.frame_supervisor import (
+    CONTINUITY_MARGIN_S,
+    FrameSupervisor,
+    position_jump,
+)
 from drivers.health import Health, HealthState
 from drivers.supervised import SupervisedDevice
 from drivers.wirearm_codec import (
@@ -35,7 +39,10 @@ if TYPE_CHECKING:  # config.py builds on the registry, which builds on this modu
 _POSITION, _VELOCITY, _STATE, _FAULTS, _ACCEPTED_COUNTER, _COUNTER = range(6)
 _COUNTER_OF = operator.itemgetter(_COUNTER)
 _FAULT_BITS = int(~WARNING_FAULTS & 0x3F)  # the DriveFault bits that are faults
-
+_WARNING_BITS = int(WARNING_FAULTS)
+# `faults & bits` on a DriveFault runs Flag.__and__ in Python and builds a new member (~1 us);
+# the int operation on the same value is one C call. Four of these run every cycle.
+_bits_of = int.__and__
 
 
 class WirearmDrive(SupervisedDevice[list[Any]], MotorDrive):
@@ -56,6 +63,8 @@ class WirearmDrive(SupervisedDevice[list[Any]], MotorDrive):
         self._tx_counter = COUNTER_MODULO - 1  # so the first command carries counter 0
         self.warning_frames = 0  # status frames with a warning bit (COMMAND_REJECTED)
         self._reset_requested = False
+        self._reading_key: tuple[list[Any], float, int] | None = None
+        self._reading: DriveReading | None = None
 
     @classmethod
     def from_config(cls, config: BusConfig, index: int) -> WirearmDrive:
@@ -70,22 +79,28 @@ class WirearmDrive(SupervisedDevice[list[Any]], MotorDrive):
 
     def _implausible(self, fields: list[Any]) -> str | None:
         position_rad, velocity_rad_s = fields[_POSITION], fields[_VELOCITY]
-        if outside(position_rad, self._position_limit_rad):
+        # `outside(value, limit)` inline (abs(value) > limit): two status frames every cycle
+        if abs(position_rad) > self._position_limit_rad:
             return f"position {position_rad:g} rad beyond {self._position_limit_rad:g}"
-        if outside(velocity_rad_s, self._velocity_limit_rad_s):
+        if abs(velocity_rad_s) > self._velocity_limit_rad_s:
             return f"velocity {velocity_rad_s:g} rad/s beyond {self._velocity_limit_rad_s:g}"
         return None
 
     def _discontinuous(self, previous: list[Any], fields: list[Any],
                        elapsed_s: float) -> str | None:
-        return position_jump(previous[_POSITION], fields[_POSITION], elapsed_s,
-                             self._velocity_limit_rad_s)
+        # `position_jump`'s test inline for the usual frame (a step within the limit, which
+        # the function would pass as well); any other frame gets the function's verdict.
+        limit = self._velocity_limit_rad_s
+        if (abs(fields[_POSITION] - previous[_POSITION])
+                <= limit * ((elapsed_s if elapsed_s > 0.0 else 0.0) + CONTINUITY_MARGIN_S)):
+            return None
+        return position_jump(previous[_POSITION], fields[_POSITION], elapsed_s, limit)
 
     def handle(self, msg: can.Message, now: float) -> bool:
         fields = self._rx.handle(msg, now)
         if fields is None:
             return False
-        if fields[_FAULTS] & WARNING_FAULTS:
+        if _bits_of(fields[_FAULTS], _WARNING_BITS):
             self.warning_frames += 1
         return True
 
@@ -112,9 +127,19 @@ class WirearmDrive(SupervisedDevice[list[Any]], MotorDrive):
         latest, received_s = self._rx.latest, self._rx.last_valid_s
         if latest is None or received_s is None:
             return None
+        # Asked twice a cycle (snapshot, command guard) between the same frame and command:
+        # the reading is immutable, so it is built once per (frame, command counter). The
+        # cache holds the frame's list, so no later frame can take its identity.
+        key = (latest, received_s, self._tx_counter)
+        cached = self._reading_key
+        if (cached is not None and cached[0] is latest and cached[1] == received_s
+                and cached[2] == key[2]):
+            return self._reading
         lag = (self._tx_counter - latest[_ACCEPTED_COUNTER]) % COUNTER_MODULO
-        return reading_of(latest[_POSITION], latest[_VELOCITY], latest[_STATE],
-                          latest[_FAULTS], received_s, lag)
+        reading = reading_of(latest[_POSITION], latest[_VELOCITY], latest[_STATE],
+                             latest[_FAULTS], received_s, lag)
+        self._reading_key, self._reading = key, reading
+        return reading
 
     def health(self, now: float) -> Health:
         state = self.health_state(now)
@@ -138,7 +163,7 @@ class WirearmDrive(SupervisedDevice[list[Any]], MotorDrive):
         # `faults != 0`, not `bool(faults)`: int comparison instead of Flag.__bool__
         # Warning bits (COMMAND_REJECTED: the drive dropped a bad command frame, which any
         # node can cause with one garbage frame) are counted, never a drive fault.
-        if (latest[_STATE] is DriveState.FAULT or latest[_FAULTS] & _FAULT_BITS
+        if (latest[_STATE] is DriveState.FAULT or _bits_of(latest[_FAULTS], _FAULT_BITS)
                 or rx.conflicted(now)):
             return HealthState.FAULTED
         return HealthState.FRESH
