@@ -342,8 +342,8 @@ def _run_controller(configs: Configs, bus: IpcBus, telemetry: TelemetryWriter | 
         for owner, attribute, label in (
                 (executive.reader, "drain", "drain + decode (BusReader.drain)"),
                 (executive, "_snapshot", "health snapshot"),
-                (executive, "_supervise", "watchdog + state machine"),
-                (executive, "_control", "control (targets + update)"),
+                (executive.supervisor, "supervise", "watchdog + state machine"),
+                (executive, "_update", "control (targets + update)"),
                 (executive.controller.inverse, "update", "inverse statics update"),
                 (executive, "_command_frames", "encode commands"),
                 (executive, "_heartbeat", "heartbeat"),

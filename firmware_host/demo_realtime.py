@@ -56,6 +56,7 @@ from firmware_host.realtime import (
 from firmware_host.remote_jog import RemoteJog
 from firmware_host.telemetry import TelemetrySink, TelemetryWriter
 from firmware_host.timing import SPIN_MARGIN_S, CycleTiming, RealClock
+from firmware_host.truth_telemetry import TruthJoin
 from sim.config import SimConfig
 from sim.faults import FaultSpec
 from sim.ipc_bus import IpcBus
@@ -257,9 +258,10 @@ class TwoProcessDemo:
             realtime_settings: bool, realtime_cpu: int | None,
             remote_jog: RemoteJog | None = None) -> CycleTiming:
         """Build the executive, start both on the shared clock, run, shut down."""
+        # The plant's truth joins the telemetry rows here: the executive never sees it.
+        joined = None if telemetry is None else TruthJoin(telemetry, self.truth_tip_angle_rad)
         executive = Executive(self.controller_bus, arm, control, self.job.bus_config,
-                              telemetry=telemetry, truth_tip_angle=self.truth_tip_angle_rad,
-                              remote_jog=remote_jog)
+                              telemetry=joined, remote_jog=remote_jog)
         self._wait_ready()
         realtime = apply_realtime_settings(cpu=realtime_cpu) if realtime_settings else None
         if realtime is not None and isinstance(telemetry, TelemetryWriter):

@@ -1,8 +1,9 @@
 """Which drives the executive commands enabled each cycle, and since when.
 
-Drives are enabled from pretension on. In FAULT they are enabled only to hold a taken zero,
-and only a drive that was ENABLED when the fault began and has stayed so: one that dropped
-out (safe torque off, a local stop, its own fault) is never switched back on before RESET.
+Whether drives are enabled is the state's `STATE_POLICY` row: from pretension on. In FAULT
+they are enabled only to hold a taken zero, and only a drive that was ENABLED when the fault
+began and has stayed so: one that dropped out (safe torque off, a local stop, its own fault)
+is never switched back on before RESET.
 Before the zero, and in ESTOP, they are disabled: their brakes hold.
 """
 
@@ -14,11 +15,10 @@ from collections.abc import Sequence
 from drivers import MotorDrive
 from drivers.codec import DriveState
 from drivers.health import HealthState
-from firmware_host.state_machine import State
+from firmware_host.cycle_inputs import DeviceSnapshot
+from firmware_host.state_machine import StatePolicy
 
 log = logging.getLogger("firmware_host.executive")
-
-_ENABLED_STATES = (State.PRETENSION, State.READY, State.RUN)
 
 
 class DriveEnables:
@@ -30,14 +30,21 @@ class DriveEnables:
         self._holding: list[bool] | None = None
         self._first_enable_s: float | None = None  # when this period's first enable went out
 
-    def decide(self, state: State, zeroed: bool, now: float) -> tuple[bool, bool]:
-        """This cycle's enable flag per drive (see the module docstring)."""
-        if state in _ENABLED_STATES:
+    def decide(self, policy: StatePolicy, zeroed: bool, devices: DeviceSnapshot | None,
+               now: float) -> tuple[bool, bool]:
+        """This cycle's enable flag per drive (see the module docstring), from the cycle's
+        snapshot (`devices`), or from the drives where the cycle failed before taking it."""
+        if policy.drives_enabled:
             return self.uniform(True, now)
-        if state is not State.FAULT or not zeroed:
+        if not policy.holds_zero or not zeroed:
             return self.uniform(False, now)
-        enabled_now = [_readable_state(drive, now) is DriveState.ENABLED
-                       for drive in self.drives]
+        if devices is not None:
+            fresh, enabled = HealthState.FRESH, DriveState.ENABLED
+            enabled_now = [health is fresh and state is enabled for health, state
+                           in zip(devices.drive_health, devices.drive_states, strict=True)]
+        else:
+            enabled_now = [_readable_state(drive, now) is DriveState.ENABLED
+                           for drive in self.drives]
         if self._holding is None:
             self._holding = enabled_now
         else:

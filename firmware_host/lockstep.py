@@ -26,6 +26,7 @@ from firmware_host.executive import CycleReport, Executive
 from firmware_host.remote_jog import RemoteJog
 from firmware_host.state_machine import State
 from firmware_host.telemetry import TelemetrySink
+from firmware_host.truth_telemetry import TruthJoin
 from sim.config import SimConfig
 from sim.faults import FaultSpec
 from sim.lockstep import LockstepBus
@@ -63,11 +64,14 @@ class LockstepLoop:
         self.channel = channel
         self.sim = LockstepBus(self.plant, channel=channel)
         self._pendant = self.sim.open_endpoint(receive_ids=())  # sends only
+        # The plant's truth joins the telemetry rows here: the executive never sees it.
+        self.truth_telemetry = (None if telemetry is None else
+                                TruthJoin(telemetry, lambda: self.plant.truth().tip.angle_rad))
         try:
             self.executive = Executive(
-                self.sim.controller_bus, arm, control, bus_config, telemetry=telemetry,
-                drives=drives, truth_tip_angle=lambda: self.plant.truth().tip.angle_rad,
-                experiment=experiment, remote_jog=remote_jog)
+                self.sim.controller_bus, arm, control, bus_config,
+                telemetry=self.truth_telemetry, drives=drives, experiment=experiment,
+                remote_jog=remote_jog)
         except Exception:
             self.close()
             raise

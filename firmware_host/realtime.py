@@ -169,10 +169,11 @@ def run_loop(executive: Executive, clock: Clock, period_s: float, *,
         if before_cycle is not None:
             before_cycle(clock.now())
         begin = clock.now()
-        executive.overrun_streak = schedule.timing.overrun_streak
-        executive.missed_deadlines = schedule.timing.missed_deadlines
+        timing = schedule.timing
         started = time.perf_counter()  # the real cost, whatever the loop's clock does
-        report = executive.cycle(begin, period_s, lateness_s, compute_s)
+        report = executive.cycle(begin, period_s, lateness_s, compute_s,
+                                 overrun_streak=timing.overrun_streak,
+                                 missed_deadlines=timing.missed_deadlines)
         compute_s = time.perf_counter() - started
         schedule.record_compute(compute_s)
         if on_cycle is not None:

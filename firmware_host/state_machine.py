@@ -1,10 +1,12 @@
-"""The executive's state machine: states, events, fault reasons and one transition table.
+"""The executive's state machine: states, events, fault reasons, and two tables.
 
 `State` is `drivers.codec.HeartbeatState` (the heartbeat's state byte), re-exported here.
 
-Only the table decides what follows what (canopen's p402 TRANSITIONTABLE style). FAULT and
+Only `TRANSITIONS` decides what follows what (canopen's p402 TRANSITIONTABLE style). FAULT and
 ESTOP are left only by an explicit RESET; every other state goes to FAULT on any fault and to
-ESTOP on an e-stop.
+ESTOP on an e-stop. `STATE_POLICY` says what each state does (the control law's mode, which
+watchdogs run, whether the drives are enabled): a new state or a changed behaviour is one row
+there, not a tuple of states in each module that asks.
 """
 
 from __future__ import annotations
@@ -12,10 +14,13 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 
+from controller.control_types import Mode
+
 # The executive's states are the heartbeat's state byte: one enum, defined with the frame.
 from drivers.codec import HeartbeatState as State
 
-__all__ = ["TRANSITIONS", "Event", "FaultReason", "State", "StateMachine", "Transition"]
+__all__ = ["STATE_POLICY", "TRANSITIONS", "Event", "FaultReason", "SafeAction", "State",
+           "StateMachine", "StatePolicy", "Transition"]
 
 
 class Event(enum.Enum):
@@ -66,6 +71,55 @@ TRANSITIONS: dict[tuple[State, Event], State] = {
     (State.STARTUP, Event.FAULT): State.FAULT,
     **{(state, Event.FAULT): State.FAULT for state in _ACTIVE},
     **{(state, Event.ESTOP): State.ESTOP for state in _ACTIVE},
+}
+
+
+
+
+class SafeAction(enum.Enum):
+    """What FAULT does with a taken zero (control.yaml `safe_action`)."""
+
+    HOLD = "hold"              # stay where the fault found the pulleys
+    PRETENSION = "pretension"  # move back to the pretension zero (returnable faults only)
+
+
+@dataclass(frozen=True, slots=True)
+class StatePolicy:
+    """What the executive does in one state.
+
+    `mode`: the control law's mode; None runs no control law (the drives get hold frames).
+    FAULT's is where its safe action starts (`SafeAction`), RUN's becomes EXPERIMENT when an
+    experiment program is loaded. `supervised`: the watchdogs run. `tracking`: the tip is
+    tracked, so slack wires, lost tension tracking and load cells that disagree with the model
+    are faults. `drives_enabled`: both drives are commanded enabled. `holds_zero`: the drives
+    that stayed ENABLED since the state began stay enabled to hold a taken zero (FAULT).
+    `safe`: a safe action is supervised (its mode kept, or turned into a hold). `may_return`:
+    the safe action may move back to the zero. `follows_targets`: operator goals and jog rates
+    move the target. `runs_experiment`: a loaded experiment program runs instead of tracking.
+    """
+
+    mode: Mode | None
+    supervised: bool = False
+    tracking: bool = False
+    drives_enabled: bool = False
+    holds_zero: bool = False
+    safe: bool = False
+    may_return: bool = False
+    follows_targets: bool = False
+    runs_experiment: bool = False
+
+
+STATE_POLICY: dict[State, StatePolicy] = {
+    State.STARTUP: StatePolicy(mode=None),
+    State.WAIT_DEVICES: StatePolicy(mode=None),
+    State.PRETENSION: StatePolicy(mode=Mode.PRETENSION, supervised=True, drives_enabled=True),
+    State.READY: StatePolicy(mode=Mode.TRACK, supervised=True, tracking=True,
+                             drives_enabled=True),
+    State.RUN: StatePolicy(mode=Mode.TRACK, supervised=True, tracking=True,
+                           drives_enabled=True, follows_targets=True, runs_experiment=True),
+    State.FAULT: StatePolicy(mode=Mode.HOLD, holds_zero=True, safe=True, may_return=True),
+    # The drives are disabled (their brakes hold): nothing may move.
+    State.ESTOP: StatePolicy(mode=Mode.HOLD, safe=True),
 }
 
 

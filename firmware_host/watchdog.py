@@ -19,48 +19,16 @@ Detection bounds (documented in docs/controller.md), with P the loop period:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 from controller.control_config import ControlConfig
 from drivers.codec import DriveState
 from drivers.health import HealthState
+from firmware_host.cycle_inputs import DeviceSnapshot
 from firmware_host.state_machine import FaultReason
 
 SLACK_CYCLES = 10
 FOLLOWING_CYCLES = 10
 TENSION_ERROR_CYCLES = 25
-
-
-@dataclass(slots=True)
-class DeviceSnapshot:
-    """What the watchdog looks at in one cycle.
-
-    Device health as its state only (`Health.state`): that is all a cycle decides on, and the
-    full `Health` (counts, detail text) is for reports, asked of the drivers when needed.
-    Built once per cycle and read, never changed, by that cycle only: a slotted plain
-    dataclass, since a frozen one's `__init__` (one `object.__setattr__` per field) costs
-    three times as much.
-    """
-
-    load_cell_health: tuple[HealthState, HealthState]
-    drive_health: tuple[HealthState, HealthState]
-    tension_n: tuple[float | None, float | None]
-    bus_off: bool
-    jog_fresh: bool
-    jog_deadman: bool
-    overrun_streak: int
-    drive_states: tuple[DriveState | None, DriveState | None]
-    pulley_angle_rad: tuple[float | None, float | None] = (None, None)
-    pulley_command_rad: tuple[float, float] | None = None  # last command sent
-    desired_tension_n: tuple[float, float] | None = None   # what the last cycle asked for
-    jog_rate_rad_s: float = 0.0  # 0 unless the jog is fresh and its deadman held
-
-    @property
-    def all_fresh(self) -> bool:
-        """Both load cells and both drives FRESH (not stale, not faulted)."""
-        fresh = HealthState.FRESH
-        (cell1, cell2), (drive1, drive2) = self.load_cell_health, self.drive_health
-        return cell1 is fresh and cell2 is fresh and drive1 is fresh and drive2 is fresh
 
 
 class Watchdog:
@@ -83,12 +51,16 @@ class Watchdog:
         ready = all(s in (DriveState.DISABLED, DriveState.ENABLED) for s in snapshot.drive_states)
         return snapshot.all_fresh and ready
 
-    def check(self, snapshot: DeviceSnapshot, tracking: bool,
-              drives_enabled: bool = False) -> FaultReason:
+    def check(self, snapshot: DeviceSnapshot, tracking: bool, drives_enabled: bool = False, *,
+              overrun_streak: int = 0, commanded_rad: tuple[float, float] | None = None,
+              desired_tension_n: tuple[float, float] | None = None) -> FaultReason:
         """The first fault found this cycle (in order of severity), or NONE.
 
         `drives_enabled`: the drives should by now report ENABLED (a drive that disabled
         itself, e.g. on its own watchdog or an e-stop from elsewhere, is a drive fault).
+        `overrun_streak`: consecutive overrunning cycles before this one (the loop's count).
+        `commanded_rad`, `desired_tension_n`: the last pulley command sent and the tensions the
+        last cycle asked for (None before the first).
         """
         # The pairs unrolled rather than loops, any() or generators: this runs every cycle.
         # The order of the tests is the severity order, and the stateful tests (following,
@@ -104,7 +76,7 @@ class Watchdog:
                 return FaultReason.DRIVE_STALE
             if drives_enabled and state is not enabled:
                 return FaultReason.DRIVE_FAULT
-        if drives_enabled and self._not_following(snapshot):
+        if drives_enabled and self._not_following(commanded_rad, snapshot.pulley_angle_rad):
             return FaultReason.FOLLOWING_ERROR
         cell1, cell2 = snapshot.load_cell_health
         if cell1 is faulted:
@@ -123,17 +95,17 @@ class Watchdog:
             return FaultReason.OVER_TENSION
         if self._slack(tension1, tension2, tracking):
             return FaultReason.SLACK_WIRE
-        if self._tension_lost(snapshot, tracking):
+        if self._tension_lost(desired_tension_n, snapshot.tension_n, tracking):
             return FaultReason.TENSION_TRACKING
         if self._jog_lost(snapshot):
             return FaultReason.JOG_LOST
-        if snapshot.overrun_streak >= control.overrun_fault_streak:
+        if overrun_streak >= control.overrun_fault_streak:
             return FaultReason.OVERRUN_STREAK
         return FaultReason.NONE
 
-    def _not_following(self, snapshot: DeviceSnapshot) -> bool:
+    def _not_following(self, command: tuple[float, float] | None,
+                       measured: tuple[float | None, float | None]) -> bool:
         """A pulley that stays far from its command: stuck, jammed or overloaded."""
-        command, measured = snapshot.pulley_command_rad, snapshot.pulley_angle_rad
         behind = False
         if command is not None:
             limit = self.control.following_error_limit_rad
@@ -144,14 +116,14 @@ class Watchdog:
         self._following_cycles = self._following_cycles + 1 if behind else 0
         return self._following_cycles >= FOLLOWING_CYCLES
 
-    def _tension_lost(self, snapshot: DeviceSnapshot, tracking: bool) -> bool:
+    def _tension_lost(self, desired: tuple[float, float] | None,
+                      measured: tuple[float | None, float | None], tracking: bool) -> bool:
         """A tension far from what the loop asks, persistently: a pulley that cannot pay out
         or reel in (jammed, overloaded), long before its following error shows."""
-        desired = snapshot.desired_tension_n
         off = False
         if tracking and desired is not None:
             limit = self.control.tension_error_fault_n
-            for d, m in zip(desired, snapshot.tension_n, strict=True):
+            for d, m in zip(desired, measured, strict=True):
                 if m is not None and math.isfinite(d) and abs(d - m) > limit:
                     off = True
                     break

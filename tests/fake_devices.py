@@ -113,7 +113,9 @@ def make_executive(arm: ArmConfig, control: ControlConfig, config: BusConfig,
     return Executive(bus, arm, control, config, telemetry=telemetry), bus
 
 
-def step(executive: Executive, bus: DeviceBus, now: float, dt: float) -> CycleReport:
-    """One cycle at `now`: the devices answer first, then the executive runs."""
+def step(executive: Executive, bus: DeviceBus, now: float, dt: float,
+         overrun_streak: int = 0) -> CycleReport:
+    """One cycle at `now`: the devices answer first, then the executive runs (given the
+    overrun streak `run_loop` would give it)."""
     bus.emit(now)
-    return executive.cycle(now, dt)
+    return executive.cycle(now, dt, overrun_streak=overrun_streak)

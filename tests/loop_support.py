@@ -17,6 +17,7 @@ from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_fr
 from firmware_host.executive import CycleReport
 from firmware_host.lockstep import LockstepLoop
 from firmware_host.state_machine import State
+from firmware_host.telemetry import TelemetrySink
 from sim.config import SimConfig, load_sim_config
 from sim.faults import FaultSpec, parse_fault
 from sim.truth import Truth
@@ -45,13 +46,13 @@ class Trace:
 def make_loop(*, control: ControlConfig = CONTROL, sim: SimConfig = SIM,
               faults: Sequence[str] = (), script: str = "",
               drives: Sequence[MotorDrive] | None = None,
-              bus: BusConfig = BUS) -> LockstepLoop:
+              bus: BusConfig = BUS, telemetry: TelemetrySink | None = None) -> LockstepLoop:
     # The scripted pendant stays connected (its e-stop stream is maintained) for a minute.
     frames = list(scheduled_frames(parse_jog_script(script, bus.limits),
                                    OperatorFrames(FrameIds(bus)), until_s=60.0)) if script else []
     specs: list[FaultSpec] = [parse_fault(text) for text in faults]
     return LockstepLoop(ARM, control, bus, sim, faults=specs or None, operator_frames=frames,
-                        drives=drives)
+                        drives=drives, telemetry=telemetry)
 
 
 def run(loop: LockstepLoop, seconds: float, trace: Trace | None = None) -> Trace:

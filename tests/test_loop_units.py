@@ -19,10 +19,11 @@ from controller.teleop import TargetGenerator
 from controller.tip_observer import tip_angle_from_wires
 from drivers.codec import DriveState
 from drivers.health import HealthState
+from firmware_host.cycle_inputs import DeviceSnapshot
 from firmware_host.state_machine import TRANSITIONS, Event, FaultReason, State, StateMachine
 from firmware_host.telemetry import COLUMNS, TelemetryWriter, read_telemetry
 from firmware_host.timing import DeadlineSchedule
-from firmware_host.watchdog import DeviceSnapshot, Watchdog
+from firmware_host.watchdog import Watchdog
 from tests.conftest import REPO
 
 CONTROL = load_control_config(REPO / "configs" / "control.yaml")
@@ -286,7 +287,7 @@ def _snapshot(**changes: object) -> DeviceSnapshot:
     fresh = HealthState.FRESH
     base = DeviceSnapshot(load_cell_health=(fresh, fresh), drive_health=(fresh, fresh),
                           tension_n=(2.0, 2.0), bus_off=False, jog_fresh=True,
-                          jog_deadman=False, overrun_streak=0,
+                          jog_deadman=False,
                           drive_states=(DriveState.ENABLED, DriveState.ENABLED))
     return dataclasses.replace(base, **changes)  # type: ignore[arg-type]
 
@@ -302,7 +303,7 @@ def test_watchdog_reasons_in_order_of_severity() -> None:
         FaultReason.LOADCELL_STALE
     assert watchdog.check(_snapshot(bus_off=True, drive_health=(faulted, faulted)), True) is \
         FaultReason.BUS_OFF
-    assert watchdog.check(_snapshot(overrun_streak=CONTROL.overrun_fault_streak), True) is \
+    assert watchdog.check(_snapshot(), True, overrun_streak=CONTROL.overrun_fault_streak) is \
         FaultReason.OVERRUN_STREAK
     disabled = _snapshot(drive_states=(DriveState.ENABLED, DriveState.DISABLED))
     assert watchdog.check(disabled, True, drives_enabled=False) is FaultReason.NONE
@@ -342,17 +343,20 @@ def test_timing_sample_windows_are_bounded() -> None:
 
 def test_tension_far_from_its_setpoint_faults_after_50_ms_of_tracking() -> None:
     watchdog = Watchdog(CONTROL)
-    off = _snapshot(tension_n=(2.0, 2.0 + CONTROL.tension_error_fault_n + 0.1),
-                    desired_tension_n=(2.0, 2.0))
-    assert all(watchdog.check(off, tracking=False) is FaultReason.NONE for _ in range(50))
-    reasons = [watchdog.check(off, tracking=True) for _ in range(25)]
+    off = _snapshot(tension_n=(2.0, 2.0 + CONTROL.tension_error_fault_n + 0.1))
+    asked = (2.0, 2.0)
+    assert all(watchdog.check(off, tracking=False, desired_tension_n=asked) is FaultReason.NONE
+               for _ in range(50))
+    reasons = [watchdog.check(off, tracking=True, desired_tension_n=asked) for _ in range(25)]
     assert reasons[-2] is FaultReason.NONE and reasons[-1] is FaultReason.TENSION_TRACKING
 
 
 def test_a_pulley_behind_its_command_is_a_following_error() -> None:
     watchdog = Watchdog(CONTROL)
-    behind = _snapshot(pulley_angle_rad=(0.0, 0.0),
-                       pulley_command_rad=(0.0, CONTROL.following_error_limit_rad + 0.01))
-    reasons = [watchdog.check(behind, tracking=True, drives_enabled=True) for _ in range(10)]
+    behind = _snapshot(pulley_angle_rad=(0.0, 0.0))
+    command = (0.0, CONTROL.following_error_limit_rad + 0.01)
+    reasons = [watchdog.check(behind, tracking=True, drives_enabled=True, commanded_rad=command)
+               for _ in range(10)]
     assert reasons[-2] is FaultReason.NONE and reasons[-1] is FaultReason.FOLLOWING_ERROR
-    assert watchdog.check(behind, tracking=True, drives_enabled=False) is FaultReason.NONE
+    assert watchdog.check(behind, tracking=True, drives_enabled=False,
+                          commanded_rad=command) is FaultReason.NONE

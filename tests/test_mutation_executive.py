@@ -105,11 +105,12 @@ def _fault_after_a_move(safe_action: str) -> tuple[tuple[float, float], list[Cyc
         now += PERIOD_S
         before = step(executive, bus, now, PERIOD_S)
     assert before.state is State.RUN and before.output is not None
-    executive.overrun_streak = control.overrun_fault_streak  # what run_loop would feed
     faulted = []
     for _ in range(250):
         now += PERIOD_S
-        faulted.append(step(executive, bus, now, PERIOD_S))
+        # The streak run_loop would give each cycle of an overrunning loop.
+        faulted.append(step(executive, bus, now, PERIOD_S,
+                            overrun_streak=control.overrun_fault_streak))
     bus.shutdown()
     zero = executive.controller.pulley_zero_rad
     assert zero is not None
