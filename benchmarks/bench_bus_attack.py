@@ -35,9 +35,9 @@ from drivers.codec import DriveControl
 from drivers.config import FrameIds
 from drivers.layout import ALL_LAYOUTS
 from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_frames
-from firmware_host.demo import DEMO_SCRIPT
-from firmware_host.lockstep import LockstepLoop
-from firmware_host.state_machine import State
+from firmware_host.apps.demo import DEMO_SCRIPT
+from firmware_host.apps.lockstep_loop import LockstepLoop
+from firmware_host.core.state_machine import State
 from tests.loop_support import ARM, BUS, CONTROL, SIM
 
 IDS = FrameIds(BUS)

@@ -21,7 +21,7 @@ from controller.config.paths import shipped_root
 from controller.control_config import load_control_config
 from controller.experiment import ExperimentPlan
 from drivers import load_bus_config
-from firmware_host.calibrate import experiment_points, run_lockstep, with_auto_run
+from firmware_host.apps.calibrate import experiment_points, run_lockstep, with_auto_run
 from sim.config import SimConfig, load_sim_config
 from sim.equilibrium import wire_stiffness_n_per_m
 from sim.variants import FAMILY, PlantVariant, apply_variant, sampled_family

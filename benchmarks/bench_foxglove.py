@@ -34,10 +34,10 @@ from benchmarks.loop_harness import (
     _run_controller,
     relaxed_configs,
 )
-from firmware_host.foxglove_telemetry import FoxgloveTelemetry
-from firmware_host.mcap_log import TelemetryTee
-from firmware_host.telemetry import TelemetryWriter
-from firmware_host.timing import DeadlineSchedule, RealClock
+from firmware_host.apps.foxglove.mcap_log import TelemetryTee
+from firmware_host.apps.foxglove.telemetry import FoxgloveTelemetry
+from firmware_host.core.telemetry import TelemetryWriter
+from firmware_host.core.timing import DeadlineSchedule, RealClock
 from sim.ipc_bus import IpcBus
 
 
@@ -65,7 +65,7 @@ def timer_run(name: str, sink: Any, rate_hz: float, seconds: float) -> str:
 
 def timer_runs(rate_hz: float, seconds: float, repeat: int) -> None:
     from controller.config import load_arm_config
-    from firmware_host.foxglove_telemetry import YIELD_EVERY_S
+    from firmware_host.apps.foxglove.telemetry import YIELD_EVERY_S
 
     arm = load_arm_config(Path(__file__).resolve().parent.parent / "configs" / "arm.yaml")
     print(f"{'sink':<30} {'cycles':>6} {'late µs med':>7} {'p99':>8} {'max':>8} {'missed':>6} "

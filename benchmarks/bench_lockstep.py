@@ -2,7 +2,7 @@
 
 Run: `python -m benchmarks.bench_lockstep [--seconds 14]`. The default demo scenario (the
 `wirearm demo --lockstep` jog script, tip weight at 6 s) runs through
-`firmware_host.lockstep.LockstepLoop`: plant + executive + pendant on one simulated clock,
+`firmware_host.apps.lockstep_loop.LockstepLoop`: plant + executive + pendant on one simulated clock,
 frames over the harness's in-process bus (`sim.local_bus`). Rows:
 
 - *lock-step*: the loop as shipped, nothing timed inside it: wall s and CPU s of this process
@@ -37,8 +37,8 @@ from controller.control_config import ControlConfig, load_control_config
 from drivers import BusConfig, load_bus_config
 from drivers.config import FrameIds
 from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_frames
-from firmware_host.demo import DemoSettings, plant_config
-from firmware_host.lockstep import LockstepLoop
+from firmware_host.apps.demo import DemoSettings, plant_config
+from firmware_host.apps.lockstep_loop import LockstepLoop
 from sim.config import SimConfig, load_sim_config
 from sim.local_bus import LocalHub
 

@@ -6,8 +6,8 @@ whole process for 50-200 ms a few times per 10 s, so it prints what it measured 
 issue's target was met, and never fails on a miss.
 
 Per rate, one after the other: the bare loop (`DeadlineSchedule` + `RealClock`, no work), then
-the executive through `firmware_host.realtime.run_loop` with a telemetry writer, the simulated
-plant in a forked child (`sim.realtime.run_realtime`) on the other end of an `sim.ipc_bus`
+the executive through `firmware_host.core.realtime_loop.run_loop` with a telemetry writer, the
+simulated plant in a forked child (`sim.realtime.run_realtime`) on the other end of an `sim.ipc_bus`
 socket pair, and a scripted jog moving the target. Columns: cycle compute time (the whole
 `Executive.cycle`), the control law alone (`TensionController.update`), lateness (wake-up after
 the deadline), missed deadlines per 10,000 (all, and those not inside a stall), stalls (gaps

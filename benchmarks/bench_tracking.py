@@ -34,9 +34,9 @@ from controller.control_law import ControlInput, ControlOutput, Mode, TensionCon
 from drivers import load_bus_config
 from drivers.config import FrameIds
 from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_frames
-from firmware_host.demo import DemoSettings, run_demo, summarize
-from firmware_host.lockstep import LockstepLoop
-from firmware_host.state_machine import State
+from firmware_host.apps.demo import DemoSettings, run_demo, summarize
+from firmware_host.apps.lockstep_loop import LockstepLoop
+from firmware_host.core.state_machine import State
 from sim.config import load_sim_config
 from sim.variants import FAMILY, PlantVariant, apply_variant, sampled_family
 

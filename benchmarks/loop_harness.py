@@ -2,9 +2,10 @@
 
 - `run_bare`: the same `DeadlineSchedule` + `RealClock` as the executive's loop, doing nothing.
 - `run_executive`: the plant in a forked child (`sim.realtime.run_realtime` on its end of an
-  `IpcBus` pair), the `Executive` in this process through `firmware_host.realtime.run_loop`
-  with a telemetry writer, as `wirearm run` has it. The measured window starts once the
-  executive has been in RUN for `SETTLE_S`; a scripted jog keeps the target moving all along.
+  `IpcBus` pair), the `Executive` in this process through
+  `firmware_host.core.realtime_loop.run_loop` with a telemetry writer, as `wirearm run` has it.
+  The measured window starts once the executive has been in RUN for `SETTLE_S`; a scripted
+  jog keeps the target moving all along.
 
 The configs are the shipped ones except where this machine's stalls (the whole VM stops for
 50-200 ms a few times per 10 s) would fault the loop, which would then measure FAULT cycles
@@ -36,16 +37,16 @@ from controller.control_config import ControlConfig, load_control_config
 from drivers import BusConfig, load_bus_config
 from drivers.config import FrameIds
 from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_frames
-from firmware_host.executive import CycleReport, Executive
-from firmware_host.realtime import (
+from firmware_host.core.executive import CycleReport, Executive
+from firmware_host.core.realtime_loop import (
     apply_helper_thread_settings,
     apply_realtime_settings,
     release_realtime_settings,
     run_loop,
 )
-from firmware_host.state_machine import Event, State
-from firmware_host.telemetry import TelemetryWriter
-from firmware_host.timing import DeadlineSchedule, RealClock
+from firmware_host.core.state_machine import Event, State
+from firmware_host.core.telemetry import TelemetryWriter
+from firmware_host.core.timing import DeadlineSchedule, RealClock
 from sim.config import SimConfig, load_sim_config
 from sim.ipc_bus import IpcBus
 from sim.plant import Plant

@@ -84,7 +84,7 @@ class ControllerCommandKind(enum.IntEnum):
 
 
 class HeartbeatState(enum.IntEnum):
-    """The executive's states (firmware_host.state_machine.State is this enum), as the
+    """The executive's states (firmware_host.core.state_machine.State is this enum), as the
     heartbeat's state byte."""
 
     STARTUP = 0

@@ -32,12 +32,12 @@ from drivers.codec import (
     next_counter,
 )
 from drivers.config import FrameIds
-from firmware_host.executive import CycleReport, Executive
-from firmware_host.telemetry import TelemetryWriter
+from firmware_host.core.executive import CycleReport, Executive
+from firmware_host.core.telemetry import TelemetryWriter
 
 
 class FakeClock:
-    """A `firmware_host.timing.Clock` on simulated seconds: `sleep_until` jumps there, and
+    """A `firmware_host.core.timing.Clock` on simulated seconds: `sleep_until` jumps there, and
     `spend` stands for a cycle's compute time (to make cycles overrun)."""
 
     def __init__(self) -> None:

@@ -14,10 +14,10 @@ from drivers import BusConfig, MotorDrive, load_bus_config
 from drivers.codec import decode_heartbeat
 from drivers.config import FrameIds
 from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_frames
-from firmware_host.executive import CycleReport
-from firmware_host.lockstep import LockstepLoop
-from firmware_host.state_machine import State
-from firmware_host.telemetry import TelemetrySink
+from firmware_host.apps.lockstep_loop import LockstepLoop
+from firmware_host.core.executive import CycleReport
+from firmware_host.core.state_machine import State
+from firmware_host.core.telemetry import TelemetrySink
 from sim.config import SimConfig, load_sim_config
 from sim.faults import FaultSpec, parse_fault
 from sim.truth import Truth

@@ -7,7 +7,7 @@ import numpy as np
 from controller.config import load_arm_config
 from controller.config.paths import shipped_root
 from controller.kinematics import joint_positions_m, wire_chord_lengths_m
-from firmware_host.arm_scene import arm_geometry
+from firmware_host.apps.foxglove.arm_scene import arm_geometry
 
 ARM = load_arm_config(shipped_root() / "configs" / "arm.yaml")
 

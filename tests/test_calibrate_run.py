@@ -13,7 +13,7 @@ from controller.config import load_arm_config
 from controller.control_config import load_control_config
 from controller.control_law import TensionController
 from controller.experiment import ExperimentPlan, ProgramStatus
-from firmware_host.calibrate import CalibrationAbortedError, run_lockstep, with_auto_run
+from firmware_host.apps.calibrate import CalibrationAbortedError, run_lockstep, with_auto_run
 from firmware_host.cli import main
 from tests.conftest import REPO
 from tests.loop_support import ARM, BUS, CONTROL, SIM
@@ -101,9 +101,9 @@ def test_lockstep_calibration_writes_loadable_configs_close_to_the_plant(tmp_pat
 
 def test_an_estop_during_an_experiment_aborts_with_the_drives_disabled() -> None:
     from drivers.codec import DriveState, EStop, encode_estop
-    from firmware_host.calibrate import CalibrationSession, make_program
-    from firmware_host.lockstep import LockstepLoop
-    from firmware_host.state_machine import State
+    from firmware_host.apps.calibrate import CalibrationSession, make_program
+    from firmware_host.apps.lockstep_loop import LockstepLoop
+    from firmware_host.core.state_machine import State
     from tests.loop_support import IDS
 
     control = with_auto_run(CONTROL)

@@ -17,8 +17,8 @@ import pytest
 from controller.config import load_arm_config
 from controller.control_config import load_control_config
 from drivers.config import BusConfig, DriveConfig, load_bus_config
-from firmware_host.preflight import Report, RigConfigs, Severity, Verdict, build_report
-from firmware_host.preflight.listen import (
+from firmware_host.apps.preflight import Report, RigConfigs, Severity, Verdict, build_report
+from firmware_host.apps.preflight.listen import (
     PROBE_COMMAND_PERIOD_S,
     PROBE_COMMANDS,
     disable_command,

@@ -15,10 +15,10 @@ from drivers import codec
 from drivers.codec import DriveFault, DriveState, DriveStatus, EStop, Heartbeat, Jog, Tension
 from drivers.codec import TensionFlag as Flag
 from drivers.config import FrameIds, load_bus_config
-from firmware_host.preflight import Report, RigConfigs, Severity, Verdict, build_report
-from firmware_host.preflight.interface import _sysfs_link_state, link_findings, parse_ip_link
-from firmware_host.preflight.sdo import decode_upload_response, encode_upload_request
-from firmware_host.preflight.unexpected import who_might_send
+from firmware_host.apps.preflight import Report, RigConfigs, Severity, Verdict, build_report
+from firmware_host.apps.preflight.interface import _sysfs_link_state, link_findings, parse_ip_link
+from firmware_host.apps.preflight.sdo import decode_upload_response, encode_upload_request
+from firmware_host.apps.preflight.unexpected import who_might_send
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 BUS = load_bus_config(CONFIGS / "bus.yaml")

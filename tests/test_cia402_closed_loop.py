@@ -14,8 +14,8 @@ from controller.config import load_arm_config
 from controller.control_config import load_control_config
 from drivers.codec import DriveFault
 from drivers.config import BusConfig, DriveConfig
-from firmware_host.executive import Executive
-from firmware_host.state_machine import FaultReason, State
+from firmware_host.core.executive import Executive
+from firmware_host.core.state_machine import FaultReason, State
 from sim.config import load_sim_config
 from sim.lockstep import LockstepBus
 from sim.plant import Plant

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from firmware_host.cli import main
-from firmware_host.state_machine import State
-from firmware_host.telemetry import COLUMNS, read_telemetry
+from firmware_host.core.state_machine import State
+from firmware_host.core.telemetry import COLUMNS, read_telemetry
 
 pytestmark = pytest.mark.slow  # whole CLI runs (demo, run + sim, plot)
 

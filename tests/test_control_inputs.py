@@ -8,8 +8,8 @@ import inspect
 from pathlib import Path
 
 from controller.control_law import ControlInput, TensionController
-from firmware_host.executive import Executive
-from firmware_host.telemetry import COLUMNS, Record
+from firmware_host.core.executive import Executive
+from firmware_host.core.telemetry import COLUMNS, Record
 from tests.loop_support import make_loop
 
 CONTROLLER_DIR = Path(__file__).resolve().parent.parent / "controller"

@@ -7,8 +7,8 @@ from collections.abc import Sequence
 
 import pytest
 
-from firmware_host.demo import Sample, tension_chatter_n
-from firmware_host.state_machine import State
+from firmware_host.apps.demo import Sample, tension_chatter_n
+from firmware_host.core.state_machine import State
 
 PERIOD_S = 0.002
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from firmware_host.cli import main
-from firmware_host.telemetry import read_telemetry
+from firmware_host.core.telemetry import read_telemetry
 
 pytestmark = pytest.mark.slow  # every test here is a lock-step demo run
 

@@ -21,10 +21,10 @@ from pathlib import Path
 
 import pytest
 
+from firmware_host.apps.demo import DemoResult, realtime_verdict
+from firmware_host.apps.demo_realtime import PlantReport, WorldClock
 from firmware_host.cli import main
-from firmware_host.demo import DemoResult, realtime_verdict
-from firmware_host.demo_realtime import PlantReport, WorldClock
-from firmware_host.timing import CycleTiming, DeadlineSchedule, RealClock
+from firmware_host.core.timing import CycleTiming, DeadlineSchedule, RealClock
 
 BARE_MISS_LIMIT = 0.05
 PERIOD_S = 0.002

@@ -23,7 +23,7 @@ from drivers.config import BusConfig, FrameIds
 from drivers.health import HealthState, RejectReason
 from drivers.jog import OperatorInput
 from drivers.loadcell import LoadCell
-from firmware_host.state_machine import FaultReason, State
+from firmware_host.core.state_machine import FaultReason, State
 from tests.loop_support import make_loop
 
 CONFIG = BusConfig()

@@ -10,7 +10,7 @@ from typing import Any
 
 from controller.config.paths import shipped_root
 from controller.control_config import load_control_config
-from firmware_host import foxglove_channels as fc
+from firmware_host.apps.foxglove import channels as fc
 
 LAYOUT = Path(__file__).resolve().parent.parent / "docs" / "foxglove-layout.json"
 SCHEMAS = {fc.TENSION_TOPIC: fc.TENSION_SCHEMA, fc.PULLEY_TOPIC: fc.PULLEY_SCHEMA,

@@ -24,11 +24,11 @@ from controller.config import load_arm_config
 from controller.config.paths import shipped_root
 from controller.control_config import load_control_config
 from drivers import load_bus_config
-from firmware_host import foxglove_channels as fc
-from firmware_host.foxglove_telemetry import FoxgloveTelemetry, Rates
-from firmware_host.lockstep import LockstepLoop
-from firmware_host.remote_jog import RemoteJog, TeleopListener
-from firmware_host.state_machine import State
+from firmware_host.apps.foxglove import channels as fc
+from firmware_host.apps.foxglove.remote_jog import RemoteJog, TeleopListener
+from firmware_host.apps.foxglove.telemetry import FoxgloveTelemetry, Rates
+from firmware_host.apps.lockstep_loop import LockstepLoop
+from firmware_host.core.state_machine import State
 from sim.config import load_sim_config
 from tests.foxglove_ws import FoxgloveClient, twist
 

@@ -25,8 +25,8 @@ from drivers.codec import (
     encode_controller_command,
     encode_estop,
 )
-from firmware_host.lockstep import LockstepLoop
-from firmware_host.state_machine import FaultReason, State
+from firmware_host.apps.lockstep_loop import LockstepLoop
+from firmware_host.core.state_machine import FaultReason, State
 from tests.loop_support import (
     ARM,
     BUS,

@@ -27,8 +27,8 @@ from drivers.codec import (
 from drivers.config import BusConfig, DriveConfig
 from drivers.odrive_codec import AxisState
 from drivers.teleop_script import OperatorFrames
-from firmware_host.lockstep import LockstepLoop
-from firmware_host.state_machine import FaultReason, State
+from firmware_host.apps.lockstep_loop import LockstepLoop
+from firmware_host.core.state_machine import FaultReason, State
 from sim.cia402_slave import Cia402Slave
 from sim.odrive_node import OdriveNode
 from tests.loop_support import BUS, CONTROL, IDS, PERIOD_S, make_loop, no_weight, run

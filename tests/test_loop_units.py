@@ -19,11 +19,11 @@ from controller.teleop import TargetGenerator
 from controller.tip_observer import tip_angle_from_wires
 from drivers.codec import DriveState
 from drivers.health import HealthState
-from firmware_host.cycle_inputs import DeviceSnapshot
-from firmware_host.state_machine import TRANSITIONS, Event, FaultReason, State, StateMachine
-from firmware_host.telemetry import COLUMNS, TelemetryWriter, read_telemetry
-from firmware_host.timing import DeadlineSchedule
-from firmware_host.watchdog import Watchdog
+from firmware_host.core.cycle_inputs import DeviceSnapshot
+from firmware_host.core.state_machine import TRANSITIONS, Event, FaultReason, State, StateMachine
+from firmware_host.core.telemetry import COLUMNS, TelemetryWriter, read_telemetry
+from firmware_host.core.timing import DeadlineSchedule
+from firmware_host.core.watchdog import Watchdog
 from tests.conftest import REPO
 
 CONTROL = load_control_config(REPO / "configs" / "control.yaml")
@@ -334,7 +334,7 @@ def test_telemetry_on_an_unwritable_path_fails_at_start(tmp_path: Path) -> None:
 
 
 def test_timing_sample_windows_are_bounded() -> None:
-    from firmware_host.timing import SAMPLE_WINDOW, CycleTiming
+    from firmware_host.core.timing import SAMPLE_WINDOW, CycleTiming
 
     timing = CycleTiming(0.001)
     timing.lateness_s.extend([0.0] * (SAMPLE_WINDOW + 10))

@@ -20,10 +20,10 @@ from mcap.reader import make_reader
 from controller.config import load_arm_config
 from controller.config.paths import shipped_root
 from controller.kinematics import joint_positions_m
-from firmware_host import foxglove_channels as fc
+from firmware_host.apps.foxglove import channels as fc
+from firmware_host.apps.foxglove.mcap_log import read_mcap_telemetry
 from firmware_host.cli import main
-from firmware_host.mcap_log import read_mcap_telemetry
-from firmware_host.telemetry import COLUMNS, Record, read_telemetry
+from firmware_host.core.telemetry import COLUMNS, Record, read_telemetry
 
 DURATION_S = 3.0
 RATE_HZ = 500.0  # configs/control.yaml
@@ -183,7 +183,7 @@ def test_the_fast_cycle_encoding_is_the_json_of_the_record() -> None:
 
 
 def test_every_record_is_in_the_file_or_counted_as_dropped(tmp_path: Path) -> None:
-    from firmware_host.foxglove_telemetry import FoxgloveTelemetry
+    from firmware_host.apps.foxglove.telemetry import FoxgloveTelemetry
 
     arm = load_arm_config(shipped_root() / "configs" / "arm.yaml")
     path = tmp_path / "burst.mcap"

@@ -22,7 +22,7 @@ from mcap.reader import make_reader
 from mcap.records import Message
 from mcap.stream_reader import StreamReader
 
-from firmware_host.foxglove_channels import CYCLE_TOPIC
+from firmware_host.apps.foxglove.channels import CYCLE_TOPIC
 
 pytestmark = pytest.mark.slow  # lock-step runs to a file, then Ctrl-C / kill
 

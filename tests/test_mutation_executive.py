@@ -13,9 +13,9 @@ import pytest
 
 from controller.control_config import ControlConfig
 from drivers.codec import DriveControl, Target, encode_target
-from firmware_host.executive import CycleReport, Executive
-from firmware_host.realtime import run_loop
-from firmware_host.state_machine import TRANSITIONS, Event, FaultReason, State, StateMachine
+from firmware_host.core.executive import CycleReport, Executive
+from firmware_host.core.realtime_loop import run_loop
+from firmware_host.core.state_machine import TRANSITIONS, Event, FaultReason, State, StateMachine
 from tests.fake_devices import DeviceBus, FakeClock, make_executive, step
 from tests.loop_support import ARM, BUS, CONTROL, IDS
 

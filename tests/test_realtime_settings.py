@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from firmware_host.cli import main
-from firmware_host.realtime import (
+from firmware_host.core.realtime_loop import (
     RealtimeReport,
     apply_helper_thread_settings,
     release_realtime_settings,

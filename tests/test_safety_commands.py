@@ -16,9 +16,9 @@ import pytest
 from drivers import codec
 from drivers.codec import DriveControl, DriveState, DriveStatus
 from drivers.health import HealthState
-from firmware_host.command_guard import CommandGuard
-from firmware_host.lockstep import LockstepLoop
-from firmware_host.state_machine import State
+from firmware_host.apps.lockstep_loop import LockstepLoop
+from firmware_host.core.command_guard import CommandGuard
+from firmware_host.core.state_machine import State
 from tests.loop_support import BUS, CONTROL, IDS, make_loop
 
 Attack = Callable[[float, list[can.Message]], list[can.Message]]

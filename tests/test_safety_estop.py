@@ -15,9 +15,9 @@ from drivers.teleop_script import (
     parse_jog_script,
     scheduled_frames,
 )
-from firmware_host.cycle_report import CycleReport
-from firmware_host.lockstep import LockstepLoop
-from firmware_host.state_machine import State
+from firmware_host.apps.lockstep_loop import LockstepLoop
+from firmware_host.core.cycle_report import CycleReport
+from firmware_host.core.state_machine import State
 from tests.loop_support import ARM, BUS, CONTROL, IDS, SIM, make_loop
 from tests.test_safety_commands import run_attacked
 

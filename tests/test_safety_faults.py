@@ -7,7 +7,7 @@ import pytest
 
 from drivers.codec import ControllerCommand, ControllerCommandKind, encode_controller_command
 from drivers.dispatch import CAN_ERR_BUSOFF
-from firmware_host.state_machine import FaultReason, State
+from firmware_host.core.state_machine import FaultReason, State
 from tests.loop_support import IDS, make_loop
 from tests.test_safety_commands import Attack, run_attacked
 

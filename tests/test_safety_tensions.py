@@ -11,8 +11,8 @@ import pytest
 from controller.control_types import ControlOutput
 from drivers import codec
 from drivers.codec import Tension, TensionFlag
-from firmware_host.state_machine import FaultReason, State
-from firmware_host.tension_check import TensionCrossCheck
+from firmware_host.core.state_machine import FaultReason, State
+from firmware_host.core.tension_check import TensionCrossCheck
 from tests.loop_support import CONTROL, IDS, make_loop
 from tests.test_safety_commands import Attack, run_attacked
 
@@ -66,7 +66,7 @@ def test_a_load_cell_reading_a_fifth_of_its_wire_never_takes_it_past_the_limits(
 
 
 def test_the_shipped_plant_with_the_demo_jogs_stays_well_inside_the_bound() -> None:
-    from firmware_host.demo import DEMO_SCRIPT
+    from firmware_host.apps.demo import DEMO_SCRIPT
 
     with make_loop(script=DEMO_SCRIPT) as loop:
         out = run_attacked(loop, 10.0, lambda now, heard: [])

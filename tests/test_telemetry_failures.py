@@ -15,10 +15,10 @@ from pathlib import Path
 
 import pytest
 
-from firmware_host.executive import CycleReport
-from firmware_host.realtime import run_loop
-from firmware_host.state_machine import State
-from firmware_host.telemetry import COLUMNS, Record, TelemetryWriter
+from firmware_host.core.executive import CycleReport
+from firmware_host.core.realtime_loop import run_loop
+from firmware_host.core.state_machine import State
+from firmware_host.core.telemetry import COLUMNS, Record, TelemetryWriter
 from tests.fake_devices import FakeClock, make_executive
 from tests.loop_support import ARM, BUS, CONTROL
 

@@ -24,8 +24,8 @@ from controller.calibration.result import (
     check_fit,
 )
 from controller.experiment import ExperimentPlan, ProgramStatus
-from firmware_host import calibration_output as output
-from firmware_host.calibrate import (
+from firmware_host.apps import calibration_output as output
+from firmware_host.apps.calibrate import (
     PROTRACTOR_STD_RAD,
     CalibrationAbortedError,
     ExperimentRun,
@@ -163,7 +163,7 @@ def _experiments(args: argparse.Namespace, configs: LoopConfigs, zero_pose: floa
                             progress=progress.update, timeout_s=args.timeout)
     from drivers import BusOpenError, open_bus
     from drivers.config import FrameIds
-    from firmware_host.executive import Executive
+    from firmware_host.core.executive import Executive
 
     program = make_program(configs.arm, control, plan)
     try:

@@ -21,14 +21,14 @@ from typing import Any
 import can
 
 from drivers import BusOpenError, open_bus
+from firmware_host.apps.preflight import Report, RigConfigs, build_report
+from firmware_host.apps.preflight.findings import error
+from firmware_host.apps.preflight.interface import LinkState, read_link_state
+from firmware_host.apps.preflight.listen import listen, probe_cia402, probe_wirearm
+from firmware_host.apps.preflight.sdo import NodeProbe
+from firmware_host.apps.preflight.traffic import Heard
 from firmware_host.commands.common import add_bus_arguments, add_config_arguments, load_loop_configs
 from firmware_host.errors import UserError
-from firmware_host.preflight import Report, RigConfigs, build_report
-from firmware_host.preflight.findings import error
-from firmware_host.preflight.interface import LinkState, read_link_state
-from firmware_host.preflight.listen import listen, probe_cia402, probe_wirearm
-from firmware_host.preflight.sdo import NodeProbe
-from firmware_host.preflight.traffic import Heard
 
 DEFAULT_LISTEN_S = 2.0
 

@@ -15,6 +15,8 @@ from typing import Any
 
 from drivers import BusConfig
 from drivers.config import DRIVE_PROTOCOLS
+from firmware_host.apps.demo import DEMO_SCRIPT, DemoSettings, run_demo, summarize
+from firmware_host.apps.plot import plot_telemetry
 from firmware_host.commands.common import (
     CONFIG_DIR,
     add_config_arguments,
@@ -23,10 +25,8 @@ from firmware_host.commands.common import (
     realtime_cpu,
 )
 from firmware_host.commands.telemetry_options import add_telemetry_arguments, open_telemetry
-from firmware_host.demo import DEMO_SCRIPT, DemoSettings, run_demo, summarize
+from firmware_host.core.executive import CycleReport
 from firmware_host.errors import UserError
-from firmware_host.executive import CycleReport
-from firmware_host.plot import plot_telemetry
 from sim.config import load_sim_config
 from sim.faults import FaultSpec, fault_kinds, parse_fault
 

@@ -167,7 +167,7 @@ def describe_heartbeat(watch: HeartbeatWatch, now: float) -> str:
 def _fault_name(code: int) -> str:
     # The executive owns the fault codes; a jog tool without it still shows the number.
     try:
-        from firmware_host.state_machine import FaultReason
+        from firmware_host.core.state_machine import FaultReason
 
         return FaultReason(code).name
     except (ImportError, ValueError):

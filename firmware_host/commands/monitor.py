@@ -5,7 +5,7 @@ frame rate and the latest values, and it counts rejections (unknown ID, bad CRC,
 ...) by reason. `--duration S --json` makes it a non-interactive tool for tests and scripts.
 `--record FILE` writes every received frame through python-can's own loggers (`.blf`, `.asc`,
 `.log`, `.csv` by suffix) for replay (`python -m can.player`) and standard tools, or the
-decoded frames as MCAP (`.mcap`, the foxglove extra: `firmware_host.mcap_bus`).
+decoded frames as MCAP (`.mcap`, the foxglove extra: `firmware_host.apps.foxglove.mcap_bus`).
 """
 
 from __future__ import annotations
@@ -169,7 +169,7 @@ class _Recorder:
 def _recorder(path: Path, config: BusConfig) -> _Recorder | Any:
     if path.suffix.lower() != ".mcap":
         return _Recorder(path)
-    from firmware_host.mcap_bus import McapBusRecorder
+    from firmware_host.apps.foxglove.mcap_bus import McapBusRecorder
 
     decoders = {frame_id: (name, _DECODERS[name.rstrip("0123456789")])
                 for name, frame_id in FrameIds(config).named_ids().items()}

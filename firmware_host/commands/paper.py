@@ -50,13 +50,13 @@ def register(subparsers: Any) -> None:
 
 def run_paper(args: argparse.Namespace) -> int:
     # Imported here: matplotlib costs ~0.5 s and no other command needs it.
-    from firmware_host.commands.calibrate_shapes import PAPER_FIT, paper_shapes_fit
-    from firmware_host.paper_figures import (
+    from firmware_host.apps.paper_figures import (
         RESIDUAL_TOLERANCE_MM,
         exp1_length_table,
         format_length_table,
         write_figures,
     )
+    from firmware_host.commands.calibrate_shapes import PAPER_FIT, paper_shapes_fit
 
     arm = load_arm_config(args.config)
     rows = exp1_length_table(arm)

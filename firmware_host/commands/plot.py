@@ -6,8 +6,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from firmware_host.apps.plot import plot_telemetry
 from firmware_host.errors import UserError
-from firmware_host.plot import plot_telemetry
 
 
 def register(subparsers: Any) -> None:

@@ -24,15 +24,15 @@ from firmware_host.commands.common import (
     realtime_cpu,
 )
 from firmware_host.commands.telemetry_options import add_telemetry_arguments, open_telemetry
-from firmware_host.errors import UserError
-from firmware_host.executive import CycleReport, Executive
-from firmware_host.realtime import (
+from firmware_host.core.executive import CycleReport, Executive
+from firmware_host.core.realtime_loop import (
     apply_helper_thread_settings,
     apply_realtime_settings,
     release_realtime_settings,
     run_loop,
 )
-from firmware_host.timing import RealClock
+from firmware_host.core.timing import RealClock
+from firmware_host.errors import UserError
 
 
 def register(subparsers: Any) -> None:

@@ -21,11 +21,11 @@ from controller.config import ArmConfig
 from controller.control_config import ControlConfig
 from controller.statics import TipLoad
 from drivers import BusConfig
+from firmware_host.apps.foxglove.channels import TELEOP_TOPIC
+from firmware_host.apps.foxglove.mcap_log import TelemetryTee
+from firmware_host.apps.foxglove.remote_jog import RemoteJog, TeleopListener
+from firmware_host.core.telemetry import TelemetrySink, TelemetryWriter
 from firmware_host.errors import UserError
-from firmware_host.foxglove_channels import TELEOP_TOPIC
-from firmware_host.mcap_log import TelemetryTee
-from firmware_host.remote_jog import RemoteJog, TeleopListener
-from firmware_host.telemetry import TelemetrySink, TelemetryWriter
 
 LOOPBACK = "127.0.0.1"
 LOG_FORMATS = ("csv", "mcap", "both")
@@ -131,7 +131,7 @@ def open_telemetry(args: argparse.Namespace, csv_path: Path | None, *, arm: ArmC
             result.csv = stack.enter_context(TelemetryWriter(csv_path))
             sinks.append(result.csv)
         if mcap_path is not None or address is not None:
-            from firmware_host.foxglove_telemetry import FoxgloveTelemetry
+            from firmware_host.apps.foxglove.telemetry import FoxgloveTelemetry
 
             listener = None
             if address is not None and bus is not None:
@@ -172,14 +172,14 @@ def _listening_line(host: str, port: int | None, allow_jog: bool | None) -> str:
 @contextlib.contextmanager
 def open_plant_telemetry(args: argparse.Namespace, arm: ArmConfig,
                          config_paths: Sequence[Path]) -> Iterator[Any]:
-    """`wirearm sim`: the plant's truth as MCAP / live (`firmware_host.foxglove_plant`), or
+    """`wirearm sim`: the plant's truth as MCAP / live (`firmware_host.apps.foxglove.plant`), or
     None when neither is asked for (the plant writes no CSV)."""
     want_mcap = args.mcap is not None
     address = parse_address(args.foxglove) if args.foxglove else None
     if not want_mcap and address is None:
         yield None
         return
-    from firmware_host.foxglove_plant import PlantTelemetry
+    from firmware_host.apps.foxglove.plant import PlantTelemetry
 
     with PlantTelemetry(arm, mcap_path=args.mcap if want_mcap else None, server_at=address,
                         attachments=[p for p in config_paths if p.is_file()]) as telemetry:

@@ -35,7 +35,7 @@ from drivers.codec import (
 )
 from drivers.config import FrameIds, load_bus_config
 from drivers.errors import FrameError
-from firmware_host.state_machine import FaultReason, State
+from firmware_host.core.state_machine import FaultReason, State
 from tests.vcan.processes import ProcessGroup
 
 REPO = Path(__file__).resolve().parents[2]

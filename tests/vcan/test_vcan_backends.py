@@ -21,7 +21,7 @@ import yaml
 
 from drivers.cia402_codec import SYNC_ID, cia402_frame_ids
 from drivers.odrive_codec import odrive_frame_ids
-from firmware_host.state_machine import FaultReason, State
+from firmware_host.core.state_machine import FaultReason, State
 from tests.vcan.closed_loop import (
     EXIT_S,
     FAULT_S,

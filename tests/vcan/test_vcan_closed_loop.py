@@ -21,7 +21,7 @@ from typing import Any
 import pytest
 
 from drivers.codec import DriveFault, DriveState, DriveStatus, Tension, TensionFlag, encode_tension
-from firmware_host.state_machine import FaultReason, State
+from firmware_host.core.state_machine import FaultReason, State
 from tests.vcan.closed_loop import (
     EXIT_S,
     FAULT_S,

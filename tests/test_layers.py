@@ -1,0 +1,45 @@
+"""The embedded core stands alone: no simulator, no plotting, no Foxglove, no application."""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+CORE_DIR = Path(__file__).resolve().parent.parent / "firmware_host" / "core"
+FORBIDDEN = ("sim", "matplotlib", "foxglove", "mcap", "firmware_host.apps",
+             "firmware_host.commands")
+
+
+def _imported(path: Path) -> list[str]:
+    names: list[str] = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            names.extend(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names.append(node.module)
+    return names
+
+
+def _forbidden(name: str) -> bool:
+    return any(name == root or name.startswith(root + ".") for root in FORBIDDEN)
+
+
+def test_no_core_module_imports_the_simulator_plots_or_applications() -> None:
+    modules = sorted(CORE_DIR.glob("*.py"))
+    assert len(modules) > 10  # the core is here (a moved package would leave this empty)
+    for path in modules:
+        assert not [name for name in _imported(path) if _forbidden(name)], path
+
+
+def test_importing_the_whole_core_loads_none_of_them() -> None:
+    """Transitively too: through `drivers` and `controller`."""
+    names = [f"firmware_host.core.{path.stem}" for path in sorted(CORE_DIR.glob("*.py"))
+             if path.stem != "__init__"]
+    script = ("import sys\n" + "".join(f"import {name}\n" for name in names)
+              + "print(' '.join(sorted(sys.modules)))")
+    loaded = subprocess.run([sys.executable, "-c", script], check=True, capture_output=True,
+                            text=True).stdout.split()
+    assert "firmware_host.core.executive" in loaded
+    assert not [name for name in loaded if _forbidden(name)]
