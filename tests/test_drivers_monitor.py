@@ -11,6 +11,7 @@ from pathlib import Path
 import can
 import pytest
 
+from controller.config.paths import default_config_path
 from drivers import codec
 from drivers.bus import open_bus
 from drivers.codec import EStop, Heartbeat, Tension, TensionFlag
@@ -144,5 +145,11 @@ def test_monitor_refuses_a_non_positive_duration():
 
 def test_the_default_config_is_the_shipped_bus_yaml():
     args = parse([])
-    assert Path(args.config) == Path(monitor.DEFAULT_CONFIG)
-    assert load_bus_config(args.config) == load_bus_config(REPO / "configs" / "bus.yaml")
+    assert Path(args.bus_config) == default_config_path("bus.yaml")
+    assert load_bus_config(args.bus_config) == load_bus_config(REPO / "configs" / "bus.yaml")
+
+
+def test_the_old_config_spelling_still_names_the_bus_yaml():
+    with pytest.warns(DeprecationWarning, match="--config is deprecated here, use --bus-config"):
+        args = parse(["--config", str(REPO / "configs" / "bus.yaml")])
+    assert Path(args.bus_config) == REPO / "configs" / "bus.yaml"

@@ -23,6 +23,7 @@ from controller.calibration.result import (
     calibrated_configs,
     check_fit,
 )
+from controller.config.paths import default_config_path
 from controller.experiment import ExperimentPlan, ProgramStatus
 from firmware_host.apps import calibration_output as output
 from firmware_host.apps.calibrate import (
@@ -36,10 +37,10 @@ from firmware_host.apps.calibrate import (
     with_auto_run,
 )
 from firmware_host.commands.common import (
-    CONFIG_DIR,
     LoopConfigs,
     add_bus_arguments,
     add_config_arguments,
+    add_config_option,
     load_loop_configs,
 )
 from firmware_host.errors import UserError
@@ -67,8 +68,7 @@ def register(subparsers: Any) -> None:
                        help="against the simulated plant on one simulated clock (deterministic)")
     where.add_argument("--from-shapes", type=Path, metavar="CSV",
                        help="offline: fit k, d, m and the base angle to measured shapes")
-    parser.add_argument("--sim-config", type=Path, default=CONFIG_DIR / "sim.yaml",
-                        metavar="YAML", help="with --lockstep: the plant's truth")
+    add_config_option(parser, "sim")  # with --lockstep: the plant's truth
     add_bus_arguments(parser, default_interface=None)
     parser.add_argument("--zero-pose-deg", type=float, metavar="A",
                         help="the tip angle measured (camera, protractor) at the end of "
@@ -130,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
                                         experiment_run.zero_pose_tip_angle_rad, zero_std)
         summary["parameters"] = calibrated.parameters
         where = "lock-step simulated plant" if args.lockstep else f"{args.interface} bus"
-        texts = output.render(calibrated, f"{args.config}, {args.control_config}",
+        texts = output.render(calibrated, f"{args.arm_config}, {args.control_config}",
                               f"the equal and differential sweeps on the {where}")
     except FitRefusedError as err:
         summary["refused"] = str(err)
@@ -144,8 +144,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _check_out_dir(out: Path) -> None:
-    resolved = out.resolve()
-    if resolved == CONFIG_DIR.resolve() or CONFIG_DIR.resolve() in resolved.parents:
+    resolved, shipped = out.resolve(), default_config_path("arm.yaml").parent.resolve()
+    if resolved == shipped or shipped in resolved.parents:
         raise UserError(f"--out {out}: the shipped configs are never overwritten; choose "
                         "another directory")
 

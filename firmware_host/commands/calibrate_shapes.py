@@ -39,7 +39,7 @@ def run_shapes(args: argparse.Namespace) -> int:
     from controller.control_config import load_control_config
     from firmware_host.commands.calibrate import print_table
 
-    arm = load_arm_config(args.config)
+    arm = load_arm_config(args.arm_config)
     control = load_control_config(args.control_config)
     if args.no_stops:
         arm = dataclasses.replace(arm, joint_stops_enabled=False)

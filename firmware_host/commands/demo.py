@@ -18,8 +18,8 @@ from drivers.config import DRIVE_PROTOCOLS
 from firmware_host.apps.demo import DEMO_SCRIPT, DemoSettings, run_demo, summarize
 from firmware_host.apps.plot import plot_telemetry
 from firmware_host.commands.common import (
-    CONFIG_DIR,
     add_config_arguments,
+    add_config_option,
     add_realtime_arguments,
     load_loop_configs,
     realtime_cpu,
@@ -57,8 +57,7 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--out", type=Path, default=Path("out/demo"), metavar="DIR",
                         help="telemetry.csv and demo.png go here (default: out/demo)")
     parser.add_argument("--no-plot", action="store_true", help="skip the PNG")
-    parser.add_argument("--sim-config", type=Path, default=CONFIG_DIR / "sim.yaml",
-                        metavar="YAML", help="the plant's truth (default: configs/sim.yaml)")
+    add_config_option(parser, "sim")
     add_config_arguments(parser)
     add_telemetry_arguments(parser)
     parser.set_defaults(func=run)
@@ -97,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     log_path = args.out / "telemetry.csv"
     show_status = not args.json or sys.stderr.isatty()
     status = _StatusLine(enabled=show_status)
-    paths = (args.config, args.control_config, args.bus_config, args.sim_config)
+    paths = (args.arm_config, args.control_config, args.bus_config, args.sim_config)
     with open_telemetry(args, log_path, arm=configs.arm, control=control, bus=bus_config,
                         config_paths=paths, metadata={"command": "demo"}) as telemetry:
         remote = telemetry.remote_jog

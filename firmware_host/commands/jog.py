@@ -13,7 +13,6 @@ grammar is in `drivers.teleop_script`; `--dry-run` prints the frames instead of 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import sys
 import time
@@ -23,10 +22,9 @@ from typing import Any
 
 import can
 
-from controller.config.paths import default_config_path
 from drivers.bus import BusWriter, open_bus
 from drivers.codec import ControllerCommandKind
-from drivers.config import BusConfig, FrameIds, load_bus_config
+from drivers.config import BusConfig, FrameIds
 from drivers.errors import DriverError
 from drivers.teleop_script import (
     JOG_PERIOD_S,
@@ -36,9 +34,9 @@ from drivers.teleop_script import (
     script_duration_s,
 )
 from drivers.teleop_sender import HeartbeatWatch, ScheduleSender, drain
+from firmware_host.commands.common import add_bus_arguments, add_config_option, bus_config_from_args
 from firmware_host.errors import UserError
 
-DEFAULT_CONFIG = default_config_path("bus.yaml")
 DEFAULT_RATE_RAD_S = 0.2
 RATE_STEP_RAD_S = 0.05
 DEFAULT_HOLD_S = 0.15  # > the ~30-40 ms key-repeat interval, < the 100 ms stop requirement x2
@@ -178,9 +176,8 @@ def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
         "jog", help="keyboard teleop, or a scripted jog sequence, over CAN",
         description=__doc__.split("\n\n")[0] if __doc__ else None)
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="bus.yaml")
-    parser.add_argument("--bus", help="python-can interface (virtual, socketcan, ...)")
-    parser.add_argument("--channel", help="channel (can0, vcan0, a virtual channel name)")
+    add_config_option(parser, "bus", ["--config"])
+    add_bus_arguments(parser)
     source = parser.add_mutually_exclusive_group()
     source.add_argument("--script", type=Path, metavar="FILE", help="jog script, one step a line")
     source.add_argument("--sequence", metavar="STEPS",
@@ -195,7 +192,7 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    config = load_bus_config(args.config)
+    config = bus_config_from_args(args)
     text = _script_text(args)
     if text is None:
         if args.dry_run:
@@ -212,7 +209,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"{t:8.3f} s  0x{msg.arbitration_id:03X} {names[msg.arbitration_id]:<17} "
                   f"{msg.data.hex(' ')}")
         return 0
-    bus = _open(config, args)
+    bus = _open(config)
     watch = HeartbeatWatch(FrameIds(config).heartbeat)
     try:
         print(f"jog: {len(steps)} steps, {script_duration_s(steps):.2f} s", flush=True)
@@ -237,11 +234,10 @@ def _script_text(args: argparse.Namespace) -> str | None:
         raise UserError(f"cannot read jog script {args.script}: {err.strerror}") from err
 
 
-def _open(config: BusConfig, args: argparse.Namespace) -> can.BusABC:
-    interface = dataclasses.replace(config.bus, interface=args.bus or config.bus.interface,
-                                    channel=args.channel or config.bus.channel)
+def _open(config: BusConfig) -> can.BusABC:
+    """The bus of `config` (with --bus/--channel already applied: `bus_config_from_args`)."""
     try:  # only heartbeats come back: the tool shows the controller's state, nothing else
-        return open_bus(interface, receive_ids=[FrameIds(config).heartbeat])
+        return open_bus(config.bus, receive_ids=[FrameIds(config).heartbeat])
     except DriverError as err:
         raise UserError(str(err)) from err
 
@@ -257,7 +253,7 @@ def _interactive(config: BusConfig, args: argparse.Namespace) -> int:
                        rate_limit_rad_s=config.limits.jog_rate_limit_rad_s,
                        target_limit_rad=config.limits.target_limit_rad,
                        rate_rad_s=args.rate, hold_s=args.hold_ms / 1e3)
-    bus = _open(config, args)
+    bus = _open(config)
     try:
         curses.wrapper(lambda screen: run_teleop(
             screen, bus, teleop, HeartbeatWatch(FrameIds(config).heartbeat),

@@ -17,7 +17,6 @@ from typing import Any
 import numpy as np
 
 from controller.config import ArmConfig, load_arm_config
-from controller.config.paths import default_config_path
 from controller.forward import ForwardSolution, forward_statics
 from controller.inverse import InverseSolution, InverseStatics, Target
 from controller.kinematics import (
@@ -29,8 +28,7 @@ from controller.kinematics import (
     wire_length_change_m,
 )
 from controller.statics import TipLoad
-
-DEFAULT_ARM_CONFIG = default_config_path("arm.yaml")
+from firmware_host.commands.common import add_config_option
 
 
 def finite_float(text: str) -> float:
@@ -45,8 +43,7 @@ def finite_float(text: str) -> float:
 
 
 def add_config_argument(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", type=Path, default=DEFAULT_ARM_CONFIG,
-                        help="arm configuration YAML (default: configs/arm.yaml)")
+    add_config_option(parser, "arm", ["--config"])
 
 
 def add_load_arguments(parser: argparse.ArgumentParser) -> None:
@@ -89,7 +86,7 @@ def register(subparsers: Any) -> None:
 
 
 def _arm_and_load(args: argparse.Namespace) -> tuple[ArmConfig, TipLoad]:
-    arm = load_arm_config(args.config)
+    arm = load_arm_config(args.arm_config)
     if args.no_stops:
         arm = dataclasses.replace(arm, joint_stops_enabled=False)
     return arm, TipLoad(fex_n=args.fex, fey_n=args.fey, me_nm=args.me)
@@ -163,7 +160,7 @@ def run_solve(args: argparse.Namespace) -> int:
     arm, load = _arm_and_load(args)
     if args.pretension is not None and not 0.0 <= args.pretension < arm.max_tension_n:
         raise ValueError(f"--pretension {args.pretension:g} N must be in [0, "
-                         f"{arm.max_tension_n:g}) N (max_tension_n of {args.config})")
+                         f"{arm.max_tension_n:g}) N (max_tension_n of {args.arm_config})")
     inverse = InverseStatics(arm, pretension_n=args.pretension)
     solution = inverse.solve(_target_from_args(args), load)
     report = solve_report(arm, solution)

@@ -23,15 +23,13 @@ from typing import Any
 
 import can
 
-from controller.config.paths import default_config_path
 from drivers import codec
 from drivers.bus import open_bus
-from drivers.config import BusConfig, FrameIds, load_bus_config
+from drivers.config import BusConfig, FrameIds
 from drivers.errors import DriverError, FrameError
 from drivers.receiver import CounterCheck
+from firmware_host.commands.common import add_bus_arguments, add_config_option, bus_config_from_args
 from firmware_host.errors import UserError
-
-DEFAULT_CONFIG = default_config_path("bus.yaml")
 
 _DECODERS: Mapping[str, Callable[[can.Message], Any]] = {
     "EStop": codec.decode_estop, "DriveCommand": codec.decode_drive_command,
@@ -179,9 +177,8 @@ def _recorder(path: Path, config: BusConfig) -> _Recorder | Any:
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser("monitor", help="live decoded view of the CAN bus",
                                    description=__doc__.split("\n\n")[0] if __doc__ else None)
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="bus.yaml")
-    parser.add_argument("--bus", help="python-can interface (virtual, socketcan, ...)")
-    parser.add_argument("--channel", help="channel (can0, vcan0, a virtual channel name)")
+    add_config_option(parser, "bus", ["--config"])
+    add_bus_arguments(parser)
     parser.add_argument("--duration", type=float, help="stop after S seconds (default: Ctrl-C)")
     parser.add_argument("--once", action="store_true",
                         help="print one summary and exit (after --duration, default 1 s)")
@@ -192,10 +189,8 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    config = load_bus_config(args.config)
-    interface = dataclasses.replace(
-        config.bus, interface=args.bus or config.bus.interface,
-        channel=args.channel or config.bus.channel)
+    config = bus_config_from_args(args)
+    interface = config.bus
     duration = args.duration if args.duration is not None else (1.0 if args.once else None)
     if duration is not None and duration <= 0:
         raise UserError(f"--duration must be positive, got {duration}")

@@ -13,9 +13,8 @@ from pathlib import Path
 from typing import Any
 
 from controller.config import load_arm_config
-from controller.config.paths import default_config_path
+from firmware_host.commands.common import add_config_option
 
-DEFAULT_ARM_CONFIG = default_config_path("arm.yaml")
 DEFAULT_OUT_DIR = Path("out/paper")
 
 JSON_HELP = """\
@@ -41,8 +40,7 @@ def register(subparsers: Any) -> None:
     )
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT_DIR, metavar="DIR",
                         help="directory for the PNGs (default: out/paper)")
-    parser.add_argument("--config", type=Path, default=DEFAULT_ARM_CONFIG,
-                        help="arm configuration YAML (default: configs/arm.yaml)")
+    add_config_option(parser, "arm", ["--config"])
     parser.add_argument("--json", action="store_true",
                         help="print the table as one JSON object (keys below)")
     parser.set_defaults(func=run_paper)
@@ -58,7 +56,7 @@ def run_paper(args: argparse.Namespace) -> int:
     )
     from firmware_host.commands.calibrate_shapes import PAPER_FIT, paper_shapes_fit
 
-    arm = load_arm_config(args.config)
+    arm = load_arm_config(args.arm_config)
     rows = exp1_length_table(arm)
     figures = write_figures(arm, args.out)
     shapes = paper_shapes_fit(arm)

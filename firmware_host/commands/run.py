@@ -8,14 +8,12 @@ import math
 import signal
 import sys
 import threading
-from collections.abc import Mapping
 from pathlib import Path
 from types import FrameType
 from typing import Any
 
 from drivers import BusOpenError, open_bus
 from drivers.config import FrameIds
-from drivers.health import RejectReason
 from firmware_host.commands.common import (
     add_bus_arguments,
     add_config_arguments,
@@ -70,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     previous = {signum: signal.signal(signum, on_signal)
                 for signum in (signal.SIGINT, signal.SIGTERM)}
     try:
-        paths = (args.config, args.control_config, args.bus_config)
+        paths = (args.arm_config, args.control_config, args.bus_config)
         with open_telemetry(args, args.log, arm=configs.arm, control=configs.control,
                             bus=configs.bus, config_paths=paths,
                             metadata={"command": "run"}) as telemetry:
@@ -107,24 +105,10 @@ def run(args: argparse.Namespace) -> int:
                "telemetry_path": None if telemetry.log_path is None else str(telemetry.log_path),
                "telemetry_dropped": telemetry.dropped, **telemetry.summary(),
                **{k: v for k, v in timing.summary().items() if k.endswith("_us")},
-               "rejections": _rejections(executive, RealClock().now())}
+               "rejections": executive.rejections(RealClock().now())}
     print(json.dumps(summary) if args.json else
           "\n".join(f"{key}: {value}" for key, value in summary.items()))
     return 0
-
-
-def _rejections(executive: Executive, now: float) -> dict[str, dict[str, int]]:
-    """Frames not used (or not sent), by source and reason: `bus.rx` (unknown IDs, error and
-    remote frames), each device (bad CRC, wrong DLC, counter, range), `bus.tx` (send errors)."""
-    sources: dict[str, Mapping[RejectReason, int]] = {
-        "bus.rx": executive.reader.rejections.counts(),
-        **{drive.name: drive.health(now).rejected for drive in executive.drives},
-        **{cell.name: cell.health(now).rejected for cell in executive.load_cells},
-        "operator": executive.operator.health(now).rejected,
-        "bus.tx": executive.writer.rejections.counts(),
-    }
-    return {source: {reason.value: count for reason, count in counts.items()}
-            for source, counts in sources.items()}
 
 
 def _status_printer(period_s: float) -> Any:

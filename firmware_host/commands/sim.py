@@ -17,10 +17,10 @@ from pathlib import Path
 from typing import Any
 
 from controller.config import load_yaml
-from controller.config.paths import shipped_root
 from drivers.bus import open_bus
-from drivers.config import BusConfig, load_bus_config
+from drivers.config import BusConfig
 from drivers.errors import BusOpenError
+from firmware_host.commands.common import add_bus_arguments, add_config_option, bus_config_from_args
 from firmware_host.commands.telemetry_options import (
     add_telemetry_arguments,
     open_plant_telemetry,
@@ -31,19 +31,13 @@ from sim.faults import fault_kinds, parse_fault
 from sim.plant import Plant
 from sim.realtime import run_realtime
 
-CONFIGS = shipped_root() / "configs"
-
 
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
         "sim", help="simulated plant: drives, load cells and arm physics on a CAN bus")
-    parser.add_argument("--bus", default=None, metavar="INTERFACE",
-                        help="python-can interface (socketcan, virtual); default from bus.yaml")
-    parser.add_argument("--channel", default=None, help="bus channel (vcan0, can0, ...)")
-    parser.add_argument("--bus-config", type=Path, default=CONFIGS / "bus.yaml",
-                        help="frame IDs and interface (default: configs/bus.yaml)")
-    parser.add_argument("--config", type=Path, default=CONFIGS / "sim.yaml",
-                        help="the plant's truth and devices (default: configs/sim.yaml)")
+    add_bus_arguments(parser)
+    add_config_option(parser, "bus")
+    add_config_option(parser, "sim", ["--config"])
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop after S seconds (default: run until interrupted)")
     parser.add_argument("--scenario", type=Path, default=None, metavar="YAML",
@@ -58,7 +52,7 @@ def register(subparsers: Any) -> None:
 
 
 def build_plant(args: argparse.Namespace, bus_config: BusConfig) -> Plant:
-    config: SimConfig = load_sim_config(args.config)
+    config: SimConfig = load_sim_config(args.sim_config)
     if args.scenario is not None:
         config = dataclasses.replace(config, scenario=load_yaml(ScenarioConfig, args.scenario))
     faults = [*config.scenario.fault_specs(), *(parse_fault(text) for text in args.inject)]
@@ -68,10 +62,8 @@ def build_plant(args: argparse.Namespace, bus_config: BusConfig) -> Plant:
 def run_sim(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0.0:
         raise UserError(f"--duration must be > 0 s, got {args.duration}")
-    bus_config = load_bus_config(args.bus_config)
-    interface = dataclasses.replace(
-        bus_config.bus, **{k: v for k, v in (("interface", args.bus), ("channel", args.channel))
-                           if v is not None})
+    bus_config = bus_config_from_args(args)
+    interface = bus_config.bus
     plant = build_plant(args, bus_config)
     try:
         bus = open_bus(interface, receive_ids=plant.ids.plant_receive_ids())
@@ -82,7 +74,7 @@ def run_sim(args: argparse.Namespace) -> int:
           + (", ".join(str(f) for f in plant.faults) or "none"), file=sys.stderr)
     try:
         with open_plant_telemetry(args, plant.config.arm,
-                                  (args.config, args.bus_config)) as telemetry:
+                                  (args.sim_config, args.bus_config)) as telemetry:
             def on_tick(ticked: Plant) -> None:
                 printer(ticked)
                 if telemetry is not None:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import can
 
@@ -34,7 +34,7 @@ from drivers import (
 )
 from drivers.codec import ControllerCommandKind, Heartbeat, encode_heartbeat
 from drivers.config import FrameIds
-from drivers.health import HealthState
+from drivers.health import HealthState, RejectReason
 from drivers.jog import JogReading
 from firmware_host.core.command_guard import CommandGuard
 from firmware_host.core.cycle_inputs import NO_EVENTS, CycleInputs, DeviceSnapshot, JogSource
@@ -139,6 +139,20 @@ class Executive:
     def missed_deadlines(self) -> int:
         """The missed deadlines the last cycle was given (`cycle`)."""
         return 0 if self.last_inputs is None else self.last_inputs.missed_deadlines
+
+    def rejections(self, now: float) -> dict[str, dict[str, int]]:
+        """Frames not used (or not sent), by source and reason: `bus.rx` (unknown IDs, error
+        and remote frames), each device (bad CRC, wrong DLC, counter, range), `bus.tx` (send
+        errors); the `rejections` of `wirearm run --json`."""
+        sources: dict[str, Mapping[RejectReason, int]] = {
+            "bus.rx": self.reader.rejections.counts(),
+            **{drive.name: drive.health(now).rejected for drive in self.drives},
+            **{cell.name: cell.health(now).rejected for cell in self.load_cells},
+            "operator": self.operator.health(now).rejected,
+            "bus.tx": self.writer.rejections.counts(),
+        }
+        return {source: {reason.value: count for reason, count in counts.items()}
+                for source, counts in sources.items()}
 
     # -- operator requests (from the command line, a test, or a CAN command) -------------------
     def request(self, event: Event) -> None:

@@ -147,7 +147,7 @@ def start_plant(
 ) -> Child:
     return wirearm(processes, "plant", [
         "sim", "--bus", "socketcan", "--channel", channel, "--bus-config", str(configs.bus),
-        "--config", str(configs.sim), "--status-interval", "5",
+        "--sim-config", str(configs.sim), "--status-interval", "5",
     ], log_dir)
 
 
