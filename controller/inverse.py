@@ -32,6 +32,7 @@ from controller.inverse_types import (
     TARGET_KINDS,
     InverseSolution,
     Target,
+    TargetKind,
     solution_of,
     target_error,
 )
@@ -39,7 +40,7 @@ from controller.kinematics import FloatArray, TipPose, wire_length_change_from_h
 from controller.statics import NO_LOAD, Evaluation, Geometry, StaticsModel, TipLoad
 from controller.tracking_step import ScalarPose, TrackingKernel, TrackingStep
 
-__all__ = ["TARGET_KINDS", "InverseSolution", "InverseStatics", "Target"]
+__all__ = ["TARGET_KINDS", "InverseSolution", "InverseStatics", "Target", "TargetKind"]
 
 
 class _State(NamedTuple):
@@ -129,15 +130,15 @@ class InverseStatics:
         self, target: Target, evaluation: Evaluation
     ) -> tuple[FloatArray, FloatArray]:
         """(reached - wanted, shape (m,); d error / d theta, shape (m, N))."""
-        if target.kind == "tip_angle":
+        if target.kind is TargetKind.TIP_ANGLE:
             error = np.array([evaluation.tip_angle_rad - target.value[0]])
             return error, self._ones
         tip = evaluation.tip
         # d p_N / d theta_i = 1j * (p_N - p_{i-1}) as complex numbers.
         dx, dy = -evaluation.tip_lever.imag, evaluation.tip_lever.real
-        if target.kind == "tip_x":
+        if target.kind is TargetKind.TIP_X:
             return np.array([tip.real - target.value[0]]), dx[None, :]
-        if target.kind == "tip_y":
+        if target.kind is TargetKind.TIP_Y:
             return np.array([tip.imag - target.value[0]]), dy[None, :]
         error = np.array([tip.real - target.value[0], tip.imag - target.value[1]])
         return error, np.vstack([dx, dy])
@@ -230,7 +231,7 @@ class InverseStatics:
         for iteration in range(1, max_iterations + 1):
             last = iteration == max_iterations
             outcome = None
-            if target.kind == "tip_angle":
+            if target.kind is TargetKind.TIP_ANGLE:
                 outcome = self._tracking_iteration(state, target, load, iteration, last)
             if outcome is None:
                 outcome = self._general_iteration(state, target, load, iteration, last)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass, field
 
@@ -11,23 +12,36 @@ from controller.kinematics import FloatArray, TipPose
 from controller.statics import Geometry
 from controller.tracking_step import ScalarPose
 
-TARGET_KINDS = ("tip_angle", "tip_x", "tip_y", "tip_xy")
+
+class TargetKind(enum.StrEnum):
+    """What a `Target` fixes. A str enum: its values are the names the command line and JSON
+    use, and a kind compares equal to its name."""
+
+    TIP_ANGLE = "tip_angle"
+    TIP_X = "tip_x"
+    TIP_Y = "tip_y"
+    TIP_XY = "tip_xy"
+
+
+TARGET_KINDS = tuple(kind.value for kind in TargetKind)
 
 
 @dataclass(frozen=True)
 class Target:
-    """What the tip should do: kind in TARGET_KINDS, value in rad or m (two values for tip_xy)."""
+    """What the tip should do: `kind` a `TargetKind` (or its name, converted), value in rad or
+    m (two values for tip_xy)."""
 
-    kind: str
+    kind: TargetKind
     value: tuple[float, ...]
 
     def __post_init__(self) -> None:
         value = self.value
-        if self.kind == "tip_angle" and len(value) == 1 and math.isfinite(value[0]):
+        if self.kind is TargetKind.TIP_ANGLE and len(value) == 1 and math.isfinite(value[0]):
             return  # the control loop's target, once per cycle: the general checks below
         if self.kind not in TARGET_KINDS:
             raise ValueError(f"target kind must be one of {TARGET_KINDS}, got {self.kind!r}")
-        expected = 2 if self.kind == "tip_xy" else 1
+        object.__setattr__(self, "kind", TargetKind(self.kind))  # a name given as a str
+        expected = 2 if self.kind is TargetKind.TIP_XY else 1
         if len(self.value) != expected or not all(math.isfinite(v) for v in self.value):
             raise ValueError(
                 f"{self.kind} target needs {expected} finite value(s), got {self.value}"
@@ -35,19 +49,19 @@ class Target:
 
     @classmethod
     def tip_angle(cls, angle_rad: float) -> Target:
-        return cls("tip_angle", (float(angle_rad),))
+        return cls(TargetKind.TIP_ANGLE, (float(angle_rad),))
 
     @classmethod
     def tip_x(cls, x_m: float) -> Target:
-        return cls("tip_x", (float(x_m),))
+        return cls(TargetKind.TIP_X, (float(x_m),))
 
     @classmethod
     def tip_y(cls, y_m: float) -> Target:
-        return cls("tip_y", (float(y_m),))
+        return cls(TargetKind.TIP_Y, (float(y_m),))
 
     @classmethod
     def tip_xy(cls, x_m: float, y_m: float) -> Target:
-        return cls("tip_xy", (float(x_m), float(y_m)))
+        return cls(TargetKind.TIP_XY, (float(x_m), float(y_m)))
 
 
 @dataclass(frozen=True)
@@ -106,10 +120,10 @@ def solution_of(moment_nm: float, tension_n: FloatArray, theta_rad: FloatArray,
 
 def target_error(target: Target, tip: TipPose) -> FloatArray:
     """Reached minus wanted for a tip pose, shape (1,) or (2,)."""
-    if target.kind == "tip_angle":
+    if target.kind is TargetKind.TIP_ANGLE:
         return np.array([tip.angle_rad - target.value[0]])
-    if target.kind == "tip_x":
+    if target.kind is TargetKind.TIP_X:
         return np.array([tip.x_m - target.value[0]])
-    if target.kind == "tip_y":
+    if target.kind is TargetKind.TIP_Y:
         return np.array([tip.y_m - target.value[0]])
     return np.array([tip.x_m - target.value[0], tip.y_m - target.value[1]])

@@ -20,8 +20,17 @@ from controller.tip_observer import tip_angle_from_wires
 from drivers.codec import DriveState
 from drivers.health import HealthState
 from firmware_host.core.cycle_inputs import DeviceSnapshot
-from firmware_host.core.state_machine import TRANSITIONS, Event, FaultReason, State, StateMachine
-from firmware_host.core.telemetry import COLUMNS, TelemetryWriter, read_telemetry
+from firmware_host.core.cycle_report import CycleReport, telemetry_record
+from firmware_host.core.state_machine import (
+    STATE_POLICY,
+    TRANSITIONS,
+    Event,
+    FaultReason,
+    SafeAction,
+    State,
+    StateMachine,
+)
+from firmware_host.core.telemetry import COLUMNS, TelemetryRow, TelemetryWriter, read_telemetry
 from firmware_host.core.timing import DeadlineSchedule
 from firmware_host.core.watchdog import Watchdog
 from tests.conftest import REPO
@@ -360,3 +369,44 @@ def test_a_pulley_behind_its_command_is_a_following_error() -> None:
     assert reasons[-2] is FaultReason.NONE and reasons[-1] is FaultReason.FOLLOWING_ERROR
     assert watchdog.check(behind, tracking=True, drives_enabled=False,
                           commanded_rad=command) is FaultReason.NONE
+
+
+def test_a_telemetry_row_names_each_value_of_its_report() -> None:
+    """Every value of a cycle lands in the column that names it (distinct numbers each)."""
+    output = ControlOutput(pulley_command_rad=(1.0, 2.0), pulley_velocity_rad_s=(0.0, 0.0),
+                           desired_tension_n=(3.0, 4.0), feedforward_rad=(5.0, 6.0),
+                           correction_rad=(7.0, 8.0), target_tip_angle_rad=9.0,
+                           model_tip_angle_rad=10.0, reachable=True, rate_limited=False,
+                           estimated_tip_angle_rad=11.0)
+    report = CycleReport(12.0, State.RUN, FaultReason.NONE, output, (13.0, 14.0), (15.0, 16.0))
+    row = telemetry_record(report, 17.0, 18.0, 19.0, 20)
+    assert isinstance(row, TelemetryRow) and row._fields == COLUMNS
+    assert (row.time_s, row.lateness_s, row.compute_s, row.state, row.fault_code) == (
+        12.0, 17.0, 18.0, "RUN", 0)
+    assert (row.target_tip_angle_rad, row.model_tip_angle_rad, row.truth_tip_angle_rad,
+            row.estimated_tip_angle_rad) == (9.0, 10.0, 19.0, 11.0)
+    assert (row.desired_tension1_n, row.desired_tension2_n, row.measured_tension1_n,
+            row.measured_tension2_n) == (3.0, 4.0, 13.0, 14.0)
+    assert (row.pulley_command1_rad, row.pulley_command2_rad, row.pulley_position1_rad,
+            row.pulley_position2_rad) == (1.0, 2.0, 15.0, 16.0)
+    assert (row.feedforward1_rad, row.feedforward2_rad, row.correction1_rad,
+            row.correction2_rad, row.missed_deadlines) == (5.0, 6.0, 7.0, 8.0, 20)
+
+
+def test_every_state_has_one_policy_row_and_the_rows_say_what_each_state_does() -> None:
+    assert set(STATE_POLICY) == set(State)
+
+    def states(flag: str) -> set[State]:
+        return {state for state, policy in STATE_POLICY.items() if getattr(policy, flag)}
+
+    active = {State.PRETENSION, State.READY, State.RUN}
+    assert states("supervised") == active and states("drives_enabled") == active
+    assert states("tracking") == {State.READY, State.RUN}
+    assert states("safe") == {State.FAULT, State.ESTOP} and states("may_return") == {State.FAULT}
+    assert states("holds_zero") == {State.FAULT}
+    assert states("follows_targets") == states("runs_experiment") == {State.RUN}
+    modes = {state: policy.mode for state, policy in STATE_POLICY.items()}
+    assert modes == {State.STARTUP: None, State.WAIT_DEVICES: None,
+                     State.PRETENSION: Mode.PRETENSION, State.READY: Mode.TRACK,
+                     State.RUN: Mode.TRACK, State.FAULT: Mode.HOLD, State.ESTOP: Mode.HOLD}
+    assert SafeAction(CONTROL.safe_action) is SafeAction.PRETENSION  # the shipped config

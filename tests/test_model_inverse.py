@@ -10,7 +10,7 @@ import pytest
 
 from controller.config import ArmConfig
 from controller.forward import forward_statics
-from controller.inverse import InverseStatics, Target
+from controller.inverse import InverseStatics, Target, TargetKind
 from controller.kinematics import (
     pulley_angle_rad,
     pulley_reel_in_m,
@@ -134,7 +134,7 @@ def test_update_follows_a_stop_contact(arm: ArmConfig) -> None:
 ])
 def test_bad_targets_are_rejected(kind: str, value: tuple[float, ...]) -> None:
     with pytest.raises(ValueError, match="target"):
-        Target(kind, value)
+        Target(kind, value)  # type: ignore[arg-type]  # a name, as the CLI gives it
 
 
 def test_bad_pretension_is_rejected(arm: ArmConfig) -> None:
@@ -163,3 +163,10 @@ def test_update_reuses_the_solution_geometry_only_for_its_own_angles(arm: ArmCon
                                                  abs=1e-15)
     assert np.allclose(cached.wire_length_change_m,
                        wire_length_change_m(cached.theta_rad, arm), rtol=0, atol=1e-15)
+
+
+def test_a_target_kind_given_by_name_is_the_enum() -> None:
+    target = Target("tip_xy", (0.1, 0.2))  # type: ignore[arg-type]  # as the CLI names it
+    assert target.kind is TargetKind.TIP_XY
+    assert str(target.kind) == "tip_xy"  # the name JSON and the command line use
+    assert Target.tip_angle(0.3).kind is TargetKind.TIP_ANGLE

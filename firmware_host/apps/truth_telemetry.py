@@ -9,9 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from firmware_host.core.telemetry import Record, TelemetrySink
-
-TRUTH_COLUMN = 7  # `firmware_host.core.telemetry.COLUMNS.index("truth_tip_angle_rad")`
+from firmware_host.core.telemetry import TRUTH_COLUMN, Record, TelemetryRow, TelemetrySink
 
 
 class TruthJoin:
@@ -27,4 +25,5 @@ class TruthJoin:
         return self.sink.dropped
 
     def record(self, values: Record) -> None:
-        self.sink.record((*values[:TRUTH_COLUMN], self.truth(), *values[TRUTH_COLUMN + 1:]))
+        self.sink.record(tuple.__new__(TelemetryRow, (
+            *values[:TRUTH_COLUMN], self.truth(), *values[TRUTH_COLUMN + 1:])))

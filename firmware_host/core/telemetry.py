@@ -16,19 +16,42 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import Protocol, TextIO
+from typing import NamedTuple, Protocol, TextIO
 
 from firmware_host.core.state_machine import State
 
-COLUMNS: tuple[str, ...] = (
-    "time_s", "lateness_s", "compute_s", "state", "fault_code",
-    "target_tip_angle_rad", "model_tip_angle_rad", "truth_tip_angle_rad",
-    "desired_tension1_n", "desired_tension2_n", "measured_tension1_n", "measured_tension2_n",
-    "pulley_command1_rad", "pulley_command2_rad", "pulley_position1_rad", "pulley_position2_rad",
-    "feedforward1_rad", "feedforward2_rad", "correction1_rad", "correction2_rad",
-    "missed_deadlines", "estimated_tip_angle_rad",
-)
 
+class TelemetryRow(NamedTuple):
+    """One cycle's row: the fields are the CSV columns, in order (NaN where nothing is)."""
+
+    time_s: float
+    lateness_s: float
+    compute_s: float
+    state: str  # the `State` name
+    fault_code: int
+    target_tip_angle_rad: float
+    model_tip_angle_rad: float
+    truth_tip_angle_rad: float  # NaN from the executive; a simulated run joins the truth
+    desired_tension1_n: float
+    desired_tension2_n: float
+    measured_tension1_n: float
+    measured_tension2_n: float
+    pulley_command1_rad: float
+    pulley_command2_rad: float
+    pulley_position1_rad: float
+    pulley_position2_rad: float
+    feedforward1_rad: float
+    feedforward2_rad: float
+    correction1_rad: float
+    correction2_rad: float
+    missed_deadlines: int
+    estimated_tip_angle_rad: float
+
+
+COLUMNS: tuple[str, ...] = TelemetryRow._fields
+TRUTH_COLUMN = COLUMNS.index("truth_tip_angle_rad")
+
+# What a sink takes: a `TelemetryRow`, or any tuple in its column order (a replayed log).
 Record = tuple[float | int | str, ...]
 # Rows formatted per hold of the GIL: a batch written in one go would hold off the loop thread
 # for milliseconds (a missed deadline at 1 kHz), eight rows for well under 0.1 ms.
