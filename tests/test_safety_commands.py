@@ -18,6 +18,7 @@ from drivers.codec import DriveControl, DriveState, DriveStatus
 from drivers.health import HealthState
 from firmware_host.apps.lockstep_loop import LockstepLoop
 from firmware_host.core.command_guard import CommandGuard
+from firmware_host.core.cycle_inputs import DeviceSnapshot
 from firmware_host.core.state_machine import State
 from tests.loop_support import BUS, CONTROL, IDS, make_loop
 
@@ -204,3 +205,29 @@ def test_odrive_and_our_status_positions_must_be_continuous() -> None:
     jumped = dataclasses.replace(status, position_rad=0.9, counter=1)
     assert not ours.handle(codec.encode_drive_status(IDS.drive_status[0], jumped), 0.002)
     assert ours.health(0.002).rejected == {RejectReason.DISCONTINUOUS: 1}
+
+
+def _snapshot_of(*drives: FakeDrive) -> DeviceSnapshot:
+    """What the read phase would have seen of these drives (load cells fresh)."""
+    fresh = HealthState.FRESH
+    first, second = drives
+    return DeviceSnapshot(load_cell_health=(fresh, fresh),
+                          drive_health=(first.health, second.health), tension_n=(2.0, 2.0),
+                          bus_off=False, jog_fresh=False, jog_deadman=False,
+                          drive_states=(first.state, second.state),
+                          pulley_angle_rad=(first.position_rad, second.position_rad))
+
+
+@pytest.mark.parametrize("seen", [
+    FakeDrive(0.0, state=DriveState.FAULT),
+    FakeDrive(0.0, health=HealthState.STALE),
+])
+def test_the_guard_judges_a_drive_on_the_cycles_snapshot(seen: FakeDrive) -> None:
+    """Read once: a drive the snapshot saw untrusted is refused, whatever it says by now."""
+    guard = guard_for(FakeDrive(0.0), FakeDrive(0.0))
+    snapshot = _snapshot_of(seen, FakeDrive(0.0))
+    assert guard.bound(0, 0.0, True, CONTROL.period_s, 0.0, snapshot) == (0.0, False)
+    trusted = _snapshot_of(FakeDrive(0.25), FakeDrive(0.0))
+    setpoint, enable = guard_for(FakeDrive(9.0), FakeDrive(0.0)).bound(
+        0, 0.25, True, CONTROL.period_s, 0.0, trusted)
+    assert enable and setpoint == 0.25  # measured from the snapshot's 0.25, not the drive's 9

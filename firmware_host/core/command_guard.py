@@ -26,6 +26,7 @@ from controller.control_config import ControlConfig
 from drivers import MotorDrive
 from drivers.codec import DriveState
 from drivers.health import HealthState
+from firmware_host.core.cycle_inputs import DeviceSnapshot
 
 log = logging.getLogger("firmware_host.executive")
 
@@ -55,13 +56,15 @@ class CommandGuard:
         self._window_centre_rad = [None] * len(self.drives)
 
     def bound(self, index: int, setpoint_rad: float, enable: bool, dt: float,
-              now: float) -> tuple[float, bool]:
-        """(setpoint, enable) as they may go out for drive `index` this cycle."""
+              now: float, devices: DeviceSnapshot | None = None) -> tuple[float, bool]:
+        """(setpoint, enable) as they may go out for drive `index` this cycle, judged on the
+        cycle's snapshot `devices` (or on the drive itself where there is none)."""
         if not enable:
             self._last_enabled_rad[index] = None
             return setpoint_rad, False
         drive = self.drives[index]
-        measured = _trusted_position(drive, now)
+        measured = (_trusted_position(drive, now) if devices is None
+                    else _trusted_in_snapshot(devices, index))
         if measured is None:
             return self._refuse(index, setpoint_rad, f"{drive.name} is not trusted")
         last = self._last_enabled_rad[index]
@@ -88,6 +91,14 @@ class CommandGuard:
         if self.enables_refused == 1 or self.enables_refused % 500 == 0:  # rate-limited log
             log.error("ENABLE refused (%d so far): %s", self.enables_refused, why)
         return setpoint_rad, False
+
+
+def _trusted_in_snapshot(devices: DeviceSnapshot, index: int) -> float | None:
+    """As `_trusted_position`, from what the read phase saw of drive `index`."""
+    if (devices.drive_health[index] is not HealthState.FRESH
+            or devices.drive_states[index] in (None, DriveState.FAULT)):
+        return None
+    return devices.pulley_angle_rad[index]
 
 
 def _trusted_position(drive: MotorDrive, now: float) -> float | None:
