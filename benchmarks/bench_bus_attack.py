@@ -34,10 +34,18 @@ from drivers import wirearm_codec as codec
 from drivers.config import FrameIds
 from drivers.layout import ALL_LAYOUTS
 from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_frames
-from drivers.wirearm_codec import DriveControl
-from firmware_host.demo import DEMO_SCRIPT
-from firmware_host.lockstep import LockstepLoop
-from firmware_host.state_machine import State
+from drivers.wirearm_codec import (
+    DriveControl,
+)
+from firmware_host.apps.demo import (
+    DEMO_SCRIPT,
+)
+from firmware_host.apps.lockstep_loop import (
+    LockstepLoop,
+)
+from firmware_host.core.state_machine import (
+    State,
+)
 from tests.loop_support import ARM, BUS, CONTROL, SIM
 
 IDS = FrameIds(BUS)

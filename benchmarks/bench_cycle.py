@@ -26,8 +26,8 @@ from benchmarks.loop_harness import JOG_SCRIPT, relaxed_configs
 from benchmarks.machine_speed import speed_unit_us
 from drivers.config import FrameIds
 from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_frames
-from firmware_host.lockstep import LockstepLoop
-from firmware_host.state_machine import State
+from firmware_host.apps.lockstep_loop import LockstepLoop
+from firmware_host.core.state_machine import State
 
 RATE_HZ = 1000.0
 SETTLE_CYCLES = 500  # in RUN this long before the timed cycles

@@ -32,12 +32,17 @@ from drivers.wirearm_codec import (
     encode_tension,
     next_counter,
 )
-from firmware_host.executive import CycleReport, Executive
-from firmware_host.telemetry import TelemetryWriter
+from firmware_host.core.executive import (
+    CycleReport,
+    Executive,
+)
+from firmware_host.core.telemetry import (
+    TelemetryWriter,
+)
 
 
 class FakeClock:
-    """A `firmware_host.timing.Clock` on simulated seconds: `sleep_until` jumps there, and
+    """A `firmware_host.core.timing.Clock` on simulated seconds: `sleep_until` jumps there, and
     `spend` stands for a cycle's compute time (to make cycles overrun)."""
 
     def __init__(self) -> None:
@@ -113,7 +118,9 @@ def make_executive(arm: ArmConfig, control: ControlConfig, config: BusConfig,
     return Executive(bus, arm, control, config, telemetry=telemetry), bus
 
 
-def step(executive: Executive, bus: DeviceBus, now: float, dt: float) -> CycleReport:
-    """One cycle at `now`: the devices answer first, then the executive runs."""
+def step(executive: Executive, bus: DeviceBus, now: float, dt: float,
+         overrun_streak: int = 0) -> CycleReport:
+    """One cycle at `now`: the devices answer first, then the executive runs (given the
+    overrun streak `run_loop` would give it)."""
     bus.emit(now)
-    return executive.cycle(now, dt)
+    return executive.cycle(now, dt, overrun_streak=overrun_streak)

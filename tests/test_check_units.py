@@ -23,10 +23,25 @@ from drivers.wirearm_codec import (
     Tension,
 )
 from drivers.wirearm_codec import TensionFlag as Flag
-from firmware_host.preflight import Report, RigConfigs, Severity, Verdict, build_report
-from firmware_host.preflight.interface import _sysfs_link_state, link_findings, parse_ip_link
-from firmware_host.preflight.sdo import decode_upload_response, encode_upload_request
-from firmware_host.preflight.unexpected import who_might_send
+from firmware_host.apps.preflight import (
+    Report,
+    RigConfigs,
+    Severity,
+    Verdict,
+    build_report,
+)
+from firmware_host.apps.preflight.interface import (
+    _sysfs_link_state,
+    link_findings,
+    parse_ip_link,
+)
+from firmware_host.apps.preflight.sdo import (
+    decode_upload_response,
+    encode_upload_request,
+)
+from firmware_host.apps.preflight.unexpected import (
+    who_might_send,
+)
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 BUS = load_bus_config(CONFIGS / "bus.yaml")

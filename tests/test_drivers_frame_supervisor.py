@@ -23,7 +23,10 @@ from drivers.wirearm_codec import (
     Tension,
     TensionFlag,
 )
-from firmware_host.state_machine import FaultReason, State
+from firmware_host.core.state_machine import (
+    FaultReason,
+    State,
+)
 from tests.loop_support import make_loop
 
 CONFIG = BusConfig()

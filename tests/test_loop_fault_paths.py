@@ -28,8 +28,13 @@ from drivers.wirearm_codec import (
     encode_estop,
     encode_target,
 )
-from firmware_host.lockstep import LockstepLoop
-from firmware_host.state_machine import FaultReason, State
+from firmware_host.apps.lockstep_loop import (
+    LockstepLoop,
+)
+from firmware_host.core.state_machine import (
+    FaultReason,
+    State,
+)
 from sim.cia402_slave import Cia402Slave
 from sim.odrive_node import OdriveNode
 from tests.loop_support import BUS, CONTROL, IDS, PERIOD_S, make_loop, no_weight, run

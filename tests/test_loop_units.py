@@ -18,11 +18,37 @@ from controller.kinematics import pulley_reel_in_m, wire_length_change_m
 from controller.teleop import TargetGenerator
 from controller.tip_observer import tip_angle_from_wires
 from drivers.health import HealthState
-from drivers.wirearm_codec import DriveState
-from firmware_host.state_machine import TRANSITIONS, Event, FaultReason, State, StateMachine
-from firmware_host.telemetry import COLUMNS, TelemetryWriter, read_telemetry
-from firmware_host.timing import DeadlineSchedule
-from firmware_host.watchdog import DeviceSnapshot, Watchdog
+from drivers.wirearm_codec import (
+    DriveState,
+)
+from firmware_host.core.cycle_inputs import (
+    DeviceSnapshot,
+)
+from firmware_host.core.cycle_report import (
+    CycleReport,
+    telemetry_record,
+)
+from firmware_host.core.state_machine import (
+    STATE_POLICY,
+    TRANSITIONS,
+    Event,
+    FaultReason,
+    SafeAction,
+    State,
+    StateMachine,
+)
+from firmware_host.core.telemetry import (
+    COLUMNS,
+    TelemetryRow,
+    TelemetryWriter,
+    read_telemetry,
+)
+from firmware_host.core.timing import (
+    DeadlineSchedule,
+)
+from firmware_host.core.watchdog import (
+    Watchdog,
+)
 from tests.conftest import REPO
 
 CONTROL = load_control_config(REPO / "configs" / "control.yaml")
@@ -286,7 +312,7 @@ def _snapshot(**changes: object) -> DeviceSnapshot:
     fresh = HealthState.FRESH
     base = DeviceSnapshot(load_cell_health=(fresh, fresh), drive_health=(fresh, fresh),
                           tension_n=(2.0, 2.0), bus_off=False, jog_fresh=True,
-                          jog_deadman=False, overrun_streak=0,
+                          jog_deadman=False,
                           drive_states=(DriveState.ENABLED, DriveState.ENABLED))
     return dataclasses.replace(base, **changes)  # type: ignore[arg-type]
 
@@ -302,7 +328,7 @@ def test_watchdog_reasons_in_order_of_severity() -> None:
         FaultReason.LOADCELL_STALE
     assert watchdog.check(_snapshot(bus_off=True, drive_health=(faulted, faulted)), True) is \
         FaultReason.BUS_OFF
-    assert watchdog.check(_snapshot(overrun_streak=CONTROL.overrun_fault_streak), True) is \
+    assert watchdog.check(_snapshot(), True, overrun_streak=CONTROL.overrun_fault_streak) is \
         FaultReason.OVERRUN_STREAK
     disabled = _snapshot(drive_states=(DriveState.ENABLED, DriveState.DISABLED))
     assert watchdog.check(disabled, True, drives_enabled=False) is FaultReason.NONE
@@ -333,7 +359,7 @@ def test_telemetry_on_an_unwritable_path_fails_at_start(tmp_path: Path) -> None:
 
 
 def test_timing_sample_windows_are_bounded() -> None:
-    from firmware_host.timing import SAMPLE_WINDOW, CycleTiming
+    from firmware_host.core.timing import SAMPLE_WINDOW, CycleTiming
 
     timing = CycleTiming(0.001)
     timing.lateness_s.extend([0.0] * (SAMPLE_WINDOW + 10))
@@ -342,17 +368,61 @@ def test_timing_sample_windows_are_bounded() -> None:
 
 def test_tension_far_from_its_setpoint_faults_after_50_ms_of_tracking() -> None:
     watchdog = Watchdog(CONTROL)
-    off = _snapshot(tension_n=(2.0, 2.0 + CONTROL.tension_error_fault_n + 0.1),
-                    desired_tension_n=(2.0, 2.0))
-    assert all(watchdog.check(off, tracking=False) is FaultReason.NONE for _ in range(50))
-    reasons = [watchdog.check(off, tracking=True) for _ in range(25)]
+    off = _snapshot(tension_n=(2.0, 2.0 + CONTROL.tension_error_fault_n + 0.1))
+    asked = (2.0, 2.0)
+    assert all(watchdog.check(off, tracking=False, desired_tension_n=asked) is FaultReason.NONE
+               for _ in range(50))
+    reasons = [watchdog.check(off, tracking=True, desired_tension_n=asked) for _ in range(25)]
     assert reasons[-2] is FaultReason.NONE and reasons[-1] is FaultReason.TENSION_TRACKING
 
 
 def test_a_pulley_behind_its_command_is_a_following_error() -> None:
     watchdog = Watchdog(CONTROL)
-    behind = _snapshot(pulley_angle_rad=(0.0, 0.0),
-                       pulley_command_rad=(0.0, CONTROL.following_error_limit_rad + 0.01))
-    reasons = [watchdog.check(behind, tracking=True, drives_enabled=True) for _ in range(10)]
+    behind = _snapshot(pulley_angle_rad=(0.0, 0.0))
+    command = (0.0, CONTROL.following_error_limit_rad + 0.01)
+    reasons = [watchdog.check(behind, tracking=True, drives_enabled=True, commanded_rad=command)
+               for _ in range(10)]
     assert reasons[-2] is FaultReason.NONE and reasons[-1] is FaultReason.FOLLOWING_ERROR
-    assert watchdog.check(behind, tracking=True, drives_enabled=False) is FaultReason.NONE
+    assert watchdog.check(behind, tracking=True, drives_enabled=False,
+                          commanded_rad=command) is FaultReason.NONE
+
+
+def test_a_telemetry_row_names_each_value_of_its_report() -> None:
+    """Every value of a cycle lands in the column that names it (distinct numbers each)."""
+    output = ControlOutput(pulley_command_rad=(1.0, 2.0), pulley_velocity_rad_s=(0.0, 0.0),
+                           desired_tension_n=(3.0, 4.0), feedforward_rad=(5.0, 6.0),
+                           correction_rad=(7.0, 8.0), target_tip_angle_rad=9.0,
+                           model_tip_angle_rad=10.0, reachable=True, rate_limited=False,
+                           estimated_tip_angle_rad=11.0)
+    report = CycleReport(12.0, State.RUN, FaultReason.NONE, output, (13.0, 14.0), (15.0, 16.0))
+    row = telemetry_record(report, 17.0, 18.0, 19.0, 20)
+    assert isinstance(row, TelemetryRow) and row._fields == COLUMNS
+    assert (row.time_s, row.lateness_s, row.compute_s, row.state, row.fault_code) == (
+        12.0, 17.0, 18.0, "RUN", 0)
+    assert (row.target_tip_angle_rad, row.model_tip_angle_rad, row.truth_tip_angle_rad,
+            row.estimated_tip_angle_rad) == (9.0, 10.0, 19.0, 11.0)
+    assert (row.desired_tension1_n, row.desired_tension2_n, row.measured_tension1_n,
+            row.measured_tension2_n) == (3.0, 4.0, 13.0, 14.0)
+    assert (row.pulley_command1_rad, row.pulley_command2_rad, row.pulley_position1_rad,
+            row.pulley_position2_rad) == (1.0, 2.0, 15.0, 16.0)
+    assert (row.feedforward1_rad, row.feedforward2_rad, row.correction1_rad,
+            row.correction2_rad, row.missed_deadlines) == (5.0, 6.0, 7.0, 8.0, 20)
+
+
+def test_every_state_has_one_policy_row_and_the_rows_say_what_each_state_does() -> None:
+    assert set(STATE_POLICY) == set(State)
+
+    def states(flag: str) -> set[State]:
+        return {state for state, policy in STATE_POLICY.items() if getattr(policy, flag)}
+
+    active = {State.PRETENSION, State.READY, State.RUN}
+    assert states("supervised") == active and states("drives_enabled") == active
+    assert states("tracking") == {State.READY, State.RUN}
+    assert states("safe") == {State.FAULT, State.ESTOP} and states("may_return") == {State.FAULT}
+    assert states("holds_zero") == {State.FAULT}
+    assert states("follows_targets") == states("runs_experiment") == {State.RUN}
+    modes = {state: policy.mode for state, policy in STATE_POLICY.items()}
+    assert modes == {State.STARTUP: None, State.WAIT_DEVICES: None,
+                     State.PRETENSION: Mode.PRETENSION, State.READY: Mode.TRACK,
+                     State.RUN: Mode.TRACK, State.FAULT: Mode.HOLD, State.ESTOP: Mode.HOLD}
+    assert SafeAction(CONTROL.safe_action) is SafeAction.PRETENSION  # the shipped config

@@ -12,10 +12,25 @@ import threading
 import pytest
 
 from controller.control_config import ControlConfig
-from drivers.wirearm_codec import DriveControl, Target, encode_target
-from firmware_host.executive import CycleReport, Executive
-from firmware_host.realtime import run_loop
-from firmware_host.state_machine import TRANSITIONS, Event, FaultReason, State, StateMachine
+from drivers.wirearm_codec import (
+    DriveControl,
+    Target,
+    encode_target,
+)
+from firmware_host.core.executive import (
+    CycleReport,
+    Executive,
+)
+from firmware_host.core.realtime_loop import (
+    run_loop,
+)
+from firmware_host.core.state_machine import (
+    TRANSITIONS,
+    Event,
+    FaultReason,
+    State,
+    StateMachine,
+)
 from tests.fake_devices import DeviceBus, FakeClock, make_executive, step
 from tests.loop_support import ARM, BUS, CONTROL, IDS
 
@@ -105,11 +120,12 @@ def _fault_after_a_move(safe_action: str) -> tuple[tuple[float, float], list[Cyc
         now += PERIOD_S
         before = step(executive, bus, now, PERIOD_S)
     assert before.state is State.RUN and before.output is not None
-    executive.overrun_streak = control.overrun_fault_streak  # what run_loop would feed
     faulted = []
     for _ in range(250):
         now += PERIOD_S
-        faulted.append(step(executive, bus, now, PERIOD_S))
+        # The streak run_loop would give each cycle of an overrunning loop.
+        faulted.append(step(executive, bus, now, PERIOD_S,
+                            overrun_streak=control.overrun_fault_streak))
     bus.shutdown()
     zero = executive.controller.pulley_zero_rad
     assert zero is not None

@@ -11,7 +11,10 @@ from drivers.wirearm_codec import (
     ControllerCommandKind,
     encode_controller_command,
 )
-from firmware_host.state_machine import FaultReason, State
+from firmware_host.core.state_machine import (
+    FaultReason,
+    State,
+)
 from tests.loop_support import IDS, make_loop
 from tests.test_safety_commands import Attack, run_attacked
 

@@ -28,8 +28,8 @@ from drivers.frame_supervisor import FrameSupervisor, outside
 from drivers.health import Health, HealthState, RejectReason
 from drivers.supervised import SupervisedDevice
 from drivers.wirearm_codec import DriveControl
-from firmware_host.executive import Executive
-from firmware_host.state_machine import State
+from firmware_host.core.executive import Executive
+from firmware_host.core.state_machine import State
 from sim.config import load_sim_config
 from sim.devices import SimDrive
 from sim.lockstep import LockstepBus

@@ -5,7 +5,7 @@ frame rate and the latest values, and it counts rejections (unknown ID, bad CRC,
 ...) by reason. `--duration S --json` makes it a non-interactive tool for tests and scripts.
 `--record FILE` writes every received frame through python-can's own loggers (`.blf`, `.asc`,
 `.log`, `.csv` by suffix) for replay (`python -m can.player`) and standard tools, or the
-decoded frames as MCAP (`.mcap`, the foxglove extra: `firmware_host.mcap_bus`).
+decoded frames as MCAP (`.mcap`, the foxglove extra: `firmware_host.apps.foxglove.mcap_bus`).
 """
 
 from __future__ import annotations
@@ -23,15 +23,21 @@ from typing import Any
 
 import can
 
-from controller.config.paths import default_config_path
-from drivers import wirearm_codec as codec
+from drivers import (
+    wirearm_codec as codec,
+)
 from drivers.bus import open_bus
-from drivers.config import BusConfig, FrameIds, load_bus_config
+from drivers.config import BusConfig, FrameIds
 from drivers.errors import DriverError, FrameError
-from drivers.frame_supervisor import CounterCheck
+from drivers.frame_supervisor import (
+    CounterCheck,
+)
+from firmware_host.commands.common import (
+    add_bus_arguments,
+    add_config_option,
+    bus_config_from_args,
+)
 from firmware_host.errors import UserError
-
-DEFAULT_CONFIG = default_config_path("bus.yaml")
 
 _DECODERS: Mapping[str, Callable[[can.Message], Any]] = {
     "EStop": codec.decode_estop, "DriveCommand": codec.decode_drive_command,
@@ -169,7 +175,7 @@ class _Recorder:
 def _recorder(path: Path, config: BusConfig) -> _Recorder | Any:
     if path.suffix.lower() != ".mcap":
         return _Recorder(path)
-    from firmware_host.mcap_bus import McapBusRecorder
+    from firmware_host.apps.foxglove.mcap_bus import McapBusRecorder
 
     decoders = {frame_id: (name, _DECODERS[name.rstrip("0123456789")])
                 for name, frame_id in FrameIds(config).named_ids().items()}
@@ -179,9 +185,8 @@ def _recorder(path: Path, config: BusConfig) -> _Recorder | Any:
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser("monitor", help="live decoded view of the CAN bus",
                                    description=__doc__.split("\n\n")[0] if __doc__ else None)
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="bus.yaml")
-    parser.add_argument("--bus", help="python-can interface (virtual, socketcan, ...)")
-    parser.add_argument("--channel", help="channel (can0, vcan0, a virtual channel name)")
+    add_config_option(parser, "bus", ["--config"])
+    add_bus_arguments(parser)
     parser.add_argument("--duration", type=float, help="stop after S seconds (default: Ctrl-C)")
     parser.add_argument("--once", action="store_true",
                         help="print one summary and exit (after --duration, default 1 s)")
@@ -192,10 +197,8 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    config = load_bus_config(args.config)
-    interface = dataclasses.replace(
-        config.bus, interface=args.bus or config.bus.interface,
-        channel=args.channel or config.bus.channel)
+    config = bus_config_from_args(args)
+    interface = config.bus
     duration = args.duration if args.duration is not None else (1.0 if args.once else None)
     if duration is not None and duration <= 0:
         raise UserError(f"--duration must be positive, got {duration}")

@@ -35,7 +35,10 @@ from drivers.wirearm_codec import (
     decode_heartbeat,
     encode_controller_command,
 )
-from firmware_host.state_machine import FaultReason, State
+from firmware_host.core.state_machine import (
+    FaultReason,
+    State,
+)
 from tests.vcan.processes import ProcessGroup
 
 REPO = Path(__file__).resolve().parents[2]
@@ -147,7 +150,7 @@ def start_plant(
 ) -> Child:
     return wirearm(processes, "plant", [
         "sim", "--bus", "socketcan", "--channel", channel, "--bus-config", str(configs.bus),
-        "--config", str(configs.sim), "--status-interval", "5",
+        "--sim-config", str(configs.sim), "--status-interval", "5",
     ], log_dir)
 
 

@@ -28,7 +28,10 @@ from drivers.wirearm_codec import (
     TensionFlag,
     encode_tension,
 )
-from firmware_host.state_machine import FaultReason, State
+from firmware_host.core.state_machine import (
+    FaultReason,
+    State,
+)
 from tests.vcan.closed_loop import (
     EXIT_S,
     FAULT_S,
