@@ -36,7 +36,7 @@ from drivers.cia402_codec import (
     decode_emcy,
     decode_heartbeat,
     decode_tpdo1,
-    decode_tpdo2,
+    decode_tpdo2_torque,
     describe_emcy,
     drive_fault_of_emcy,
     encode_rpdo1,
@@ -66,6 +66,7 @@ from drivers.drive import DriveReading, MotorDrive, reading_of
 from drivers.errors import FrameError
 from drivers.health import Health, HealthState, RejectionCounter, RejectReason
 from drivers.receiver import FrameSupervisor, outside, position_jump
+from drivers.torque_reading import TorqueReading, pulley_torque_of_permille
 
 log = logging.getLogger("drivers.cia402")
 
@@ -107,6 +108,8 @@ class Cia402Settings:
     log_interval_s: float = 1.0
     sdo_timeout_s: float = 0.3
     velocity_unit: str = "inc/s"  # of 0x606C and 0x6081 (drivers.cia402_codec.VELOCITY_UNITS)
+    rated_torque_nm: float = 0.5  # 0x6076: the unit of 0x6077 x 1000
+    torque_stale_after_s: float = 0.05
 
 
 class Cia402Drive(MotorDrive):
@@ -127,6 +130,7 @@ class Cia402Drive(MotorDrive):
             log_interval_s=settings.log_interval_s, rejections=self.rejections,
             continuous=self._discontinuous)
         self._velocity_rad_s = 0.0
+        self.torque = TorqueReading(settings.torque_stale_after_s)
         self._heartbeat_s: float | None = None
         self.nmt_state: NmtState | None = None
         self.emcy: Emcy | None = None  # the active EMCY (None after an error reset)
@@ -203,12 +207,16 @@ class Cia402Drive(MotorDrive):
         return False
 
     def _handle_velocity(self, msg: can.Message, now: float) -> bool:
-        velocity = decode_tpdo2(msg) / self._velocity_per_rad_s
+        velocity_units, torque_permille = decode_tpdo2_torque(msg)
+        velocity = velocity_units / self._velocity_per_rad_s
         if outside(velocity, self.settings.velocity_limit_rad_s):
             self.rejections.reject(RejectReason.OUT_OF_RANGE, now, msg,
                                    f"velocity {velocity:g} rad/s")
             return False
         self._velocity_rad_s = velocity
+        if torque_permille is not None:
+            self.torque.update(pulley_torque_of_permille(
+                torque_permille, self.settings.rated_torque_nm, self.settings.gear_ratio), now)
         return True
 
     def _handle_emcy(self, emcy: Emcy, now: float) -> bool:
@@ -329,6 +337,9 @@ class Cia402Drive(MotorDrive):
         return reading_of(latest.position_rad, self._velocity_rad_s, state, faults,
                           received_s, 0)
 
+    def pulley_torque_nm(self, now: float) -> float | None:
+        return self.torque.fresh(now)
+
     def health(self, now: float) -> Health:
         state, detail = self._health_state(now)
         return Health(state, self._tpdo1.last_valid_s, self._tpdo1.accepted,
@@ -372,6 +383,8 @@ def cia402_settings(config: BusConfig, index: int) -> Cia402Settings:
         heartbeat_timeout_s=drive.heartbeat_timeout_s,
         rpdo_timeout_ms=round(drive.watchdog_timeout_s * 1000),
         sdo_timeout_s=drive.sdo_timeout_s, velocity_unit=drive.velocity_unit,
+        rated_torque_nm=drive.rated_torque_nm,
+        torque_stale_after_s=config.timing.torque_stale_after_s,
         position_limit_rad=config.limits.pulley_position_limit_rad,
         velocity_limit_rad_s=config.limits.pulley_velocity_limit_rad_s,
         stale_after_s=config.timing.drive_stale_after_s,

@@ -5,7 +5,10 @@ are the ones `drivers.cia402_startup` maps by SDO:
 
     RPDO1 (0x200 + id, 6 bytes): controlword U16 | target position I32         (0x6040, 0x607A)
     TPDO1 (0x180 + id, 6 bytes): statusword U16 | position actual I32          (0x6041, 0x6064)
-    TPDO2 (0x280 + id, 4 bytes): velocity actual I32                            (0x606C)
+    TPDO2 (0x280 + id, 6 bytes): velocity actual I32 | torque actual I16        (0x606C, 0x6077)
+          (4 bytes, velocity alone, from a drive mapped without the torque)
+
+0x6077 is the motor torque in per mille of the motor's rated torque (0x6076).
 
 statusword, position and velocity do not fit one 8-byte PDO (80 bits), hence two TPDOs. All
 little-endian. Positions are drive increments; `increments_from_rad` and `rad_from_increments`
@@ -45,6 +48,7 @@ INT32_MIN, INT32_MAX = -(1 << 31), (1 << 31) - 1
 _RPDO1 = struct.Struct("<Hi")
 _TPDO1 = struct.Struct("<Hi")
 _TPDO2 = struct.Struct("<i")
+_TPDO2_TORQUE = struct.Struct("<ih")
 _EMCY = struct.Struct("<HB5s")
 
 
@@ -200,6 +204,20 @@ def encode_tpdo2(node_id: int, velocity_inc_s: int) -> can.Message:
 def decode_tpdo2(msg: can.Message) -> int:
     (velocity,) = _TPDO2.unpack(_payload(msg, _TPDO2.size, "TPDO2"))
     return int(velocity)
+
+
+def encode_tpdo2_torque(node_id: int, velocity_inc_s: int, torque_permille: int) -> can.Message:
+    """TPDO2 with the torque actual value (0x6077, per mille of the rated torque 0x6076)."""
+    _check_node(node_id)
+    return _frame(TPDO2_BASE + node_id, _TPDO2_TORQUE.pack(velocity_inc_s, torque_permille))
+
+
+def decode_tpdo2_torque(msg: can.Message) -> tuple[int, int | None]:
+    """(velocity, torque per mille) of a 6-byte TPDO2; (velocity, None) of a 4-byte one."""
+    if len(msg.data) == _TPDO2.size:
+        return decode_tpdo2(msg), None
+    velocity, torque = _TPDO2_TORQUE.unpack(_payload(msg, _TPDO2_TORQUE.size, "TPDO2"))
+    return int(velocity), int(torque)
 
 
 # -- NMT, heartbeat, EMCY ---------------------------------------------------------------------

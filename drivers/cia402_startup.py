@@ -10,7 +10,7 @@ owns the bus alone.
 
 Sequence: NMT pre-operational; check the device profile (0x1000 = 402); PDO mapping by SDO
 (RPDO1 controlword + target position, with the RPDO deadline 0x1400:05 as the drive-side
-watchdog; TPDO1 statusword + position actual, TPDO2 velocity actual, both on every SYNC; the
+watchdog; TPDO1 statusword + position actual, TPDO2 velocity (+ torque), on every SYNC; the
 other PDOs disabled); SYNC consumer 0x1005 and cycle period 0x1006; heartbeat producer 0x1017;
 mode CSP (8), profile position (1) if the drive refuses CSP (each confirmed by reading the
 mode display 0x6061 back, a few times over ~40 ms: a drive switches in its own time); in CSP
@@ -119,7 +119,9 @@ def _map_pdos(node: canopen.RemoteNode, settings: StartupSettings) -> None:
     rpdo.event_timer = settings.rpdo_timeout_ms  # RPDO: deadline monitoring, CiA 301 7.5.2.35
     tpdo1, tpdo2 = node.tpdo[1], node.tpdo[2]
     _set_map(tpdo1, TPDO1_BASE + node_id, (0x6041, 0x6064))
-    _set_map(tpdo2, TPDO2_BASE + node_id, (0x606C,))
+    # The torque actual value beside the velocity where the drive has it (the cross-check).
+    torque = (0x6077,) if 0x6077 in node.object_dictionary else ()
+    _set_map(tpdo2, TPDO2_BASE + node_id, (0x606C, *torque))
     configured = {id(rpdo), id(tpdo1), id(tpdo2)}
     for pdo_map in (*node.rpdo.values(), *node.tpdo.values()):
         if id(pdo_map) not in configured:

@@ -91,6 +91,23 @@ class DriveConfig:
     sdo_timeout_s: float = spec(
         default=0.3, unit="s", min=0.01, max=30.0,
         doc="cia402: how long start-up waits for each SDO answer (canopen retries once)")
+    rated_torque_nm: float = spec(
+        default=0.5, unit="N*m", min=1e-4, max=1000.0,
+        doc="cia402: the motor's rated torque (0x6076, its motor data): 0x6077, the torque "
+            "actual value in TPDO2, is in per mille of it")
+    torque_constant_nm_per_a: float = spec(
+        default=0.04, unit="N*m/A", min=1e-5, max=100.0,
+        doc="odrive: the motor's torque constant (motor.config.torque_constant), which turns "
+            "Iq (Get_Iq) into torque")
+    torque_tolerance: float = spec(
+        default=0.1, min=0.0, max=1.0,
+        doc="relative uncertainty of the drive's torque reading (rated torque or torque "
+            "constant, gear efficiency): the torque cross-check's bound grows with it "
+            "(cia402, odrive)")
+    friction_torque_nm: float = spec(
+        default=0.006, unit="N*m", min=0.0, max=100.0,
+        doc="the largest torque the drive spends on its own friction (bearings, gearbox), at "
+            "the pulley: in its torque reading, not in the wire (cia402, odrive)")
 
     def eds_path(self) -> Path:
         path = Path(self.eds)
@@ -126,6 +143,10 @@ class TimingConfig:
     estop_stale_after_s: float = spec(default=0.1, unit="s", min=0.0, min_exclusive=True,
                                       max=1.0, doc="the pendant's e-stop stream silent this "
                                       "long means stopped (5 ticks at 50 Hz)")
+    torque_stale_after_s: float = spec(
+        default=0.05, unit="s", min=0.0, min_exclusive=True, max=1.0,
+        doc="a drive's torque reading (CiA 402 0x6077, ODrive Get_Iq) older than this is not "
+            "cross-checked against the load cell")
     max_counter_step: int = spec(default=2, min=1, max=14,
                                  doc="largest accepted counter advance (2: one lost frame ok)")
     log_interval_s: float = spec(default=1.0, unit="s", min=0.0, max=3600.0,

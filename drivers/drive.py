@@ -97,6 +97,12 @@ class MotorDrive(abc.ABC):
         it to skip building the `Health` (the counts and the detail text)."""
         return self.health(now).state
 
+    def pulley_torque_nm(self, now: float) -> float | None:
+        """The torque the drive reports at the pulley (N*m), if fresh; None where the protocol
+        gives none (ours: `drivers.torque_reading`)."""
+        del now
+        return None
+
     @abc.abstractmethod
     def request_fault_reset(self) -> None:
         """Ask the drive to clear latched faults with the next command frames."""

@@ -59,6 +59,7 @@ from drivers.odrive_codec import (
     OdriveHeartbeat,
     decode_encoder_estimates,
     decode_heartbeat,
+    decode_iq,
     describe_axis_error,
     encode_clear_errors,
     encode_estop,
@@ -71,6 +72,7 @@ from drivers.odrive_codec import (
     turns_from_rad,
 )
 from drivers.receiver import FrameSupervisor, outside, position_jump
+from drivers.torque_reading import TorqueReading, pulley_torque_of_iq
 
 log = logging.getLogger("drivers.odrive")
 
@@ -100,6 +102,8 @@ class OdriveSettings:
     log_interval_s: float = 1.0
     input_vel_scale: float = VEL_FF_SCALE  # rev/s per Vel_FF count (axis.config.can.*)
     input_torque_scale: float = TORQUE_FF_SCALE  # Nm per Torque_FF count
+    torque_constant_nm_per_a: float = 0.04  # motor.config.torque_constant: Iq to torque
+    torque_stale_after_s: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -130,6 +134,8 @@ class OdriveDrive(MotorDrive):
             log_interval_s=settings.log_interval_s, rejections=self.rejections,
             continuous=self._discontinuous)
         self._heartbeat_id = frame_id(self.node_id, Cmd.HEARTBEAT)
+        self._iq_id = frame_id(self.node_id, Cmd.GET_IQ)
+        self.torque = TorqueReading(settings.torque_stale_after_s)
         self.heartbeat: OdriveHeartbeat | None = None
         self._heartbeat_s: float | None = None
         self._heartbeat_intervals: list[float] = []
@@ -146,7 +152,7 @@ class OdriveDrive(MotorDrive):
 
     # -- receive --------------------------------------------------------------------------------
     def receive_ids(self) -> Sequence[int]:
-        return (self._heartbeat_id, self._encoder.frame_id)
+        return (self._heartbeat_id, self._encoder.frame_id, self._iq_id)
 
     def _decode_encoder(self, msg: can.Message) -> OdriveFeedback:
         estimates: EncoderEstimates = decode_encoder_estimates(msg)
@@ -185,7 +191,23 @@ class OdriveDrive(MotorDrive):
             if self.heartbeat.axis_state is AxisState.CLOSED_LOOP_CONTROL or self.axis_error:
                 self._closed_loop_requested_s = None  # request answered (or refused)
             return True
+        if msg.arbitration_id == self._iq_id:
+            return self._handle_iq(msg, now)
         return self._encoder.handle(msg, now) is not None
+
+    def _handle_iq(self, msg: can.Message, now: float) -> bool:
+        try:
+            iq = decode_iq(msg)
+        except FrameError as err:
+            self.rejections.reject(err.reason, now, msg, err.detail)
+            return False
+        s = self.settings
+        self.torque.update(pulley_torque_of_iq(iq.measured_a, s.torque_constant_nm_per_a,
+                                               s.gear_ratio), now)
+        return True
+
+    def pulley_torque_nm(self, now: float) -> float | None:
+        return self.torque.fresh(now)
 
     def _observe_heartbeat(self, now: float) -> None:
         if self._heartbeat_s is not None and now > self._heartbeat_s:
@@ -356,5 +378,7 @@ def odrive_settings(config: BusConfig, index: int) -> OdriveSettings:
         velocity_limit_rad_s=config.limits.pulley_velocity_limit_rad_s,
         stale_after_s=config.timing.drive_stale_after_s,
         log_interval_s=config.timing.log_interval_s,
-        input_vel_scale=drive.input_vel_scale, input_torque_scale=drive.input_torque_scale)
+        input_vel_scale=drive.input_vel_scale, input_torque_scale=drive.input_torque_scale,
+        torque_constant_nm_per_a=drive.torque_constant_nm_per_a,
+        torque_stale_after_s=config.timing.torque_stale_after_s)
 

@@ -13,6 +13,8 @@ Frame ID = node_id << 5 | cmd_id (node 0..63, 11-bit IDs). Little-endian payload
     0x00C Set_Input_Pos (8 B): Input_Pos f32 [rev] | Vel_FF i16 [input_vel_scale rev/s] |
           Torque_FF i16 [input_torque_scale Nm] (`axis.config.can.input_vel_scale` and
           `input_torque_scale` on 0.6; 0.001 by default)
+    0x014 Get_Iq (ODrive ->, cyclic at axis.config.can.iq_msg_rate_ms, 8 B): Iq_Setpoint f32
+          [A] | Iq_Measured f32 [A] (the motor's torque-producing current)
     0x018 Clear_Errors (1 B): Identify u8 (0: do not blink)
 
 Turns are motor turns; `turns_from_rad` / `rad_from_turns` convert pulley radians with the
@@ -46,6 +48,7 @@ class Cmd(enum.IntEnum):
     GET_ENCODER_ESTIMATES = 0x009
     SET_CONTROLLER_MODE = 0x00B
     SET_INPUT_POS = 0x00C
+    GET_IQ = 0x014
     CLEAR_ERRORS = 0x018
 
 
@@ -125,6 +128,12 @@ class OdriveHeartbeat:
 class EncoderEstimates:
     position_turns: float
     velocity_turns_s: float
+
+
+@dataclass(frozen=True)
+class Iq:
+    setpoint_a: float
+    measured_a: float
 
 
 @dataclass(frozen=True)
@@ -279,6 +288,17 @@ def decode_encoder_estimates(msg: can.Message) -> EncoderEstimates:
     if not (math.isfinite(position) and math.isfinite(velocity)):
         raise FrameError(RejectReason.OUT_OF_RANGE, "encoder estimate is not finite")
     return EncoderEstimates(position, velocity)
+
+
+def encode_iq(node_id: int, iq: Iq) -> can.Message:
+    return _frame(node_id, Cmd.GET_IQ, _ENCODER.pack(iq.setpoint_a, iq.measured_a))
+
+
+def decode_iq(msg: can.Message) -> Iq:
+    setpoint, measured = _ENCODER.unpack(_payload(msg, _ENCODER.size, "Get_Iq"))
+    if not (math.isfinite(setpoint) and math.isfinite(measured)):
+        raise FrameError(RejectReason.OUT_OF_RANGE, "Iq is not finite")
+    return Iq(setpoint, measured)
 
 
 def describe_axis_error(error: int) -> str:

@@ -49,6 +49,7 @@ class FaultReason(enum.IntEnum):
     FOLLOWING_ERROR = 14
     TENSION_TRACKING = 15
     TENSION_MISMATCH = 16  # a load cell far from the tension its pulley reel-in predicts
+    TORQUE_MISMATCH = 17  # a load cell far from the tension its drive's torque gives
 
 
 _ACTIVE = (State.WAIT_DEVICES, State.PRETENSION, State.READY, State.RUN)

@@ -51,7 +51,8 @@ MODE_PP, MODE_CSP = 1, 8
 SW_FOLLOWS_COMMAND = 0x1000  # CSP: bit 12, the target is used as the position loop's input
 SW_FOLLOWING_ERROR = 0x2000  # CSP: bit 13
 _WINDOW_OFF = 0xFFFFFFFF  # 0x6065 = this: following error window monitoring off
-_LIVE = (0x6041, 0x6064, 0x606C)  # statusword, position and velocity actual value
+# statusword, position, velocity and torque actual value
+_LIVE = (0x6041, 0x6064, 0x606C, 0x6077)
 _POWERED = (State402.READY_TO_SWITCH_ON, State402.SWITCHED_ON, State402.OPERATION_ENABLED,
             State402.QUICK_STOP_ACTIVE)
 # Motor faults as EMCY (error code, error register bits: 1 generic, 2 current, 4 voltage,
@@ -70,10 +71,12 @@ class Cia402Slave(CanopenSlave):
 
     def __init__(self, motor: SimDrive, node_id: int, eds_path: Path, *, counts_per_rev: int,
                  gear_ratio: float, supported_modes: int = 0x81, start_s: float = 0.0,
-                 mode_display_lag_reads: int = 0, velocity_unit: str = "inc/s") -> None:
+                 mode_display_lag_reads: int = 0, velocity_unit: str = "inc/s",
+                 rated_torque_nm: float = 0.5) -> None:
         """`mode_display_lag_reads`: after a write of 0x6060, this many reads of 0x6061 still
         show the previous mode (a drive that switches modes in its own time).
-        `velocity_unit`: of 0x606C, as `drivers.cia402_codec.VELOCITY_UNITS`."""
+        `velocity_unit`: of 0x606C, as `drivers.cia402_codec.VELOCITY_UNITS`.
+        `rated_torque_nm`: the motor's rated torque (0x6076), the unit of 0x6077 x 1000."""
         self.link = MotorLink(motor)
         self.state = State402.NOT_READY_TO_SWITCH_ON
         self._supported_modes = supported_modes
@@ -81,6 +84,8 @@ class Cia402Slave(CanopenSlave):
         self._lagging_reads = 0
         self._previous_mode = 0
         self._inc_per_rad = increments_per_rad(counts_per_rev, gear_ratio)
+        self._gear_ratio = gear_ratio
+        self._rated_torque_mnm = max(1, round(rated_torque_nm * 1e3))
         self._velocity_per_rad_s = velocity_units_per_rad_s(velocity_unit, counts_per_rev,
                                                             gear_ratio)
         self._controlword = 0
@@ -97,6 +102,8 @@ class Cia402Slave(CanopenSlave):
 
     def _restore_application_defaults(self) -> None:
         self._store(0x6502, "<I", self._supported_modes)
+        if 0x6076 in self.node.object_dictionary:
+            self._store(0x6076, "<I", self._rated_torque_mnm)
         self._controlword, self._setpoint_ack, self._segment = 0, False, None
         self._lagging_reads = 0
         self._publish_status()
@@ -132,6 +139,9 @@ class Cia402Slave(CanopenSlave):
             return self._statusword()
         if index == 0x6064:
             return _clamp_i32(self.link.position_rad() * self._inc_per_rad)
+        if index == 0x6077:  # per mille of the rated torque, at the motor (through the gear)
+            motor_mnm = 1e3 * self.link.motor.motor_torque_nm() / self._gear_ratio
+            return max(-32768, min(32767, round(1e3 * motor_mnm / self._rated_torque_mnm)))
         return _clamp_i32(self.link.velocity_rad_s() * self._velocity_per_rad_s)
 
     # -- hooks of the CiA 301 node --------------------------------------------------------------
@@ -232,8 +242,9 @@ class Cia402Slave(CanopenSlave):
 
     def _publish_status(self) -> None:
         """Store the actual values (for the device's own reads; masters read them live)."""
-        for index, fmt in ((0x6041, "<H"), (0x6064, "<i"), (0x606C, "<i")):
-            self._store(index, fmt, self._live(index))
+        for index, fmt in ((0x6041, "<H"), (0x6064, "<i"), (0x606C, "<i"), (0x6077, "<h")):
+            if index in self.node.object_dictionary:  # an EDS without 0x6077 has no torque
+                self._store(index, fmt, self._live(index))
 
     def _statusword(self) -> int:
         statusword = STATE_STATUSWORD[self.state] | SW_REMOTE

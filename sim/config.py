@@ -66,6 +66,10 @@ class DriveSimConfig:
                                  doc="largest accepted command counter advance")
     rejected_flag_hold_s: float = spec(default=0.1, unit="s", min=0.0, max=10.0,
                                        doc="COMMAND_REJECTED stays set this long after a reject")
+    friction_torque_nm: float = spec(
+        default=0.004, unit="N*m", min=0.0, max=10.0,
+        doc="the drive's own Coulomb friction at the pulley (bearings, gearbox): in the torque "
+            "and current it reports, not in the wire")
 
 
 @dataclass(frozen=True)

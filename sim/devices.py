@@ -28,6 +28,7 @@ from drivers.errors import FrameError
 from sim.config import DriveSimConfig, LoadCellSimConfig
 
 LATCHED_FAULTS = ~DriveFault.COMMAND_REJECTED  # COMMAND_REJECTED is a warning, not latched
+_STICTION_RAD_S = 0.05  # the friction's sign turns over within this pulley speed
 NOISE_BLOCK = 256  # load-cell noise samples drawn per numpy call
 
 
@@ -61,6 +62,7 @@ class SimDrive:
         self._status_counter = COUNTER_MODULO - 1
         self.commands_accepted = 0
         self.commands_rejected = 0
+        self.load_torque_nm = 0.0  # the wire's pull on the pulley (tension x radius), by the plant
 
     # -- receive -------------------------------------------------------------------------------
     def handle(self, msg: can.Message, now_s: float) -> bool:
@@ -156,6 +158,14 @@ class SimDrive:
         """Latch a fault: the drive holds the pulley until FAULT_RESET + ENABLE."""
         self.faults |= fault
         self.state = DriveState.FAULT
+
+    def motor_torque_nm(self) -> float:
+        """The torque the motor produces at the pulley (N*m): the wire's pull plus the drive's
+        own friction against the motion, while enabled; none while the brake holds."""
+        if self.state is not DriveState.ENABLED:
+            return 0.0
+        friction = self.config.friction_torque_nm * math.tanh(self.velocity_rad_s / _STICTION_RAD_S)
+        return self.load_torque_nm + friction
 
     # -- transmit ------------------------------------------------------------------------------
     def measured_position_rad(self) -> float:

@@ -8,9 +8,10 @@ its block it does not send itself) feeds the watchdog (`axis.config.watchdog_tim
 the watchdog is checked in every state: it expires in IDLE too, latching
 WATCHDOG_TIMER_EXPIRED until Clear_Errors. A watchdog expiry, Estop, the wirearm e-stop or a
 motor fault latch an axis error and drop to IDLE; Clear_Errors clears it. It sends Heartbeat
-every `heartbeat_period_s` and Get_Encoder_Estimates on the plant's status schedule
-(`encoder_msg_rate_ms`). Frames are built and parsed with `drivers.odrive_codec` only; a frame
-it cannot use is counted in `rejections` (by reason) and ignored, never raised.
+every `heartbeat_period_s`, Get_Encoder_Estimates on the plant's status schedule
+(`encoder_msg_rate_ms`) and Get_Iq on every tenth (`iq_msg_rate_ms`). Frames are built and
+parsed with `drivers.odrive_codec` only; a frame it cannot use is counted in `rejections` (by
+reason) and ignored, never raised.
 """
 
 from __future__ import annotations
@@ -32,12 +33,14 @@ from drivers.odrive_codec import (
     Cmd,
     ControlMode,
     EncoderEstimates,
+    Iq,
     OdriveHeartbeat,
     decode_set_axis_state,
     decode_set_controller_mode,
     decode_set_input_pos,
     encode_encoder_estimates,
     encode_heartbeat,
+    encode_iq,
     frame_id,
     rad_from_turns,
     turns_from_rad,
@@ -54,7 +57,10 @@ _ERROR_OF_FAULT = (
     (DriveFault.FOLLOWING_ERROR, AxisError.POSITION_LIMIT_VIOLATION),
     (DriveFault.COMMAND_TIMEOUT, AxisError.WATCHDOG_TIMER_EXPIRED),
 )
-_SENT = (Cmd.HEARTBEAT, Cmd.GET_ENCODER_ESTIMATES)  # the axis's own cyclic frames
+# Get_Iq every 10th encoder estimate (iq_msg_rate_ms 10 at encoder_msg_rate_ms 1): the torque
+# cross-check needs it within its freshness window, not every cycle.
+IQ_EVERY_STATUS = 10
+_SENT = (Cmd.HEARTBEAT, Cmd.GET_ENCODER_ESTIMATES, Cmd.GET_IQ)  # the axis's own cyclic frames
 
 
 class OdriveNode:
@@ -63,8 +69,12 @@ class OdriveNode:
     def __init__(self, motor: SimDrive, node_id: int, *, gear_ratio: float,
                  heartbeat_period_s: float, watchdog_timeout_s: float,
                  start_s: float = 0.0, input_vel_scale: float = VEL_FF_SCALE,
-                 input_torque_scale: float = TORQUE_FF_SCALE) -> None:
+                 input_torque_scale: float = TORQUE_FF_SCALE,
+                 torque_constant_nm_per_a: float = 0.04) -> None:
+        """`torque_constant_nm_per_a`: the motor's (motor.config.torque_constant), for Iq."""
         self.link = MotorLink(motor)
+        self.torque_constant_nm_per_a = torque_constant_nm_per_a
+        self._status_ticks = 0
         self.input_vel_scale = input_vel_scale
         self.input_torque_scale = input_torque_scale
         self.node_id = node_id
@@ -206,4 +216,11 @@ class OdriveNode:
         velocity = turns_from_rad(self.link.velocity_rad_s(), self.gear_ratio)
         if not (math.isfinite(position) and math.isfinite(velocity)):
             return []
-        return [encode_encoder_estimates(self.node_id, EncoderEstimates(position, velocity))]
+        frames = [encode_encoder_estimates(self.node_id, EncoderEstimates(position, velocity))]
+        self._status_ticks += 1
+        if self._status_ticks % IQ_EVERY_STATUS == 0:
+            # The motor current that makes its torque, through the gear.
+            iq_a = (self.link.motor.motor_torque_nm() / self.gear_ratio
+                    / self.torque_constant_nm_per_a)
+            frames.append(encode_iq(self.node_id, Iq(iq_a, iq_a)))
+        return frames

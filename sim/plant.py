@@ -160,6 +160,9 @@ class Plant:
         equilibrium = self.arm.solve(self._reel_in, ratio, self.tip_load(now_s), theta_start)
         if not equilibrium.converged:
             self.unconverged_steps += 1
+        for drive, tension in zip(self.drives, equilibrium.spring_tension_n.tolist(),
+                                  strict=True):
+            drive.load_torque_nm = tension * radius
         return equilibrium
 
     def _sample_cells(self, now_s: float) -> None:

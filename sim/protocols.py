@@ -47,13 +47,15 @@ def make_protocol_devices(bus_config: BusConfig, motors: Sequence[SimDrive],
             devices.append(Cia402Slave(motor, drive.node_id, drive.eds_path(),
                                        counts_per_rev=drive.counts_per_rev,
                                        gear_ratio=drive.gear_ratio, start_s=start_s,
-                                       velocity_unit=drive.velocity_unit))
+                                       velocity_unit=drive.velocity_unit,
+                                       rated_torque_nm=drive.rated_torque_nm))
         elif drive.protocol == "odrive":
             devices.append(OdriveNode(motor, drive.node_id, gear_ratio=drive.gear_ratio,
                                       heartbeat_period_s=drive.heartbeat_period_s,
                                       watchdog_timeout_s=drive.watchdog_timeout_s,
                                       start_s=start_s, input_vel_scale=drive.input_vel_scale,
-                                      input_torque_scale=drive.input_torque_scale))
+                                      input_torque_scale=drive.input_torque_scale,
+                                      torque_constant_nm_per_a=drive.torque_constant_nm_per_a))
         else:
             devices.append(None)
     return devices

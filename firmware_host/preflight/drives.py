@@ -157,12 +157,13 @@ def _odrive(traffic: Traffic, rig: RigConfigs, index: int, drive: DriveConfig) -
     device, node = drive_name(index), drive.node_id
     heartbeat_id = frame_id(node, Cmd.HEARTBEAT)
     encoder_id = frame_id(node, Cmd.GET_ENCODER_ESTIMATES)
+    iq_id = frame_id(node, Cmd.GET_IQ)  # the axis's own (torque cross-check), if configured
     block = odrive_id_block(node)
     label = f"ODrive node {node} (0x{block[0]:03X}-0x{block[-1]:03X})"
     result.node(traffic, heartbeat_id, "ODrive Heartbeat", device, "odrive")
     result.node(traffic, encoder_id, "ODrive Get_Encoder_Estimates", device, "odrive")
     for other in block:  # commands to the axis from someone else
-        if other not in (heartbeat_id, encoder_id) and traffic.heard(other) is not None:
+        if other not in (heartbeat_id, encoder_id, iq_id) and traffic.heard(other) is not None:
             result.node(traffic, other, f"ODrive cmd 0x{other & 0x1F:02X}", device, "odrive")
             result.findings.append(error(
                 "foreign-commands", device,
