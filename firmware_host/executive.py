@@ -39,7 +39,8 @@ from firmware_host.drive_enable import DriveEnables
 from firmware_host.remote_jog import RemoteJog
 from firmware_host.state_machine import Event, FaultReason, State, StateMachine
 from firmware_host.telemetry import TelemetrySink
-from firmware_host.tension_check import TensionCrossCheck
+from firmware_host.tension_check import TensionBound, TensionCrossCheck
+from firmware_host.torque_check import TorqueCrossCheck
 from firmware_host.watchdog import DeviceSnapshot, Watchdog
 
 log = logging.getLogger("firmware_host.executive")
@@ -109,7 +110,8 @@ class Executive:
         self.guard = CommandGuard(self.drives, control)
         self.tension_check = TensionCrossCheck(
             self.controller.compliance_m_per_n, arm.pulley_radius_m,
-            bound_n=control.max_tension_n - control.min_tension_n)
+            TensionBound.from_config(control, self.controller.pretension_n))
+        self.torque_check = TorqueCrossCheck.for_bus(bus_config, arm.pulley_radius_m)
         self._dt = control.period_s  # this cycle's period, for the guard's rate bound
         self.safe_frame_errors = 0
         self.resets_refused = 0  # RESETs while an e-stop was still pressed
@@ -246,6 +248,10 @@ class Executive:
                                          enabled_by_now)  # tracking, drives_enabled
             if reason is FaultReason.NONE and self._tensions_mismatch(snapshot, now):
                 reason = FaultReason.TENSION_MISMATCH
+            if reason is FaultReason.NONE and self.torque_check is not None and \
+                    self.torque_check.check(self.drives, snapshot.drive_states,
+                                            snapshot.tension_n, now):
+                reason = FaultReason.TORQUE_MISMATCH
             if reason is not FaultReason.NONE:
                 machine.fire(Event.FAULT, now, reason)
                 log.error("FAULT: %s", reason.name)
@@ -273,6 +279,8 @@ class Executive:
             self.enables.end_fault()
             self.guard.restart()
             self.tension_check.reset()
+            if self.torque_check is not None:
+                self.torque_check.reset()
             for drive in self.drives:
                 drive.request_fault_reset()
         elif event is Event.STOP and state is State.RUN:
