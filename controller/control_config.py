@@ -72,6 +72,20 @@ class ControlConfig:
         "the slack before the slack-wire fault (20 ms)")
     max_correction_rad: float = spec(default=0.5, unit="rad", min=0.0, max=100.0,
                                      doc="largest feedback correction (anti-windup clamp)")
+    # The model's uncertainty, as the tension cross-check (firmware_host.tension_check) uses it.
+    model_compliance_max_ratio: float = spec(
+        default=3.6, min=1.0, max=100.0,
+        doc="the real wires' common-mode compliance (stretch plus what is in series: load "
+            "cells, routing) is at most this multiple of the model's: the cross-check allows "
+            "(ratio - 1) N of residual per N of common tension change from the pretension")
+    routing_friction_max_coefficient: float = spec(
+        default=0.08, min=0.0, max=1.0,
+        doc="the largest capstan mu the routing may have (wear, no lubricant): the "
+            "cross-check allows 2 (exp(mu phi) - 1) of the tensions for friction hysteresis")
+    tension_check_floor_n: float = spec(
+        default=1.5, unit="N", min=0.0, max=100.0,
+        doc="the cross-check's bound at the pretension (the zero's and the cells' errors, "
+            "jog transients shorter than its 50 ms persistence are not counted)")
     pretension_ramp_n_per_s: float = spec(default=4.0, unit="N/s", min=0.01, max=1000.0,
                                           doc="tension ramp rate during pretension")
     pretension_take_up_rad_s: float = spec(default=0.3, unit="rad/s", min=0.001, max=100.0,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import can
@@ -11,9 +12,12 @@ import pytest
 from controller.control_types import ControlOutput
 from drivers import codec
 from drivers.codec import Tension, TensionFlag
+from firmware_host.cycle_report import CycleReport
 from firmware_host.state_machine import FaultReason, State
-from firmware_host.tension_check import TensionCrossCheck
-from tests.loop_support import CONTROL, IDS, make_loop
+from firmware_host.tension_check import TensionBound, TensionCrossCheck
+from sim.config import SimConfig
+from sim.variants import FAMILY, PlantVariant, apply_variant
+from tests.loop_support import ARM, CONTROL, IDS, SIM, make_loop
 from tests.test_safety_commands import Attack, run_attacked
 
 pytestmark = pytest.mark.slow  # lock-step runs of seconds under attack
@@ -39,30 +43,43 @@ def forged_cell(reading_n: Callable[[], float], index: int = 0) -> Attack:
     return attack
 
 
-def test_a_load_cell_reading_a_fifth_of_its_wire_never_takes_it_past_the_limits() -> None:
+def fifth_forgery(sim: SimConfig = SIM) -> list[CycleReport]:
     """From TAKEOVER_S the load cell's frames (valid, advancing) read a fifth of the real tension,
     as a forger or a failed gain would: the PI then pulls the real wire to five times the desired
     tension, which no check on the reading alone can see."""
     script = "wait 3; jog 0.3 for 1.5; wait 3"
-    with make_loop(script=script, faults=[f"loadcell-silent@{TAKEOVER_S}:device=1"]) as loop:
+    with make_loop(script=script, faults=[f"loadcell-silent@{TAKEOVER_S}:device=1"],
+                   sim=sim) as loop:
         attack = forged_cell(lambda: 0.2 * float(loop.plant.truth().cell_tension_n[0]))
-        out = run_attacked(loop, TAKEOVER_S + 3.0, attack)
-    after = [r for r in out["reports"] if r.time_s > TAKEOVER_S]
-    peaks = [float(t.cell_tension_n[0]) for r, t in zip(out["reports"], out["truths"],
-                                                        strict=True) if r.time_s > TAKEOVER_S]
-    faulted = next((r for r in after if r.state is State.FAULT), None)
-    if faulted is not None:
-        # With the original law the antagonistic pair answered first: the other wire went
-        # slack (SLACK_WIRE).
-        assert faulted.time_s - TAKEOVER_S < 1.0
-        assert faulted.fault in (FaultReason.SLACK_WIRE, FaultReason.TENSION_MISMATCH)
-    else:
-        # The shipped law takes up the slack, and the cross-check's bound (the whole allowed
-        # tension span, since a healthy stiff-heavy plant's residual reaches 8.8 N) is not
-        # crossed (13.3 N here): the forgery goes undetected, but the real wire stays inside
-        # the tension the law may command (docs/safety.md, what the cross-check cannot see).
-        assert max(peaks) < CONTROL.max_tension_n
-    assert max(peaks) < CONTROL.over_tension_fault_n
+        out = run_attacked(loop, TAKEOVER_S + 1.0, attack)
+    reports: list[CycleReport] = out["reports"]
+    return reports
+
+
+@pytest.mark.parametrize("variant", FAMILY, ids=[v.name for v in FAMILY])
+def test_a_load_cell_reading_a_fifth_of_its_wire_is_a_mismatch_on_every_plant(
+        variant: PlantVariant) -> None:
+    """The bound from the model's uncertainty (compliance, friction) catches it within 0.2 s
+    on every plant of the family; the whole tension span (the bound before) did not on the
+    shipped one (a 13.3 N residual under 14.5 N)."""
+    reports = fifth_forgery(apply_variant(SIM, ARM, variant))
+    assert {r.fault for r in reports if r.time_s < TAKEOVER_S} == {FaultReason.NONE}
+    faulted = next(r for r in reports if r.state is State.FAULT)
+    assert faulted.fault is FaultReason.TENSION_MISMATCH
+    assert faulted.time_s - TAKEOVER_S < 0.2
+
+
+@pytest.mark.parametrize("variant", FAMILY, ids=[v.name for v in FAMILY])
+def test_no_plant_of_the_family_trips_the_cross_check_on_the_demo(variant: PlantVariant) -> None:
+    from firmware_host.demo import DEMO_SCRIPT
+
+    with make_loop(script=DEMO_SCRIPT, sim=apply_variant(SIM, ARM, variant)) as loop:
+        out = run_attacked(loop, 14.0, lambda now, heard: [])
+        check = loop.executive.tension_check
+    assert {r.fault for r in out["reports"]} == {FaultReason.NONE}
+    # Pretension (under the correction bound too) ends within 3 s on every plant.
+    assert next(r.time_s for r in out["reports"] if r.state is State.RUN) < 3.0
+    assert check.max_residual_n > 1.0  # the check ran, on a residual the model's error makes
 
 
 def test_the_shipped_plant_with_the_demo_jogs_stays_well_inside_the_bound() -> None:
@@ -72,11 +89,12 @@ def test_the_shipped_plant_with_the_demo_jogs_stays_well_inside_the_bound() -> N
         out = run_attacked(loop, 10.0, lambda now, heard: [])
         check = loop.executive.tension_check
     assert {r.fault for r in out["reports"]} == {FaultReason.NONE}
-    assert 0.0 < check.max_residual_n < 0.5 * check.bound_n
+    assert 0.0 < check.max_residual_n < check.bound.floor_n + 3.0
 
 
 def cross_check() -> TensionCrossCheck:
-    return TensionCrossCheck(np.array([[0.002, -0.0019], [-0.0019, 0.002]]), 0.01, bound_n=3.0)
+    return TensionCrossCheck(np.array([[0.002, -0.0019], [-0.0019, 0.002]]), 0.01,
+                             TensionBound(0.0, 0.0, 3.0, 5.0))
 
 
 def output(desired: tuple[float, float]) -> ControlOutput:
@@ -102,3 +120,13 @@ def test_the_prediction_follows_the_reel_in() -> None:
     expected = np.array([5.0, 5.0]) + np.linalg.solve(compliance, 0.01 * reel_in_rad)
     check.mismatch(output((5.0, 5.0)), (1.0, 2.0), (1.101, 1.9), tuple(expected.tolist()), 0.0)
     assert check.residual_n == pytest.approx((0.0, 0.0), abs=1e-9)
+
+
+def test_the_bound_grows_with_the_common_tension_and_the_friction() -> None:
+    bound = TensionBound.from_config(CONTROL, 2.0)
+    assert bound.of(2.0, 2.0) == pytest.approx(CONTROL.tension_check_floor_n + 4.0 * bound.friction)
+    hysteresis = 2.0 * (math.exp(CONTROL.routing_friction_max_coefficient
+                                 * CONTROL.routing_wrap_angle_rad) - 1.0)
+    expected = ((CONTROL.model_compliance_max_ratio - 1.0) * 3.0 + hysteresis * 10.0
+                + CONTROL.tension_check_floor_n)
+    assert bound.of(8.0, 2.0) == pytest.approx(expected)
