@@ -27,6 +27,7 @@ from controller import control_setup as setup
 from controller.config import ArmConfig
 from controller.control_config import ControlConfig
 from controller.control_types import ControlInput, ControlOutput, Mode, Pair
+from controller.correction_bound import CorrectionBound
 from controller.experiment import ExperimentProgram
 from controller.forward import forward_statics
 from controller.inverse import InverseSolution, InverseStatics, Target
@@ -88,6 +89,8 @@ class TensionController:
         self._correction = ModelCorrection(
             self.inverse, control, self.load,
             self.inverse.solve(Target.tip_angle(self.reference_tip_angle_rad), self.load))
+        # No reading can make the PI pull the model's wire past the fault limit.
+        self.correction_bound = CorrectionBound(control.over_tension_fault_n)
         self._bandwidth_rad_s = 2.0 * math.pi * control.tension_bandwidth_hz
         self._filter_dt = math.nan
         self._filter_alpha = 1.0
@@ -117,6 +120,7 @@ class TensionController:
     def _set_gains(self, compliance_m_per_n: FloatArray) -> None:
         """C / r, row by row: the PI's map from a tension error (N) to pulley angles (rad)."""
         self._correction.set_compliance(compliance_m_per_n)
+        self.correction_bound.set_compliance(compliance_m_per_n, self._pulley_radius_m)
         (self._rad_per_n11, self._rad_per_n12), (self._rad_per_n21, self._rad_per_n22) = \
             (compliance_m_per_n / self._pulley_radius_m).tolist()
 
@@ -377,8 +381,13 @@ class TensionController:
             self._integral_rad = (integral1, integral2)
             proportional1 = rad1 * self.control.proportional_ratio
             proportional2 = rad2 * self.control.proportional_ratio
-        return (_clamped(integral1 + proportional1, limit),
-                _clamped(integral2 + proportional2, limit))
+        correction1 = _clamped(integral1 + proportional1, limit)
+        correction2 = _clamped(integral2 + proportional2, limit)
+        shift = self.correction_bound.shift_rad(desired_n, correction1, correction2)
+        if shift < 0.0:  # the integrator moves with it: no wind-up against the bound
+            self._integral_rad = (integral1 + shift, integral2 + shift)
+            return (correction1 + shift, correction2 + shift)
+        return (correction1, correction2)
 
     def _filter_tension(self, inputs: ControlInput, dt: float) -> Pair:
         """First-order low-pass of the load-cell tensions (noise must not reach the PI at the
