@@ -171,6 +171,23 @@ class LimitsConfig:
                                    max=3.2, doc="|target tip angle| beyond this is rejected")
 
 
+@dataclass(frozen=True)
+class AuthConfig:
+    enabled: bool = spec(default=False,
+                         doc="authenticated operator frames: jog, target, commands and e-stop "
+                             "releases count only with a valid Auth frame (drivers.operator_auth)")
+    auth_id: int = spec(default=0x033, min=0, max=MAX_STD_ID,
+                        doc="the Auth frame's id (freshness + truncated HMAC, after each frame)")
+    key_file: str = spec(default="",
+                         doc="the operator node's key (hex, >= 16 bytes), a file only its user "
+                             "can read (mode 600); the pendant signs with the same key")
+    freshness_window_s: float = spec(
+        default=5.0, unit="s", min=0.0, max=3600.0,
+        doc="the first tag accepted may be this much older than the controller's start "
+            "(the pendant's and the controller's wall clocks must agree that well)")
+
+
+_DEFAULT_AUTH = AuthConfig()
 _DEFAULT_INTERFACE = InterfaceConfig()
 _DEFAULT_IDS = IdConfig()
 _DEFAULT_TIMING = TimingConfig()
@@ -190,6 +207,7 @@ class BusConfig:
                                 "stream, once heard, must not fall silent (0: none)")
     timing: TimingConfig = spec(default=_DEFAULT_TIMING)  # noqa: RUF009 - frozen, immutable
     limits: LimitsConfig = spec(default=_DEFAULT_LIMITS)  # noqa: RUF009 - frozen, immutable
+    auth: AuthConfig = spec(default=_DEFAULT_AUTH)  # noqa: RUF009 - frozen, immutable
 
     def validate(self) -> list[tuple[str, object, str]]:
         problems: list[tuple[str, object, str]] = []
@@ -208,6 +226,12 @@ class BusConfig:
                 problems.append(("ids.truth_base", hex(self.ids.truth_base),
                                  f"truth range must not contain {name} (0x{frame_id:03x})"))
         problems.extend(self._drive_problems(ids))
+        if self.auth.enabled:
+            if self.auth.auth_id in seen:
+                problems.append(("auth.auth_id", hex(self.auth.auth_id),
+                                 f"already used by {seen[self.auth.auth_id]}"))
+            if not self.auth.key_file:
+                problems.append(("auth.key_file", "", "needed when auth.enabled"))
         return problems
 
     def _drive_problems(self, ids: dict[str, int]) -> list[tuple[str, object, str]]:

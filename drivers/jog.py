@@ -19,6 +19,7 @@ from drivers.codec import (
 from drivers.config import BusConfig, FrameIds
 from drivers.estop import EStopSupervisor
 from drivers.health import Health, RejectionCounter
+from drivers.operator_auth import FrameAuthenticator
 from drivers.receiver import COUNTER_OF, FrameSupervisor, V, log, outside
 
 
@@ -49,7 +50,8 @@ class OperatorInput:
                  jog_rate_limit_rad_s: float,
                  target_limit_rad: float, jog_stale_after_s: float, max_counter_step: int = 2,
                  log_interval_s: float = 1.0, estop_stale_after_s: float = 0.1,
-                 pendant_node_id: int = 0) -> None:
+                 pendant_node_id: int = 0, auth: FrameAuthenticator | None = None) -> None:
+        self.auth = auth  # None: no tags asked (the default; drivers.operator_auth)
         self._rejections = RejectionCounter("operator", log_interval_s=log_interval_s, logger=log)
 
         def supervise(name: str, frame_id: int, decode: Callable[[can.Message], V],
@@ -88,8 +90,16 @@ class OperatorInput:
 
     @classmethod
     def from_config(cls, config: BusConfig) -> OperatorInput:
+        """With `auth.enabled`, the key file is read and checked here (start-up): a missing
+        or unprotected key raises `OperatorKeyError` naming the file."""
         ids = FrameIds(config)
-        return cls(ids.jog, ids.target, ids.estop, ids.command,
+        auth = None
+        if config.auth.enabled:
+            auth = FrameAuthenticator.from_key_file(
+                config.auth.key_file, config.pendant_node_id, config.auth.auth_id,
+                (ids.jog, ids.target, ids.command, ids.estop), ids.estop,
+                config.auth.freshness_window_s)
+        return cls(ids.jog, ids.target, ids.estop, ids.command, auth=auth,
                    jog_rate_limit_rad_s=config.limits.jog_rate_limit_rad_s,
                    target_limit_rad=config.limits.target_limit_rad,
                    jog_stale_after_s=config.timing.jog_stale_after_s,
@@ -99,10 +109,21 @@ class OperatorInput:
                    pendant_node_id=config.pendant_node_id)
 
     def receive_ids(self) -> Sequence[int]:
-        return (self._estop.frame_id, self._jog.frame_id, self._target.frame_id,
-                self._command.frame_id)
+        ids = (self._estop.frame_id, self._jog.frame_id, self._target.frame_id,
+               self._command.frame_id)
+        return ids if self.auth is None else (*ids, self.auth.auth_id)
 
     def handle(self, msg: can.Message, now: float) -> bool:
+        auth = self.auth
+        if auth is not None:
+            if msg.arbitration_id == auth.auth_id:  # the tag: act on the frame it is for
+                verified = auth.verify(msg)
+                return verified is not None and self._handle(verified, now)
+            if auth.hold(msg):
+                return False  # waits for its tag (counted by the authenticator)
+        return self._handle(msg, now)
+
+    def _handle(self, msg: can.Message, now: float) -> bool:
         frame_id = msg.arbitration_id
         if frame_id == self._estop.frame_id:
             estop = self._estop.handle(msg, now)

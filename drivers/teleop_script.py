@@ -47,6 +47,7 @@ from drivers.codec import (
 from drivers.config import FrameIds, LimitsConfig
 from drivers.errors import DriverError
 from drivers.estop import RELEASE_FRAMES
+from drivers.operator_auth import FrameSigner
 
 JOG_PERIOD_S = 0.02  # 50 Hz: well inside the controller's 80 ms jog staleness window
 OPERATOR_NODE_ID = 0x0F  # EStop source_node of the jog tool (bus config pendant_node_id)
@@ -188,9 +189,11 @@ class OperatorFrames:
     """Builds operator frames with one rolling counter per frame type (shared by the script
     scheduler and the interactive teleop, so both always send valid counter sequences)."""
 
-    def __init__(self, ids: FrameIds, source_node: int = OPERATOR_NODE_ID) -> None:
+    def __init__(self, ids: FrameIds, source_node: int = OPERATOR_NODE_ID,
+                 signer: FrameSigner | None = None) -> None:
         self.ids = ids
         self.source_node = source_node
+        self.signer = signer  # authenticated operator frames (drivers.operator_auth), or None
         self._counters = {"jog": 0, "target": 0, "command": 0, "estop": 0}
 
     def _counter(self, kind: str) -> int:
@@ -214,6 +217,11 @@ class OperatorFrames:
         return encode_estop(self.ids.estop,
                             EStop(stop, self.source_node, self._counter("estop")))
 
+    def out(self, msg: can.Message) -> list[can.Message]:
+        """`msg` as it goes on the bus: followed by its Auth frame when signing (an e-stop
+        press needs none, but gets one: the controller ignores it)."""
+        return [msg] if self.signer is None else self.signer.signed(msg)
+
 
 def scheduled_frames(steps: Sequence[Step], frames: OperatorFrames,
                      period_s: float = JOG_PERIOD_S,
@@ -234,19 +242,25 @@ def scheduled_frames(steps: Sequence[Step], frames: OperatorFrames,
             pressed = step.stop
         for _ in range(step_ticks(step)):
             t = tick * period_s
-            yield t, frames.estop(pressed)
+            yield from _timed(t, frames, frames.estop(pressed))
             if isinstance(step, SetTarget):
-                yield t, frames.target(step.tip_angle_rad)
+                yield from _timed(t, frames, frames.target(step.tip_angle_rad))
             elif isinstance(step, SendCommand):
-                yield t, frames.command(step.command)
+                yield from _timed(t, frames, frames.command(step.command))
             if isinstance(step, JogFor):
-                yield t, frames.jog(step.rate_rad_s, True)
+                yield from _timed(t, frames, frames.jog(step.rate_rad_s, True))
             else:
-                yield t, frames.jog(0.0, False)
+                yield from _timed(t, frames, frames.jog(0.0, False))
             tick += 1
     while True:  # the final release, and the pendant staying connected until `until_s`
-        yield tick * period_s, frames.estop(pressed)
-        yield tick * period_s, frames.jog(0.0, False)
+        yield from _timed(tick * period_s, frames, frames.estop(pressed))
+        yield from _timed(tick * period_s, frames, frames.jog(0.0, False))
         tick += 1
         if tick * period_s > until_s + 1e-9:
             break
+
+
+def _timed(t: float, frames: OperatorFrames,
+           msg: can.Message) -> Iterator[tuple[float, can.Message]]:
+    for frame in frames.out(msg):
+        yield t, frame

@@ -28,6 +28,7 @@ from drivers.bus import BusWriter, open_bus
 from drivers.codec import ControllerCommandKind
 from drivers.config import BusConfig, FrameIds, load_bus_config
 from drivers.errors import DriverError
+from drivers.operator_auth import FrameSigner, OperatorKeyError, load_key
 from drivers.teleop_script import (
     JOG_PERIOD_S,
     OperatorFrames,
@@ -205,11 +206,12 @@ def run(args: argparse.Namespace) -> int:
         steps = parse_jog_script(text, config.limits)
     except ValueError as err:
         raise UserError(f"bad jog script: {err}") from err
-    schedule = scheduled_frames(steps, OperatorFrames(FrameIds(config)))
+    schedule = scheduled_frames(steps, operator_frames(config))
     if args.dry_run:
         names = {frame_id: name for name, frame_id in FrameIds(config).named_ids().items()}
         for t, msg in schedule:
-            print(f"{t:8.3f} s  0x{msg.arbitration_id:03X} {names[msg.arbitration_id]:<17} "
+            name = names.get(msg.arbitration_id, "Auth")
+            print(f"{t:8.3f} s  0x{msg.arbitration_id:03X} {name:<17} "
                   f"{msg.data.hex(' ')}")
         return 0
     bus = _open(config, args)
@@ -224,6 +226,17 @@ def run(args: argparse.Namespace) -> int:
           f"{report.duration_s:.2f} s (max lateness {report.max_lateness_s * 1e3:.1f} ms); "
           f"last heartbeat: {describe_heartbeat(watch, time.monotonic())}")
     return 0 if report.frames_sent == report.frames_scheduled else 1
+
+
+def operator_frames(config: BusConfig) -> OperatorFrames:
+    """The pendant's frame builder: signing with its key when `auth.enabled` (bus.yaml)."""
+    if not config.auth.enabled:
+        return OperatorFrames(FrameIds(config))
+    try:
+        key = load_key(config.auth.key_file)
+    except OperatorKeyError as err:
+        raise UserError(str(err)) from err
+    return OperatorFrames(FrameIds(config), signer=FrameSigner(key, config.auth.auth_id))
 
 
 def _script_text(args: argparse.Namespace) -> str | None:
@@ -253,7 +266,7 @@ def _interactive(config: BusConfig, args: argparse.Namespace) -> int:
         raise UserError("--hold-ms must be positive and --rate a number")
     import curses
 
-    teleop = KeyTeleop(OperatorFrames(FrameIds(config)),
+    teleop = KeyTeleop(operator_frames(config),
                        rate_limit_rad_s=config.limits.jog_rate_limit_rad_s,
                        target_limit_rad=config.limits.target_limit_rad,
                        rate_rad_s=args.rate, hold_s=args.hold_ms / 1e3)
@@ -289,7 +302,8 @@ def run_teleop(screen: Any, bus: can.BusABC, teleop: KeyTeleop, watch: Heartbeat
             events: list[can.Message] = []
             while (key := _read_key(screen)) is not None:
                 events += teleop.key(key, now)
-            writer.send_all([*events, teleop.estop_frame(), teleop.tick(now)], now)
+            writer.send_all([signed for msg in (*events, teleop.estop_frame(), teleop.tick(now))
+                             for signed in teleop.frames.out(msg)], now)
             drain(bus, watch, now)
             _draw(screen, curses, (help_line, teleop.status_line(now, watch), teleop.message))
             next_tick += JOG_PERIOD_S  # absolute deadlines: the 50 Hz stream does not drift
@@ -297,7 +311,8 @@ def run_teleop(screen: Any, bus: can.BusABC, teleop: KeyTeleop, watch: Heartbeat
     finally:
         # Release the deadman on the way out: silence while jogging would be a JOG_LOST fault.
         teleop.direction = 0
-        writer.send_all([teleop.estop_frame(), teleop.tick(clock())], clock())
+        writer.send_all([*teleop.frames.out(teleop.estop_frame()),
+                         *teleop.frames.out(teleop.tick(clock()))], clock())
 
 
 def _read_key(screen: Any) -> str | None:
