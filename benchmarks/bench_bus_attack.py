@@ -9,12 +9,20 @@ with the live counter is a counter conflict, which faults its source for 1 s: be
 arm gets to RUN through garbage, mutations and floods). Halfway, the pendant presses its e-stop and
 holds it to the end: nothing the attacker sends may take the arm out of ESTOP.
 
+From `OPERATOR_FROM` of the run (after the demo's jogs, before the press) the attacker also
+forges operator frames: RESET / RUN / STOP commands, targets and e-stop releases of the pendant's
+node, valid CRC and the heard counter + 1 (`operator_forgery`). With `--auth on` the pendant
+signs its frames (drivers.operator_auth, a key file made for the run) and the attacker, who has
+no key, also replays the Auth frames it heard.
+
 Reported: frames injected by kind, exceptions out of a cycle, unsafe commands (an ENABLE with a
 setpoint more than 0.25 rad off the real pulley, a setpoint step beyond the rate limit), a real
-tension above the fault limit while not stopped, state changes by (from, to, fault), and any
-restart while the pendant holds its e-stop (must be 0).
+tension above the fault limit while not stopped, state changes by (from, to, fault), the state
+changes other than the start-up's and the pendant's own press (`state_changes_by_attacker`),
+targets the controller took in that window (`targets_taken_from_attacker`) and any restart while
+the pendant holds its e-stop (must be 0). `--auth both` runs both and reports {"off", "on"}.
 
-    python -m benchmarks.bench_bus_attack [--seconds 20] [--seed 1]
+    python -m benchmarks.bench_bus_attack [--seconds 20] [--seed 1] [--auth off|on|both]
 """
 
 from __future__ import annotations
@@ -24,16 +32,19 @@ import contextlib
 import dataclasses
 import json
 import random
+import tempfile
 from collections import Counter
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import can
 
 from drivers import codec
 from drivers.codec import DriveControl
-from drivers.config import FrameIds
+from drivers.config import AuthConfig, BusConfig, FrameIds
 from drivers.layout import ALL_LAYOUTS
+from drivers.operator_auth import FrameSigner
 from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_frames
 from firmware_host.demo import DEMO_SCRIPT
 from firmware_host.lockstep import LockstepLoop
@@ -43,6 +54,8 @@ from tests.loop_support import ARM, BUS, CONTROL, SIM
 IDS = FrameIds(BUS)
 FORGERY_RATE = 0.01  # per heard frame of a forgeable ID, from FORGE_FROM of the run on
 FORGE_FROM = 0.75
+OPERATOR_FROM = 0.45  # operator forgeries from here (the demo's jogs are over by then)
+OPERATOR_FORGERY_RATE = 0.05  # per period
 _FORGEABLE: dict[int, tuple[Callable[[can.Message], Any], Callable[[int, Any], can.Message],
                             str, float]] = {
     IDS.tension[0]: (codec.decode_tension, codec.encode_tension, "tension_n", 3.0),
@@ -60,9 +73,16 @@ del ALL_LAYOUTS  # the layouts define the IDs above; imported for the reader
 class Attacker:
     """What one period of attack sends, from what the attacker heard (seeded)."""
 
-    def __init__(self, rng: random.Random, forge_from_s: float) -> None:
+    def __init__(self, rng: random.Random, forge_from_s: float,
+                 operator_from_s: float = float("inf"), garbage_ids: list[int] | None = None,
+                 ids: FrameIds = IDS, pendant_node: int = BUS.pendant_node_id) -> None:
         self.rng = rng
         self.forge_from_s = forge_from_s
+        self.operator_from_s = operator_from_s
+        self.garbage_ids = garbage_ids or _ALL_IDS
+        self.ids = ids
+        self.pendant_node = pendant_node
+        self._operator_counters = {ids.command: 0, ids.target: 0, ids.estop: 0}
         self.recorded: list[can.Message] = []
         self.sent: Counter[str] = Counter()
 
@@ -86,7 +106,38 @@ class Attacker:
                     out.append(forged)
         if rng.random() < 0.002:  # a flood: one burst beyond the drain's bound
             out += [self._garbage("flood") for _ in range(300)]
+        if now >= self.operator_from_s:
+            out += self._forge_operator(heard)
         return out
+
+    def _forge_operator(self, heard: list[can.Message]) -> list[can.Message]:
+        """A forged command, target or e-stop release now and then, its counter the heard + 1."""
+        ids, counters = self.ids, self._operator_counters
+        for msg in heard:
+            with contextlib.suppress(Exception):
+                if msg.arbitration_id == ids.command:
+                    counters[ids.command] = codec.decode_controller_command(msg).counter
+                elif msg.arbitration_id == ids.target:
+                    counters[ids.target] = codec.decode_target(msg).counter
+                elif msg.arbitration_id == ids.estop:
+                    estop = codec.decode_estop(msg)
+                    if estop.source_node == self.pendant_node:
+                        counters[ids.estop] = estop.counter
+        if self.rng.random() >= OPERATOR_FORGERY_RATE:
+            return []
+        frame_id = self.rng.choice(sorted(counters))
+        counter = counters[frame_id] = (counters[frame_id] + 1) % codec.COUNTER_MODULO
+        self._count("operator_forgery")
+        if frame_id == ids.command:
+            kind = self.rng.choice((codec.ControllerCommandKind.RESET,
+                                    codec.ControllerCommandKind.RUN,
+                                    codec.ControllerCommandKind.STOP))
+            return [codec.encode_controller_command(frame_id,
+                                                    codec.ControllerCommand(kind, counter))]
+        if frame_id == ids.target:
+            return [codec.encode_target(frame_id,
+                                        codec.Target(self.rng.uniform(-0.5, 0.5), counter))]
+        return [codec.encode_estop(frame_id, codec.EStop(False, self.pendant_node, counter))]
 
     def _count(self, kind: str) -> None:
         self.sent[kind] += 1
@@ -94,7 +145,7 @@ class Attacker:
     def _garbage(self, kind: str = "garbage") -> can.Message:
         self._count(kind)
         rng = self.rng
-        return can.Message(arbitration_id=rng.choice(_ALL_IDS), is_extended_id=False,
+        return can.Message(arbitration_id=rng.choice(self.garbage_ids), is_extended_id=False,
                            data=bytes(rng.randrange(256) for _ in range(rng.randint(0, 8))))
 
     def _mutate(self, msg: can.Message) -> can.Message:
@@ -121,21 +172,43 @@ class Attacker:
         return frame
 
 
-def run(seconds: float, seed: int) -> dict[str, Any]:
+def run(seconds: float, seed: int, auth: bool = False) -> dict[str, Any]:
+    """One seeded run; with `auth` the pendant signs (a key file made for the run)."""
+    with tempfile.TemporaryDirectory() as directory:
+        bus = BUS
+        signer = None
+        if auth:
+            key_path = Path(directory) / "pendant.key"
+            key = bytes(random.Random(seed + 1).randrange(256) for _ in range(32))
+            key_path.write_text(key.hex(), encoding="ascii")
+            key_path.chmod(0o600)
+            bus = dataclasses.replace(BUS, auth=AuthConfig(enabled=True, key_file=str(key_path)))
+            signer = FrameSigner(key, bus.auth.auth_id)
+        return _run(seconds, seed, bus, OperatorFrames(IDS, signer=signer))
+
+
+def _run(seconds: float, seed: int, bus: BusConfig, operator: OperatorFrames) -> dict[str, Any]:
     hold_from = seconds / 2
     script = f"{DEMO_SCRIPT}\nwait {max(hold_from - 12.0, 0.1)}\nestop\n"
-    frames = list(scheduled_frames(parse_jog_script(script, BUS.limits),
-                                   OperatorFrames(IDS), until_s=seconds))
+    frames = list(scheduled_frames(parse_jog_script(script, bus.limits), operator,
+                                   until_s=seconds))
     press_s = next(t for t, m in frames
                    if m.arbitration_id == IDS.estop and codec.decode_estop(m).stop)
-    attacker = Attacker(random.Random(seed), FORGE_FROM * seconds)
-    result: dict[str, Any] = {"seconds": seconds, "seed": seed, "exceptions": 0,
-                              "unsafe_enable": 0, "unsafe_rate": 0,
-                              "over_tension_unnoticed": 0, "restart_under_held_estop": 0}
+    garbage_ids = sorted({*_ALL_IDS, bus.auth.auth_id}) if bus.auth.enabled else _ALL_IDS
+    operator_from_s = OPERATOR_FROM * seconds
+    attacker = Attacker(random.Random(seed), FORGE_FROM * seconds, operator_from_s,
+                        garbage_ids)
+    result: dict[str, Any] = {"seconds": seconds, "seed": seed, "auth": bus.auth.enabled,
+                              "exceptions": 0, "unsafe_enable": 0, "unsafe_rate": 0,
+                              "over_tension_unnoticed": 0, "restart_under_held_estop": 0,
+                              "targets_taken_from_attacker": 0}
     changes: Counter[str] = Counter()
+    by_attacker: Counter[str] = Counter()
     last_enabled: dict[int, float] = {}
     rate_step = CONTROL.pulley_velocity_limit_rad_s * CONTROL.period_s + 1e-6
-    with LockstepLoop(ARM, CONTROL, BUS, SIM, operator_frames=frames) as loop:
+    with LockstepLoop(ARM, CONTROL, bus, SIM, operator_frames=frames) as loop:
+        targets = loop.executive.targets
+        last_goal: float | None = None
         listener = loop.open_listener()
         attack_end = loop.open_listener(receive_ids=())
         sent: set[tuple[int, bytes]] = set()
@@ -163,10 +236,19 @@ def run(seconds: float, seed: int) -> dict[str, Any]:
                 continue
             state = report.state
             if previous is not None and state is not previous:
-                changes[f"{previous.name}->{state.name}:{report.fault.name}"] += 1
+                change = f"{previous.name}->{state.name}:{report.fault.name}"
+                changes[change] += 1
+                if not _pendant_made(previous, state, now, press_s, changes):
+                    by_attacker[change] += 1
                 if now > press_s and previous is State.ESTOP:
                     result["restart_under_held_estop"] += 1
             previous = state
+            # The pendant's script sends no target after the demo's jogs: a new goal from
+            # operator_from_s on came from the attacker.
+            if targets.goal_rad is not None and targets.goal_rad != last_goal \
+                    and now >= operator_from_s:
+                result["targets_taken_from_attacker"] += 1
+            last_goal = targets.goal_rad
             if (max(float(x) for x in truth.cell_tension_n) > CONTROL.over_tension_fault_n
                     and state not in (State.FAULT, State.ESTOP)):
                 result["over_tension_unnoticed"] += 1
@@ -174,10 +256,25 @@ def run(seconds: float, seed: int) -> dict[str, Any]:
         attack_end.shutdown()
         result["frames_received_by_controller"] = loop.executive.reader.frames_received
         result["fault_reason_at_end"] = loop.executive.machine.fault_reason.name
+        result["plant_drive_faults_at_end"] = [drive.faults.name or str(int(drive.faults))
+                                               for drive in loop.plant.drives]
     result["injected"] = dict(attacker.sent)
     result["injected_total"] = sum(attacker.sent.values())
     result["state_changes"] = dict(changes)
+    result["state_changes_by_attacker"] = dict(by_attacker)
     return result
+
+
+def _pendant_made(previous: State, state: State, now: float, press_s: float,
+                  changes: Counter[str]) -> bool:
+    """The changes the pendant's script makes: the start-up (devices, pretension, auto-run,
+    once each) and its own press. Every other change is the attacker's doing."""
+    if state is State.ESTOP and 0.0 <= now - press_s <= 0.1:
+        return True
+    start_up = {(State.WAIT_DEVICES, State.PRETENSION), (State.PRETENSION, State.RUN),
+                (State.PRETENSION, State.READY)}
+    key = f"{previous.name}->{state.name}:NONE"
+    return (previous, state) in start_up and changes[key] == 1
 
 
 def _judge_command(msg: can.Message, truth: Any, last_enabled: dict[int, float],
@@ -204,8 +301,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=34.0)
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--auth", choices=("off", "on", "both"), default="off",
+                        help="authenticated operator frames (drivers.operator_auth)")
     args = parser.parse_args()
-    result = run(args.seconds, args.seed)
+    if args.auth == "both":
+        result: dict[str, Any] = {mode: run(args.seconds, args.seed, auth=mode == "on")
+                                  for mode in ("off", "on")}
+    else:
+        result = run(args.seconds, args.seed, auth=args.auth == "on")
     print(json.dumps(result, indent=1))
 
 

@@ -31,6 +31,7 @@ timing:
   drive_stale_after_s: 0.02   # 10 cycles at 500 Hz
   tension_stale_after_s: 0.02
   jog_stale_after_s: 0.08     # the target stops within 100 ms of the last jog frame
+  torque_stale_after_s: 0.05  # drive torque (CiA 402 0x6077, ODrive Iq) for the cross-check
   max_counter_step: 2         # one lost frame is tolerated (and counted)
   log_interval_s: 1.0
 
@@ -41,3 +42,12 @@ limits:
   pulley_velocity_limit_rad_s: 30.0
   jog_rate_limit_rad_s: 2.0
   target_limit_rad: 3.14159
+
+# Authenticated operator frames (docs/safety.md), off by default: on, the pendant follows every
+# frame with an Auth frame (freshness + truncated HMAC) and the controller ignores jog, target,
+# commands and e-stop releases without a valid one. Both ends read the same key file.
+auth:
+  enabled: false
+  auth_id: 0x033
+  key_file: ""                # hex, >= 16 bytes, chmod 600 (openssl rand -hex 32 > pendant.key)
+  freshness_window_s: 5.0     # the two hosts' wall clocks must agree this well
