@@ -130,6 +130,24 @@ def test_a_drive_takes_its_protocol_keys_beside_node_id_or_in_a_section_named_af
     assert flat.drives[1].settings == WirearmSettings()
 
 
+def test_the_torque_check_keys_belong_to_the_protocols_that_report_a_torque(tmp_path):
+    config = load_bus_config(write(tmp_path, "drives: [{node_id: 1, protocol: cia402,"
+                                             " rated_torque_nm: 0.3, torque_tolerance: 0.2},"
+                                             " {node_id: 2, protocol: cia402, cia402:"
+                                             " {friction_torque_nm: 0.01}}]\n"))
+    assert config.drives[0].settings == Cia402Config(rated_torque_nm=0.3, torque_tolerance=0.2)
+    assert config.drives[1].settings == Cia402Config(friction_torque_nm=0.01)
+    odrive = load_bus_config(write(tmp_path, "drives: [{node_id: 10, protocol: odrive, odrive:"
+                                             " {torque_constant_nm_per_a: 0.05}},"
+                                             " {node_id: 11, protocol: odrive}]\n"))
+    assert odrive.drives[0].settings == OdriveConfig(torque_constant_nm_per_a=0.05)
+    with pytest.raises(ConfigError) as info:
+        load_bus_config(write(tmp_path, "drives: [{node_id: 10, protocol: odrive,"
+                                        " odrive: {rated_torque_nm: 0.3}}, {node_id: 11}]\n"))
+    assert info.value.key == "drives[0].odrive.rated_torque_nm"
+    assert "a key of cia402, not of protocol 'odrive'" in info.value.allowed
+
+
 @pytest.mark.parametrize(("drive", "key", "why"), [
     ("{node_id: 1, protocol: odrive, odrive: {counts_per_rev: 4096}}",
      "drives[0].odrive.counts_per_rev", "a key of cia402, not of protocol 'odrive'"),

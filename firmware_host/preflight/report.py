@@ -27,7 +27,7 @@ from firmware_host.preflight.unexpected import check_bus_frames, check_unexpecte
 
 LOAD_WARNING_PERCENT = 50.0  # the usual ceiling for bounded latency on classic CAN
 LOAD_ERROR_PERCENT = 80.0  # an error frame and its retransmission then push past deadlines
-# Frames a CiA 402 drive adds per cycle once started (TPDO1 6 bytes, TPDO2 4), and the
+# Frames a CiA 402 drive adds per cycle once started (TPDO1 6 bytes, TPDO2 6), and the
 # controller's own per cycle per protocol: DriveCommand 8, RPDO1 6, Set_Input_Pos 8.
 _STARTED_DRIVE_BYTES = {"cia402": (6, 6)}  # TPDO1, TPDO2 (with 0x6077)
 _COMMAND_BYTES = {"wirearm": DRIVE_COMMAND.dlc, "cia402": 6, "odrive": 8}
