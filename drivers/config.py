@@ -184,6 +184,10 @@ class TimingConfig:
     estop_stale_after_s: float = spec(default=0.1, unit="s", min=0.0, min_exclusive=True,
                                       max=1.0, doc="the pendant's e-stop stream silent this "
                                       "long means stopped (5 ticks at 50 Hz)")
+    torque_stale_after_s: float = spec(
+        default=0.05, unit="s", min=0.0, min_exclusive=True, max=1.0,
+        doc="a drive's torque reading (CiA 402 0x6077, ODrive Get_Iq) older than this is not "
+            "cross-checked against the load cell")
     max_counter_step: int = spec(default=2, min=1, max=14,
                                  doc="largest accepted counter advance (2: one lost frame ok)")
     log_interval_s: float = spec(default=1.0, unit="s", min=0.0, max=3600.0,
@@ -208,6 +212,23 @@ class LimitsConfig:
                                    max=3.2, doc="|target tip angle| beyond this is rejected")
 
 
+@dataclass(frozen=True)
+class AuthConfig:
+    enabled: bool = spec(default=False,
+                         doc="authenticated operator frames: jog, target, commands and e-stop "
+                             "releases count only with a valid Auth frame (drivers.operator_auth)")
+    auth_id: int = spec(default=0x033, min=0, max=MAX_STD_ID,
+                        doc="the Auth frame's id (freshness + truncated HMAC, after each frame)")
+    key_file: str = spec(default="",
+                         doc="the operator node's key (hex, >= 16 bytes), a file only its user "
+                             "can read (mode 600); the pendant signs with the same key")
+    freshness_window_s: float = spec(
+        default=5.0, unit="s", min=0.0, max=3600.0,
+        doc="the first tag accepted may be this much older than the controller's start "
+            "(the pendant's and the controller's wall clocks must agree that well)")
+
+
+_DEFAULT_AUTH = AuthConfig()
 _DEFAULT_INTERFACE = InterfaceConfig()
 _DEFAULT_IDS = IdConfig()
 _DEFAULT_TIMING = TimingConfig()
@@ -227,6 +248,7 @@ class BusConfig:
                                 "stream, once heard, must not fall silent (0: none)")
     timing: TimingConfig = spec(default=_DEFAULT_TIMING)  # noqa: RUF009 - frozen, immutable
     limits: LimitsConfig = spec(default=_DEFAULT_LIMITS)  # noqa: RUF009 - frozen, immutable
+    auth: AuthConfig = spec(default=_DEFAULT_AUTH)  # noqa: RUF009 - frozen, immutable
 
     def validate(self) -> list[tuple[str, object, str]]:
         problems: list[tuple[str, object, str]] = []
@@ -245,6 +267,12 @@ class BusConfig:
                 problems.append(("ids.truth_base", hex(self.ids.truth_base),
                                  f"truth range must not contain {name} (0x{frame_id:03x})"))
         problems.extend(self._drive_problems(ids))
+        if self.auth.enabled:
+            if self.auth.auth_id in seen:
+                problems.append(("auth.auth_id", hex(self.auth.auth_id),
+                                 f"already used by {seen[self.auth.auth_id]}"))
+            if not self.auth.key_file:
+                problems.append(("auth.key_file", "", "needed when auth.enabled"))
         return problems
 
     def _drive_problems(self, ids: dict[str, int]) -> list[tuple[str, object, str]]:
@@ -306,6 +334,8 @@ class FrameIds:
         self.protocol_to_drives = tuple(sorted({
             f for p, to_controller in protocol for name, f in p.items()
             if name not in to_controller}))
+        # The operator frames' tags (drivers.operator_auth), when they are on
+        self.auth = (config.auth.auth_id,) if config.auth.enabled else ()
 
     def named_ids(self) -> dict[str, int]:
         """Every frame name (as in the DBC) and its ID, in priority order."""
@@ -320,7 +350,7 @@ class FrameIds:
 
     def controller_receive_ids(self) -> tuple[int, ...]:
         """What the controller listens to (its kernel filter on socketcan)."""
-        return (self.estop, self.jog, self.target, self.command, *self.tension,
+        return (self.estop, self.jog, self.target, self.command, *self.auth, *self.tension,
                 *self.drive_status, *self.protocol_to_controller)
 
     def plant_receive_ids(self) -> tuple[int, ...]:

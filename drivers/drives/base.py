@@ -110,6 +110,12 @@ class MotorDrive(abc.ABC):
         it to skip building the `Health` (the counts and the detail text)."""
         return self.health(now).state
 
+    def pulley_torque_nm(self, now: float) -> float | None:
+        """The torque the drive reports at the pulley (N*m), if fresh; None where the protocol
+        gives none (ours: `drivers.torque_reading`)."""
+        del now
+        return None
+
     @abc.abstractmethod
     def request_fault_reset(self) -> None:
         """Ask the drive to clear latched faults with the next command frames."""
@@ -162,6 +168,11 @@ class DriveProtocol:
     emulation: str | None = None
     default_node_ids: tuple[int, int] = (1, 2)
     wirearm_frames: bool = False  # the drive speaks our DriveCommand/DriveStatus
+    # The resolution (N*m at the pulley) of the torque the drive reports, from its settings;
+    # None: it reports none. A protocol with one has `torque_tolerance` and
+    # `friction_torque_nm` settings and overrides `MotorDrive.pulley_torque_nm`: the
+    # torque cross-check (firmware_host/core/torque_check.py) covers it then.
+    torque_quantum_nm: Callable[[Any], float] | None = None
 
 
 def heartbeat_problems(key: str, heartbeat_timeout_s: float,

@@ -52,6 +52,8 @@ class DeviceSnapshot:
     drive_states: tuple[DriveState | None, DriveState | None]
     pulley_angle_rad: tuple[float | None, float | None] = (None, None)
     jog_rate_rad_s: float = 0.0  # 0 unless the jog is fresh and its deadman held
+    # The drives' torque at the pulley, where the protocol reports one (the torque cross-check)
+    pulley_torque_nm: tuple[float | None, float | None] = (None, None)
 
     @property
     def all_fresh(self) -> bool:

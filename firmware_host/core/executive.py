@@ -44,7 +44,8 @@ from firmware_host.core.drive_enable import DriveEnables
 from firmware_host.core.state_machine import STATE_POLICY, Event, FaultReason, StateMachine
 from firmware_host.core.supervisor import Supervisor
 from firmware_host.core.telemetry import TelemetrySink
-from firmware_host.core.tension_check import TensionCrossCheck
+from firmware_host.core.tension_check import TensionBound, TensionCrossCheck
+from firmware_host.core.torque_check import TorqueCrossCheck
 
 log = logging.getLogger("firmware_host.executive")
 
@@ -105,7 +106,8 @@ class Executive:
         self.supervisor = Supervisor(
             control, self.controller, self.targets, self.enables,
             TensionCrossCheck(self.controller.compliance_m_per_n, arm.pulley_radius_m,
-                              bound_n=control.max_tension_n - control.min_tension_n),
+                              TensionBound.from_config(control, self.controller.pretension_n)),
+            TorqueCrossCheck.for_bus(bus_config, arm.pulley_radius_m),
             on_reset=self._reset_devices, on_reset_refused=self._log_reset_refused)
         self.telemetry = telemetry
         self.cycle_count = 0
@@ -258,6 +260,7 @@ class Executive:
             pulley_angle_rad=(None if status1 is None else status1.position_rad,
                               None if status2 is None else status2.position_rad),
             jog_rate_rad_s=jog.tip_angle_rate_rad_s,
+            pulley_torque_nm=(drive1.pulley_torque_nm(now), drive2.pulley_torque_nm(now)),
         )
 
     def _jog(self, now: float) -> JogReading:

@@ -28,6 +28,7 @@ from firmware_host.core.state_machine import (
     StateMachine,
 )
 from firmware_host.core.tension_check import TensionCrossCheck
+from firmware_host.core.torque_check import TorqueCrossCheck
 from firmware_host.core.watchdog import Watchdog
 
 log = logging.getLogger("firmware_host.executive")
@@ -50,13 +51,15 @@ class Supervisor:
 
     def __init__(self, control: ControlConfig, controller: TensionController,
                  targets: TargetGenerator, enables: DriveEnables,
-                 tension_check: TensionCrossCheck, on_reset: Callable[[], None],
+                 tension_check: TensionCrossCheck, torque_check: TorqueCrossCheck | None,
+                 on_reset: Callable[[], None],
                  on_reset_refused: Callable[[], None]) -> None:
         self.control = control
         self.controller = controller
         self.targets = targets
         self.enables = enables
         self.tension_check = tension_check
+        self.torque_check = torque_check  # None: no drive reports a torque
         self.watchdog = Watchdog(control)
         self.machine = StateMachine()
         self.safe_action = SafeAction(control.safe_action)
@@ -106,6 +109,11 @@ class Supervisor:
                 and self.tension_check.check(last_output, controller, devices.pulley_angle_rad,
                                              devices.tension_n, now)):
             reason = FaultReason.TENSION_MISMATCH
+        torque_check = self.torque_check
+        if (reason is FaultReason.NONE and torque_check is not None
+                and torque_check.check(devices.pulley_torque_nm, devices.drive_states,
+                                       devices.tension_n, now)):
+            reason = FaultReason.TORQUE_MISMATCH
         if reason is not FaultReason.NONE:
             self.machine.fire(Event.FAULT, now, reason)
             log.error("FAULT: %s", reason.name)
@@ -135,6 +143,8 @@ class Supervisor:
             self._safe_mode = None
             self.enables.end_fault()
             self.tension_check.reset()
+            if self.torque_check is not None:
+                self.torque_check.reset()
             self._on_reset()
             reset = True
         elif event is Event.STOP and state is State.RUN:

@@ -13,4 +13,6 @@ PROTOCOL = DriveProtocol(
     name="cia402", settings=Cia402Config, make_driver=Cia402Drive.from_config,
     frame_ids=cia402_frame_ids,
     to_controller=frozenset({"EMCY", "TPDO1", "TPDO2", "SDO response", "Heartbeat"}),
-    validate=cia402_problems, emulation="sim.cia402_slave:emulate_cia402")
+    validate=cia402_problems, emulation="sim.cia402_slave:emulate_cia402",
+    # 0x6077 counts per mille of the rated torque (0x6076), at the motor
+    torque_quantum_nm=lambda settings: settings.rated_torque_nm * 1e-3 * settings.gear_ratio)

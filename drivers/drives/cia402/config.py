@@ -41,6 +41,18 @@ class Cia402Config:
     sdo_timeout_s: float = spec(
         default=0.3, unit="s", min=0.01, max=30.0,
         doc="how long start-up waits for each SDO answer (canopen retries once)")
+    rated_torque_nm: float = spec(
+        default=0.5, unit="N*m", min=1e-4, max=1000.0,
+        doc="the motor's rated torque (0x6076, its motor data): 0x6077, the torque "
+            "actual value in TPDO2, is in per mille of it")
+    torque_tolerance: float = spec(
+        default=0.1, min=0.0, max=1.0,
+        doc="relative uncertainty of the drive's torque reading (rated torque, gear "
+            "efficiency): the torque cross-check's bound grows with it")
+    friction_torque_nm: float = spec(
+        default=0.006, unit="N*m", min=0.0, max=100.0,
+        doc="the largest torque the drive spends on its own friction (bearings, gearbox), at "
+            "the pulley: in its torque reading, not in the wire")
 
     def eds_path(self) -> Path:
         path = Path(self.eds)

@@ -20,6 +20,7 @@ def odrive_claimed_ids(node_id: int) -> dict[str, int]:
 PROTOCOL = DriveProtocol(
     name="odrive", settings=OdriveConfig, make_driver=OdriveDrive.from_config,
     frame_ids=odrive_frame_ids,
-    to_controller=frozenset({"HEARTBEAT", "GET_ENCODER_ESTIMATES"}),
+    to_controller=frozenset({"HEARTBEAT", "GET_ENCODER_ESTIMATES", "GET_IQ"}),
     id_block=odrive_claimed_ids, validate=odrive_problems,
-    emulation="sim.odrive_node:emulate_odrive", default_node_ids=(10, 11))
+    emulation="sim.odrive_node:emulate_odrive", default_node_ids=(10, 11),
+    torque_quantum_nm=lambda settings: 0.0)  # Iq is a float

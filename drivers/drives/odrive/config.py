@@ -29,6 +29,18 @@ class OdriveConfig:
         default=0.001, unit="Nm", min=1e-6, max=1.0,
         doc="Torque_FF of Set_Input_Pos per count, axis.config.can.input_torque_scale "
             "(0.6.x; 0.001 by default)")
+    torque_constant_nm_per_a: float = spec(
+        default=0.04, unit="N*m/A", min=1e-5, max=100.0,
+        doc="the motor's torque constant (motor.config.torque_constant), which turns "
+            "Iq (Get_Iq) into torque")
+    torque_tolerance: float = spec(
+        default=0.1, min=0.0, max=1.0,
+        doc="relative uncertainty of the drive's torque reading (torque constant, gear "
+            "efficiency): the torque cross-check's bound grows with it")
+    friction_torque_nm: float = spec(
+        default=0.006, unit="N*m", min=0.0, max=100.0,
+        doc="the largest torque the drive spends on its own friction (bearings, gearbox), at "
+            "the pulley: in its torque reading, not in the wire")
 
 
 def odrive_problems(settings: OdriveConfig, key: str) -> list[tuple[str, object, str]]:
