@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from drivers.config import AuthConfig, BusConfig, FrameIds
+from drivers.dispatch import Receiver
 from drivers.drives.registry import make_drives, protocol_names
 from drivers.jog import OperatorInput
 from drivers.loadcell import LoadCell
@@ -21,8 +22,9 @@ from tests.loop_support import BUS
 
 
 def consumed_ids(config: BusConfig) -> set[int]:
-    devices = [*make_drives(config), *(LoadCell.from_config(config, i) for i in range(2)),
-               OperatorInput.from_config(config)]
+    devices: list[Receiver] = [*make_drives(config),
+                               *(LoadCell.from_config(config, i) for i in range(2)),
+                               OperatorInput.from_config(config)]
     return {frame_id for device in devices for frame_id in device.receive_ids()}
 
 
