@@ -108,6 +108,16 @@ class ControlConfig:
         doc="the real arm's tip angle when the pulley zero is taken (end of pretension), "
         "measured once on the rig (camera, protractor); null: assume the model's equilibrium "
         "at the pretension. The wire-kinematic tip estimate is relative to this pose")
+    zero_pose_anchor_enabled: bool = spec(
+        default=True, doc="without a measured zero pose: check the statics' zero pose against "
+        "the wire kinematics since pretension first made both wires taut; a tip weight hung "
+        "during pretension (a force above zero_pose_weight_threshold_n) moves the zero pose "
+        "to where the wires say and starts the load observer from that force")
+    zero_pose_weight_threshold_n: float = spec(
+        default=0.05, unit="N", min=0.0, max=100.0,
+        doc="smallest tip force the zero-pose check takes for a weight: above the force "
+        "that the engagement pose's own error (0.03-0.05 rad on the unweighted plants of "
+        "the bench family, ~0.015 N) stands for")
     safe_action: str = spec(default="pretension", choices=SAFE_ACTIONS,
                             doc="on a fault that leaves drives and load cells healthy: hold the "
                             "pulleys, or move them back to the pretension zero")

@@ -38,6 +38,7 @@ from controller.kinematics import (
 from controller.model_correction import ModelCorrection
 from controller.statics import TipLoad
 from controller.tip_observer import TipAngleLoop, tip_angle_from_wires
+from controller.zero_pose import WireSnapshot, anchored_zero
 
 TAKE_UP_FRACTION = 0.25  # a wire carrying a quarter of the pretension is taut
 REACH_LIMIT_TOLERANCE_RAD = 1e-5  # well above the inverse update's 1 urad tolerance
@@ -110,6 +111,8 @@ class TensionController:
         self._pretension_base_rad: Pair = (0.0, 0.0)
         self._take_up_rad: Pair = (0.0, 0.0)
         self._engaged: tuple[bool, bool] = (False, False)
+        self._engaged_snapshot: WireSnapshot | None = None  # both wires just taut
+        self._pretension_pulley_rad: Pair | None = None  # measured, the last PRETENSION cycle
         self._solution: InverseSolution | None = None
         self._correction.reset()
         self._set_gains(self.compliance_m_per_n)
@@ -129,20 +132,47 @@ class TensionController:
         self._tip_loop.reset()
         self._pretension_setpoint_n = None
         filtered = self._filtered_tension_n
-        if (self.control.friction_compensation_enabled and filtered is not None
-                and self.control.zero_pose_tip_angle_rad is None):
-            self._zero_from_tensions(filtered)
         self._correction.observer.reset()
+        if (filtered is not None and self.control.zero_pose_tip_angle_rad is None
+                and not self._anchor_zero(filtered)
+                and self.control.friction_compensation_enabled):
+            self._zero_from_tensions(filtered)
         self._solution = self.inverse.solve(Target.tip_angle(self.reference_tip_angle_rad),
-                                            self.load)
+                                            self._correction.load)
+
+    def _anchor_zero(self, cell_tension_n: Pair) -> bool:
+        """The zero pose from the engagement pose and the wires' travel since
+        (controller.zero_pose) when they show a weight hung during pretension; False when
+        they do not, or when off or not possible (the caller keeps the statics' zero)."""
+        engaged, pulleys = self._engaged_snapshot, self._pretension_pulley_rad
+        if not self.control.zero_pose_anchor_enabled or engaged is None or pulleys is None:
+            return False
+        radius, stretch = self._pulley_radius_m, self.arm.wire_compliance_m_per_n
+        correction = self._correction
+        now = WireSnapshot(pulleys, cell_tension_n, correction.arm_tension(cell_tension_n))
+        change_m = (now.path_difference_m(radius, stretch)
+                    - engaged.path_difference_m(radius, stretch))
+        zero = anchored_zero(self.inverse.model, self.load, engaged, now, change_m,
+                             self._reference_theta, correction.observer.limit_n)
+        if zero is None or abs(zero.force_n) <= self.control.zero_pose_weight_threshold_n:
+            return False
+        self._set_reference_pose(zero.theta_rad, cell_tension_n)
+        if correction.observer_on:
+            correction.start_load(zero.force_n)
+        return True
 
     def _zero_from_tensions(self, cell_tension_n: Pair) -> None:
         """The zero pose from the statics at the tensions the arm feels now: pretension
         leaves the routing friction of its last motion in the wires, and the arm stands
         where that differential holds it, not at the frictionless equilibrium."""
         arm_tension = self._correction.arm_tension(cell_tension_n)
-        self._reference_theta = forward_statics(self.inverse.model, arm_tension, self.load,
-                                                self._reference_theta).theta_rad
+        self._set_reference_pose(forward_statics(self.inverse.model, arm_tension, self.load,
+                                                 self._reference_theta).theta_rad,
+                                 cell_tension_n)
+
+    def _set_reference_pose(self, theta_rad: FloatArray, cell_tension_n: Pair) -> None:
+        """The shape the pulley zero stands for, and the reel-ins it implies."""
+        self._reference_theta = theta_rad
         self.reference_tip_angle_rad = self.arm.base_angle_rad + float(
             np.sum(self._reference_theta))
         reel_in1, reel_in2 = pulley_reel_in_m(
@@ -297,6 +327,8 @@ class TensionController:
         assert self._last_command_rad is not None
         measured1, measured2 = inputs.tension_n
         measured_tension = (float(measured1), float(measured2))
+        self._pretension_pulley_rad = (float(inputs.pulley_angle_rad[0]),
+                                       float(inputs.pulley_angle_rad[1]))
         if self._pretension_setpoint_n is None:
             start1, start2 = measured_tension if inputs.tension_valid else (0.0, 0.0)
             top = self.control.max_tension_n
@@ -307,6 +339,9 @@ class TensionController:
             self._engaged = (False, False)
         if not (self._engaged[0] and self._engaged[1]):
             return self._take_up(inputs, measured_tension, dt)
+        if self._engaged_snapshot is None and inputs.tension_valid:
+            self._engaged_snapshot = WireSnapshot(self._pretension_pulley_rad, measured_tension,
+                                                  self._correction.arm_tension(measured_tension))
         step = self.control.pretension_ramp_n_per_s * dt
         setpoint1, setpoint2 = self._pretension_setpoint_n
         setpoint = (setpoint1 + _clamped(self.pretension_n - setpoint1, step),

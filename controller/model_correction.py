@@ -130,6 +130,12 @@ class ModelCorrection:
         """The tip load the inverse statics should assume now."""
         return self._load
 
+    def start_load(self, force_n: float) -> None:
+        """Start the observer from a vertical tip force found at the zero (N)."""
+        self.observer.force_n = max(-self.observer.limit_n, min(self.observer.limit_n, force_n))
+        self._load = TipLoad(self.known.fex_n, self.known.fey_n + self.observer.force_n,
+                             self.known.me_nm)
+
     def observe_tip(self, wire_tip_rad: float, cell_tension_n: Pair,
                     solution: InverseSolution, dt: float, hold: bool) -> None:
         """One observer step from the wire-kinematic tip angle and the filtered cell tensions."""
