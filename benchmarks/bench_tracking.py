@@ -76,7 +76,8 @@ def before_law(control: ControlConfig) -> ControlConfig:
     return dataclasses.replace(control, friction_compensation_enabled=False,
                                load_observer_enabled=False,
                                tension_gain_schedule_enabled=False,
-                               presliding_gain_enabled=False, slack_take_up_rad_s=0.0)
+                               presliding_gain_enabled=False, slack_take_up_rad_s=0.0,
+                               zero_pose_anchor_enabled=False)
 
 
 @dataclass(frozen=True)

@@ -10,11 +10,9 @@ where s is the pulley reel-in from the wire-length kinematics (path shortening p
 s_ref the reel-in of the reference state (both wires at pretension) and `correction` the PI
 output on the load-cell tension error.
 
-Feedback gains follow from the model, so they carry over to another arm: near the reference
-state a small reel-in ds changes the tensions by dT = C^-1 ds, with the 2x2 compliance
-C = c_w I + J_path H^-1 J_model^T (wire stretch plus the arm bending away). The PI acts as
-ds = C (kp e + w integral(e)), which makes the tension error decay at the configured bandwidth w
-whatever the wire, the arm stiffness or the pulley radius.
+Feedback gains follow from the model, so they carry over to another arm
+(controller.tension_feedback). The zero pose is the statics' at the zero's tensions, checked
+against the wire kinematics since pretension made both wires taut (controller.zero_pose).
 """
 
 from __future__ import annotations
@@ -36,25 +34,15 @@ from controller.kinematics import (
     wire_length_change_m,
 )
 from controller.model_correction import ModelCorrection
+from controller.pretension import Pretension
 from controller.statics import TipLoad
+from controller.tension_feedback import TensionFeedback, clamped, clipped
 from controller.tip_observer import TipAngleLoop, tip_angle_from_wires
 from controller.zero_pose import WireSnapshot, anchored_zero
 
-TAKE_UP_FRACTION = 0.25  # a wire carrying a quarter of the pretension is taut
 REACH_LIMIT_TOLERANCE_RAD = 1e-5  # well above the inverse update's 1 urad tolerance
 
 __all__ = ["ControlInput", "ControlOutput", "Mode", "TensionController"]
-
-
-# Conditionals, not min/max or numpy: these run a dozen times per cycle on plain floats.
-def _clipped(value: float, low: float, high: float) -> float:
-    """value clipped to [low, high]; NaN stays NaN, as np.clip leaves it."""
-    return high if value > high else (low if value < low else value)
-
-
-def _clamped(value: float, limit: float) -> float:
-    """value clipped to [-limit, limit]; NaN stays NaN."""
-    return _clipped(value, -limit, limit)
 
 
 class TensionController:
@@ -89,9 +77,8 @@ class TensionController:
         self._correction = ModelCorrection(
             self.inverse, control, self.load,
             self.inverse.solve(Target.tip_angle(self.reference_tip_angle_rad), self.load))
-        self._bandwidth_rad_s = 2.0 * math.pi * control.tension_bandwidth_hz
-        self._filter_dt = math.nan
-        self._filter_alpha = 1.0
+        self._pi = TensionFeedback(control, self._correction, self._pulley_radius_m)
+        self._pretension_phase = Pretension(control, pretension)
         self.reachable_tip_angle_rad = setup.reachable_tip_range_rad(self.inverse, self.load,
                                                                      control)
         self._tip_loop = TipAngleLoop(control.tip_feedback_bandwidth_hz,
@@ -102,36 +89,23 @@ class TensionController:
     def reset(self) -> None:
         """Forget the zero, the integrators and the tracked solution (a fresh start)."""
         self._pulley_zero_rad: Pair | None = None
-        self._integral_rad: Pair = (0.0, 0.0)
         self._last_command_rad: Pair | None = None
-        self._integral_before_rad: Pair = (0.0, 0.0)
-        self._filtered_tension_n: Pair | None = None
+        self._pi.reset()
         self._last_feedforward_rad: Pair | None = None
-        self._pretension_setpoint_n: Pair | None = None
-        self._pretension_base_rad: Pair = (0.0, 0.0)
-        self._take_up_rad: Pair = (0.0, 0.0)
-        self._engaged: tuple[bool, bool] = (False, False)
-        self._engaged_snapshot: WireSnapshot | None = None  # both wires just taut
-        self._pretension_pulley_rad: Pair | None = None  # measured, the last PRETENSION cycle
+        self._pretension_phase.reset()
         self._solution: InverseSolution | None = None
         self._correction.reset()
-        self._set_gains(self.compliance_m_per_n)
-
-    def _set_gains(self, compliance_m_per_n: FloatArray) -> None:
-        """C / r, row by row: the PI's map from a tension error (N) to pulley angles (rad)."""
-        self._correction.set_compliance(compliance_m_per_n)
-        (self._rad_per_n11, self._rad_per_n12), (self._rad_per_n21, self._rad_per_n22) = \
-            (compliance_m_per_n / self._pulley_radius_m).tolist()
+        self._pi.set_gains(self.compliance_m_per_n)
 
     def take_zero(self) -> None:
         """Pretension is done: the current command becomes the pulley zero (bumpless)."""
         if self._last_command_rad is None:
             raise ValueError("take_zero() needs at least one PRETENSION cycle first")
         self._pulley_zero_rad = self._last_command_rad
-        self._integral_rad = (0.0, 0.0)
+        self._pi.reset_integral()
         self._tip_loop.reset()
-        self._pretension_setpoint_n = None
-        filtered = self._filtered_tension_n
+        self._pretension_phase.stop()
+        filtered = self._pi.filtered_tension_n
         self._correction.observer.reset()
         if (filtered is not None and self.control.zero_pose_tip_angle_rad is None
                 and not self._anchor_zero(filtered)
@@ -144,7 +118,8 @@ class TensionController:
         """The zero pose from the engagement pose and the wires' travel since
         (controller.zero_pose) when they show a weight hung during pretension; False when
         they do not, or when off or not possible (the caller keeps the statics' zero)."""
-        engaged, pulleys = self._engaged_snapshot, self._pretension_pulley_rad
+        engaged = self._pretension_phase.engaged_snapshot
+        pulleys = self._pretension_phase.pulley_rad
         if not self.control.zero_pose_anchor_enabled or engaged is None or pulleys is None:
             return False
         radius, stretch = self._pulley_radius_m, self.arm.wire_compliance_m_per_n
@@ -218,7 +193,7 @@ class TensionController:
         if (mode is Mode.EXPERIMENT and self._pulley_zero_rad is not None
                 and self.experiment is not None):
             return self._experiment(inputs, dt)
-        self._pretension_setpoint_n = None
+        self._pretension_phase.stop()
         if mode is Mode.RETURN_TO_ZERO and self._pulley_zero_rad is not None:
             return self._finish(self._pulley_zero_rad, dt, inputs.target_tip_angle_rad,
                                 (self.pretension_n, self.pretension_n), (0.0, 0.0), (0.0, 0.0),
@@ -244,8 +219,8 @@ class TensionController:
         # before the routing friction.
         tension1, tension2 = self._correction.cell_setpoint(
             (float(solution.tension_n[0]), float(solution.tension_n[1])))
-        desired = (_clipped(tension1, control.min_tension_n, control.max_tension_n),
-                   _clipped(tension2, control.min_tension_n, control.max_tension_n))
+        desired = (clipped(tension1, control.min_tension_n, control.max_tension_n),
+                   clipped(tension2, control.min_tension_n, control.max_tension_n))
         feedforward = (0.0, 0.0)
         if control.feedforward_enabled:
             reel_in1, reel_in2 = solution.pulley_reel_in_m.tolist()
@@ -279,13 +254,13 @@ class TensionController:
         correction = self._correction
         if correction.observer_on and self.control.feedback_enabled:
             estimate = self._wire_tip_estimate(inputs, solution)
-            filtered = self._filtered_tension_n
+            filtered = self._pi.filtered_tension_n
             hold = not inputs.tension_valid or filtered is None
             correction.observe_tip(estimate, filtered or (math.nan, math.nan), solution, dt,
                                    hold)
         compliance = correction.refresh(solution)
         if compliance is not None:
-            self._set_gains(compliance)
+            self._pi.set_gains(compliance)
 
     def _wire_tip_estimate(self, inputs: ControlInput, solution: InverseSolution) -> float:
         """The tip angle the wire kinematics read from the pulleys and tensions (rad)."""
@@ -323,117 +298,21 @@ class TensionController:
         return min(high, max(low, corrected))
 
     def _pretension(self, inputs: ControlInput, dt: float) -> ControlOutput:
-        """Ramp both tensions to the pretension under feedback, from where the drives are."""
+        """Take up the slack, then ramp both tensions to the pretension (controller.pretension)."""
         assert self._last_command_rad is not None
-        measured1, measured2 = inputs.tension_n
-        measured_tension = (float(measured1), float(measured2))
-        self._pretension_pulley_rad = (float(inputs.pulley_angle_rad[0]),
-                                       float(inputs.pulley_angle_rad[1]))
-        if self._pretension_setpoint_n is None:
-            start1, start2 = measured_tension if inputs.tension_valid else (0.0, 0.0)
-            top = self.control.max_tension_n
-            self._pretension_setpoint_n = (_clipped(start1, 0.0, top), _clipped(start2, 0.0, top))
-            self._integral_rad = (0.0, 0.0)
-            self._pretension_base_rad = self._last_command_rad
-            self._take_up_rad = (0.0, 0.0)
-            self._engaged = (False, False)
-        if not (self._engaged[0] and self._engaged[1]):
-            return self._take_up(inputs, measured_tension, dt)
-        if self._engaged_snapshot is None and inputs.tension_valid:
-            self._engaged_snapshot = WireSnapshot(self._pretension_pulley_rad, measured_tension,
-                                                  self._correction.arm_tension(measured_tension))
-        step = self.control.pretension_ramp_n_per_s * dt
-        setpoint1, setpoint2 = self._pretension_setpoint_n
-        setpoint = (setpoint1 + _clamped(self.pretension_n - setpoint1, step),
-                    setpoint2 + _clamped(self.pretension_n - setpoint2, step))
-        self._pretension_setpoint_n = setpoint
-        # Pretension is tension control by definition: feedback_enabled only switches the
-        # tracking feedback (to compare feedforward alone against feedforward + feedback).
-        correction = self._feedback(setpoint, inputs, dt,
-                                    limit_rad=self.control.pulley_travel_rad, always=True)
-        base1, base2 = self._pretension_base_rad
-        take_up1, take_up2 = self._take_up_rad
-        command = (base1 + take_up1 + correction[0], base2 + take_up2 + correction[1])
+        command, setpoint, correction = self._pretension_phase.step(
+            inputs, dt, self._last_command_rad, self._pi, self._correction)
         return self._finish(command, dt, inputs.target_tip_angle_rad, setpoint, (0.0, 0.0),
                             correction)
 
-    def _take_up(self, inputs: ControlInput, measured_tension: Pair,
-                 dt: float) -> ControlOutput:
-        """Reel in each slack wire at a fixed slow speed; hold the taut one.
-
-        A slack wire does not answer the PI (its tension stays 0 whatever the pulley does),
-        and pulling the taut wire alone would only bend the arm away from the slack one. The
-        tension ramp starts, under feedback, once both wires carry tension.
-        """
-        tension1, tension2 = measured_tension
-        engaged1, engaged2 = self._engaged
-        if inputs.tension_valid:
-            taut_n = TAKE_UP_FRACTION * self.pretension_n
-            engaged1 = engaged1 or tension1 >= taut_n
-            engaged2 = engaged2 or tension2 >= taut_n
-            self._engaged = (engaged1, engaged2)
-        step = self.control.pretension_take_up_rad_s * dt
-        take_up1, take_up2 = self._take_up_rad
-        take_up1 += 0.0 if engaged1 else step
-        take_up2 += 0.0 if engaged2 else step
-        self._take_up_rad = (take_up1, take_up2)
-        setpoint = (_clipped(tension1, 0.0, self.pretension_n),
-                    _clipped(tension2, 0.0, self.pretension_n))
-        self._pretension_setpoint_n = setpoint
-        base1, base2 = self._pretension_base_rad
-        return self._finish((base1 + take_up1, base2 + take_up2), dt,
-                            inputs.target_tip_angle_rad, setpoint, (0.0, 0.0), (0.0, 0.0))
-
     def _feedback(self, desired_n: Pair, inputs: ControlInput, dt: float,
                   limit_rad: float | None = None, always: bool = False) -> Pair:
-        """Model-scaled PI with a clamped integrator; frozen when the tensions are invalid."""
+        """The tension PI's correction (controller.tension_feedback); `always` (pretension)
+        runs it whatever `feedback_enabled` says, without the slack take-up."""
         if not (self.control.feedback_enabled or always):
             return (0.0, 0.0)
         limit = self.control.max_correction_rad if limit_rad is None else limit_rad
-        self._integral_before_rad = self._integral_rad
-        integral1, integral2 = self._integral_rad
-        proportional1 = proportional2 = 0.0
-        if inputs.tension_valid:
-            filtered1, filtered2 = self._filter_tension(inputs, dt)
-            error1, error2 = desired_n[0] - filtered1, desired_n[1] - filtered2
-            if self._correction.presliding_on:
-                error1, error2 = self._correction.presliding_error(
-                    (error1, error2), (filtered1, filtered2))
-            rad1 = self._rad_per_n11 * error1 + self._rad_per_n12 * error2
-            rad2 = self._rad_per_n21 * error1 + self._rad_per_n22 * error2
-            gain = self._bandwidth_rad_s * dt
-            if not always:  # tracking: a wire a sudden load left slack is reeled in fast
-                take_up = self.control.slack_take_up_rad_s * dt
-                low = self.control.min_tension_n
-                integral1 += take_up if float(inputs.tension_n[0]) < low else 0.0
-                integral2 += take_up if float(inputs.tension_n[1]) < low else 0.0
-            integral1 = _clamped(integral1 + rad1 * gain, limit)
-            integral2 = _clamped(integral2 + rad2 * gain, limit)
-            self._integral_rad = (integral1, integral2)
-            proportional1 = rad1 * self.control.proportional_ratio
-            proportional2 = rad2 * self.control.proportional_ratio
-        return (_clamped(integral1 + proportional1, limit),
-                _clamped(integral2 + proportional2, limit))
-
-    def _filter_tension(self, inputs: ControlInput, dt: float) -> Pair:
-        """First-order low-pass of the load-cell tensions (noise must not reach the PI at the
-        loop rate, where the drive lag and wire friction leave no phase margin)."""
-        # float(): a numpy scalar coming in would make every output one (and slower).
-        measured1, measured2 = float(inputs.tension_n[0]), float(inputs.tension_n[1])
-        previous = self._filtered_tension_n
-        if previous is None:
-            filtered = (measured1, measured2)
-        else:
-            if dt != self._filter_dt:
-                self._filter_dt = dt
-                self._filter_alpha = 1.0 - math.exp(
-                    -2.0 * math.pi * self.control.tension_filter_hz * dt)
-            alpha = self._filter_alpha
-            filtered1, filtered2 = previous
-            filtered = (filtered1 + alpha * (measured1 - filtered1),
-                        filtered2 + alpha * (measured2 - filtered2))
-        self._filtered_tension_n = filtered
-        return filtered
+        return self._pi.step(desired_n, inputs, dt, limit, take_up_slack=not always)
 
     def _velocity_feedforward(self, feedforward: Pair, dt: float) -> Pair:
         """Pulley speed of the feedforward path only: the drive's velocity input must follow
@@ -443,8 +322,8 @@ class TensionController:
         if previous is None:
             return (0.0, 0.0)
         limit = self.control.pulley_velocity_limit_rad_s
-        return (_clamped((feedforward[0] - previous[0]) / dt, limit),
-                _clamped((feedforward[1] - previous[1]) / dt, limit))
+        return (clamped((feedforward[0] - previous[0]) / dt, limit),
+                clamped((feedforward[1] - previous[1]) / dt, limit))
 
     def _observe_friction(self, command_step_rad: Pair, feedforward: Pair,
                           tracking: bool) -> None:
@@ -477,19 +356,17 @@ class TensionController:
         if self._pulley_zero_rad is not None:
             zero1, zero2 = self._pulley_zero_rad
             travel = self.control.pulley_travel_rad
-            command1 = zero1 + _clamped(command1 - zero1, travel)
-            command2 = zero2 + _clamped(command2 - zero2, travel)
+            command1 = zero1 + clamped(command1 - zero1, travel)
+            command2 = zero2 + clamped(command2 - zero2, travel)
         last1, last2 = self._last_command_rad
         change1, change2 = command1 - last1, command2 - last2
         rate = self.control.pulley_velocity_limit_rad_s
         if rate_limit_rad_s is not None:
             rate = min(rate, rate_limit_rad_s)
-        limited1, limited2 = _clamped(change1, rate * dt), _clamped(change2, rate * dt)
+        limited1, limited2 = clamped(change1, rate * dt), clamped(change2, rate * dt)
         rate_limited = limited1 != change1 or limited2 != change2
         if rate_limited:
-            # Anti-windup by conditional integration: while the command is rate limited the
-            # error is not the integrator's to fix, so this cycle's integration is undone.
-            self._integral_rad = self._integral_before_rad
+            self._pi.undo_integration()
         new_command = (last1 + limited1, last2 + limited2)
         self._last_command_rad = new_command
         self._observe_friction((limited1, limited2), feedforward, tracking)

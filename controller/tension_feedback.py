@@ -1,0 +1,113 @@
+"""The tension PI of the control law: model-scaled gains, the load-cell low-pass, anti-windup.
+
+Near the reference state a small reel-in ds changes the tensions by dT = C^-1 ds, with the
+2x2 compliance C = c_w I + J_path H^-1 J_model^T (wire stretch plus the arm bending away). The
+PI acts as ds = C (kp e + w integral(e)), which makes the tension error decay at the
+configured bandwidth w whatever the wire, the arm stiffness or the pulley radius. With the
+routing's presliding spring in series (`presliding_gain_enabled`) the step is C_eff e,
+C_eff = C (I + K_p C)^-1 (controller.model_correction).
+
+Per-wire state is pairs of floats: on two numbers a numpy call costs more than the sums.
+"""
+
+from __future__ import annotations
+
+import math
+
+from controller.control_config import ControlConfig
+from controller.control_types import ControlInput, Pair
+from controller.kinematics import FloatArray
+from controller.model_correction import ModelCorrection
+
+
+# Conditionals, not min/max or numpy: these run a dozen times per cycle on plain floats.
+def clipped(value: float, low: float, high: float) -> float:
+    """value clipped to [low, high]; NaN stays NaN, as np.clip leaves it."""
+    return high if value > high else (low if value < low else value)
+
+
+def clamped(value: float, limit: float) -> float:
+    """value clipped to [-limit, limit]; NaN stays NaN."""
+    return clipped(value, -limit, limit)
+
+
+class TensionFeedback:
+    """Model-scaled PI on the filtered load-cell tensions, with a clamped integrator."""
+
+    def __init__(self, control: ControlConfig, correction: ModelCorrection,
+                 pulley_radius_m: float) -> None:
+        self.control = control
+        self._correction = correction
+        self._pulley_radius_m = pulley_radius_m
+        self._bandwidth_rad_s = 2.0 * math.pi * control.tension_bandwidth_hz
+        self._filter_dt = math.nan
+        self._filter_alpha = 1.0
+        self.reset()
+
+    def reset(self) -> None:
+        self.integral_rad: Pair = (0.0, 0.0)
+        self._integral_before_rad: Pair = (0.0, 0.0)
+        self.filtered_tension_n: Pair | None = None
+
+    def reset_integral(self) -> None:
+        self.integral_rad = (0.0, 0.0)
+
+    def undo_integration(self) -> None:
+        """Anti-windup by conditional integration: this cycle's integration is undone (the
+        command was rate limited, so the error was not the integrator's to fix)."""
+        self.integral_rad = self._integral_before_rad
+
+    def set_gains(self, compliance_m_per_n: FloatArray) -> None:
+        """C / r, row by row: the PI's map from a tension error (N) to pulley angles (rad)."""
+        self._correction.set_compliance(compliance_m_per_n)
+        (self._rad_per_n11, self._rad_per_n12), (self._rad_per_n21, self._rad_per_n22) = \
+            (compliance_m_per_n / self._pulley_radius_m).tolist()
+
+    def step(self, desired_n: Pair, inputs: ControlInput, dt: float, limit_rad: float,
+             take_up_slack: bool) -> Pair:
+        """This cycle's correction (rad); the integrator frozen when the tensions are invalid.
+        `take_up_slack` (tracking): a wire a sudden load left slack is reeled in fast."""
+        self._integral_before_rad = self.integral_rad
+        integral1, integral2 = self.integral_rad
+        proportional1 = proportional2 = 0.0
+        if inputs.tension_valid:
+            filtered1, filtered2 = self.filter(inputs, dt)
+            error1, error2 = desired_n[0] - filtered1, desired_n[1] - filtered2
+            if self._correction.presliding_on:
+                error1, error2 = self._correction.presliding_error(
+                    (error1, error2), (filtered1, filtered2))
+            rad1 = self._rad_per_n11 * error1 + self._rad_per_n12 * error2
+            rad2 = self._rad_per_n21 * error1 + self._rad_per_n22 * error2
+            gain = self._bandwidth_rad_s * dt
+            if take_up_slack:
+                take_up = self.control.slack_take_up_rad_s * dt
+                low = self.control.min_tension_n
+                integral1 += take_up if float(inputs.tension_n[0]) < low else 0.0
+                integral2 += take_up if float(inputs.tension_n[1]) < low else 0.0
+            integral1 = clamped(integral1 + rad1 * gain, limit_rad)
+            integral2 = clamped(integral2 + rad2 * gain, limit_rad)
+            self.integral_rad = (integral1, integral2)
+            proportional1 = rad1 * self.control.proportional_ratio
+            proportional2 = rad2 * self.control.proportional_ratio
+        return (clamped(integral1 + proportional1, limit_rad),
+                clamped(integral2 + proportional2, limit_rad))
+
+    def filter(self, inputs: ControlInput, dt: float) -> Pair:
+        """First-order low-pass of the load-cell tensions (noise must not reach the PI at the
+        loop rate, where the drive lag and wire friction leave no phase margin)."""
+        # float(): a numpy scalar coming in would make every output one (and slower).
+        measured1, measured2 = float(inputs.tension_n[0]), float(inputs.tension_n[1])
+        previous = self.filtered_tension_n
+        if previous is None:
+            filtered = (measured1, measured2)
+        else:
+            if dt != self._filter_dt:
+                self._filter_dt = dt
+                self._filter_alpha = 1.0 - math.exp(
+                    -2.0 * math.pi * self.control.tension_filter_hz * dt)
+            alpha = self._filter_alpha
+            filtered1, filtered2 = previous
+            filtered = (filtered1 + alpha * (measured1 - filtered1),
+                        filtered2 + alpha * (measured2 - filtered2))
+        self.filtered_tension_n = filtered
+        return filtered
