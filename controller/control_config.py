@@ -38,6 +38,11 @@ class ControlConfig:
                                          doc="wrap angle phi of the routing")
     routing_presliding_m: float = spec(default=5.0e-5, unit="m", min=1.0e-7, max=0.01,
                                        doc="wire travel over which the friction turns round")
+    friction_identification_enabled: bool = spec(
+        default=True, doc="learn the routing's real mu from the load observer's residual at "
+        "friction reversals (controller.friction_identification): the compensation, the "
+        "statics' arm tensions and the tip estimate's zero then use it (needs the friction "
+        "compensation and the load observer on)")
     load_observer_enabled: bool = spec(
         default=True, doc="estimate the unknown tip force from the wire-kinematic tip angle "
         "and feed it to the inverse statics (replaces the slow tip loop)")

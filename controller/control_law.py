@@ -113,6 +113,8 @@ class TensionController:
             self._zero_from_tensions(filtered)
         self._solution = self.inverse.solve(Target.tip_angle(self.reference_tip_angle_rad),
                                             self._correction.load)
+        if filtered is not None:
+            self._correction.take_zero(self._reference_theta, filtered, self._solution.stop_side)
 
     def _anchor_zero(self, cell_tension_n: Pair) -> bool:
         """The zero pose from the engagement pose and the wires' travel since
@@ -271,8 +273,9 @@ class TensionController:
         radius = self._pulley_radius_m
         reel_in = ((float(measured1) - zero1) * radius + reference1,
                    (float(measured2) - zero2) * radius + reference2)
-        self.tip_estimate_rad = tip_angle_from_wires(reel_in, inputs.tension_n,
-                                                     solution.theta_rad, self.arm)
+        self.tip_estimate_rad = tip_angle_from_wires(
+            reel_in, inputs.tension_n, solution.theta_rad, self.arm) \
+            + self._correction.zero_offset_rad
         return self.tip_estimate_rad
 
     def _corrected_target(self, target_rad: float, inputs: ControlInput, dt: float) -> float:

@@ -19,6 +19,8 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 
+import numpy as np
+
 from controller.control_config import ControlConfig
 from controller.control_types import Pair
 from controller.disturbance_observer import (
@@ -28,6 +30,7 @@ from controller.disturbance_observer import (
     sensitivity_steps,
 )
 from controller.friction_compensation import PreslidingStiffness, RoutingFrictionEstimate
+from controller.friction_identification import FrictionScaleEstimate, regressor_rad
 from controller.inverse import InverseSolution, InverseStatics
 from controller.kinematics import FloatArray
 from controller.statics import TipLoad
@@ -71,6 +74,12 @@ class ModelCorrection:
         self.observer = TipLoadObserver(observer_bandwidth_hz(control), inverse.moment_limit_nm
                                         / reach_m, self.reference_sensitivity.tip_per_force)
         self.sensitivity = self.reference_sensitivity
+        # The friction's real mu, learnt where the observer's residual shows it.
+        self.identify_on = (control.friction_identification_enabled and self.friction_on
+                            and self.observer_on)
+        self.friction_scale = FrictionScaleEstimate(
+            self.observer.gain_per_s, control.tip_noise_allowance_rad, control.period_s)
+        self._exponent = 1.0
         self._load = known
         self.refresh_cycles = max(REFRESH_MIN_CYCLES, round(REFRESH_PERIOD_S / control.period_s))
         self._cycles = self.refresh_cycles  # the first cycle starts a refresh
@@ -81,6 +90,8 @@ class ModelCorrection:
         self.friction.reset()
         self.presliding.reset()
         self.observer.reset()
+        self.friction_scale.reset()
+        self._exponent = 1.0
         self.sensitivity = self.reference_sensitivity
         self._load = self.known
         self._cycles = self.refresh_cycles
@@ -116,13 +127,38 @@ class ModelCorrection:
         return ((m22 * error1 - m12 * error2) / determinant,
                 (m11 * error2 - m21 * error1) / determinant)
 
-    def cell_setpoint(self, arm_tension_n: Pair) -> Pair:
+    def _ratio(self) -> Pair:
+        """The capstan ratios with the identified mu (ln r scales with mu)."""
         ratio1, ratio2 = self.friction.ratio
+        exponent = self._exponent
+        if exponent == 1.0:
+            return ratio1, ratio2
+        return ratio1 ** exponent, ratio2 ** exponent
+
+    def cell_setpoint(self, arm_tension_n: Pair) -> Pair:
+        ratio1, ratio2 = self._ratio()
         return (arm_tension_n[0] / ratio1, arm_tension_n[1] / ratio2)
 
     def arm_tension(self, cell_tension_n: Pair) -> Pair:
-        ratio1, ratio2 = self.friction.ratio
+        ratio1, ratio2 = self._ratio()
         return (cell_tension_n[0] * ratio1, cell_tension_n[1] * ratio2)
+
+    @property
+    def zero_offset_rad(self) -> float:
+        """What the zero pose is off by with the friction as identified now (rad)."""
+        return self.friction_scale.zero_offset_rad if self.identify_on else 0.0
+
+    def take_zero(self, theta_rad: FloatArray, cell_tension_n: Pair,
+                  stop_side: np.ndarray) -> None:
+        """The zero pose is taken: how its tip moves per unit of mu's relative error."""
+        self.friction_scale.reset()
+        self._exponent = 1.0
+        if not self.identify_on:
+            return
+        arm_tension = self.arm_tension(cell_tension_n)
+        at_zero = sensitivity_at(self.model, theta_rad, arm_tension, self._load, stop_side)
+        self.friction_scale.zero_regressor_rad = regressor_rad(
+            at_zero.tip_per_tension, arm_tension, self.friction.ratio)
 
     # -- load ----------------------------------------------------------------------------------
     @property
@@ -142,8 +178,14 @@ class ModelCorrection:
         if not self.observer_on:
             return
         tension = (float(solution.tension_n[0]), float(solution.tension_n[1]))
-        force = self.observer.update(wire_tip_rad, self.arm_tension(cell_tension_n), solution,
+        arm_tension = self.arm_tension(cell_tension_n)
+        force = self.observer.update(wire_tip_rad, arm_tension, solution,
                                      tension, self.sensitivity, dt, hold=hold)
+        if self.identify_on and not hold:
+            self.friction_scale.update(self.observer.residual_rad,
+                                       self.sensitivity.tip_per_tension, arm_tension,
+                                       self.friction.ratio, dt)
+            self._exponent = self.friction_scale.exponent()
         wanted = self.known.fey_n + force
         if abs(wanted - self._load.fey_n) >= LOAD_STEP_N:
             self._load = TipLoad(self.known.fex_n, wanted, self.known.me_nm)
