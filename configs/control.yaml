@@ -14,6 +14,7 @@ routing_friction_coefficient: 0.04    # mu (datasheet); conservative: the observ
 routing_wrap_angle_rad: 1.5708        # phi
 routing_presliding_m: 5.0e-5          # travel over which the friction turns round
 friction_identification_enabled: true  # mu from the observer's residual at reversals
+load_event_hold_enabled: true  # tension integrator holds while a load step is unabsorbed
 load_observer_enabled: true           # unknown tip force from the wire-kinematic tip angle
 load_cell_noise_n: 0.01               # datasheet, 1 sigma: bounds the observer's bandwidth
 tip_noise_allowance_rad: 0.002        # tip noise the observer may add

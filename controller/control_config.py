@@ -43,6 +43,10 @@ class ControlConfig:
         "friction reversals (controller.friction_identification): the compensation, the "
         "statics' arm tensions and the tip estimate's zero then use it (needs the friction "
         "compensation and the load observer on)")
+    load_event_hold_enabled: bool = spec(
+        default=True, doc="while the load observer's residual is more than friction explains "
+        "(a weight hung at once), the tension PI's integrator holds: its setpoints do not "
+        "know the load yet (needs the friction identification)")
     load_observer_enabled: bool = spec(
         default=True, doc="estimate the unknown tip force from the wire-kinematic tip angle "
         "and feed it to the inverse statics (replaces the slow tip loop)")

@@ -315,7 +315,11 @@ class TensionController:
         if not (self.control.feedback_enabled or always):
             return (0.0, 0.0)
         limit = self.control.max_correction_rad if limit_rad is None else limit_rad
-        return self._pi.step(desired_n, inputs, dt, limit, take_up_slack=not always)
+        # A load step the observer has not caught up with yet: the setpoints do not know the
+        # load, and pulling the tensions back to them would let the arm sink; the pulleys hold.
+        hold = not always and self.control.load_event_hold_enabled and self._correction.load_event
+        return self._pi.step(desired_n, inputs, dt, limit, take_up_slack=not always,
+                             hold_integral=hold)
 
     def _velocity_feedforward(self, feedforward: Pair, dt: float) -> Pair:
         """Pulley speed of the feedforward path only: the drive's velocity input must follow

@@ -59,6 +59,7 @@ class FrictionScaleEstimate:
         self._alpha = 0.0
         self._forget = 1.0
         self._frozen_s = 0.0
+        self.load_event = False  # this cycle's residual is more than friction explains
 
     @property
     def zero_offset_rad(self) -> float:
@@ -85,7 +86,8 @@ class FrictionScaleEstimate:
         self._slow_rad += self._alpha * (regressor - self._slow_rad)
         fast = regressor - self._slow_rad
         span = SCALE_LIMITS[1] - SCALE_LIMITS[0]
-        if abs(residual_rad) > span * abs(fast) + self.event_rad:
+        self.load_event = abs(residual_rad) > span * abs(fast) + self.event_rad
+        if self.load_event:
             self._frozen_s = LOAD_EVENT_HOLD_S  # not friction: a load event
         if self._frozen_s > 0.0:
             self._frozen_s -= dt

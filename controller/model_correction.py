@@ -144,6 +144,11 @@ class ModelCorrection:
         return (cell_tension_n[0] * ratio1, cell_tension_n[1] * ratio2)
 
     @property
+    def load_event(self) -> bool:
+        """The observer's residual is more than friction explains this cycle: a load step."""
+        return self.identify_on and self.friction_scale.load_event
+
+    @property
     def zero_offset_rad(self) -> float:
         """What the zero pose is off by with the friction as identified now (rad)."""
         return self.friction_scale.zero_offset_rad if self.identify_on else 0.0

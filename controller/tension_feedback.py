@@ -64,7 +64,7 @@ class TensionFeedback:
             (compliance_m_per_n / self._pulley_radius_m).tolist()
 
     def step(self, desired_n: Pair, inputs: ControlInput, dt: float, limit_rad: float,
-             take_up_slack: bool) -> Pair:
+             take_up_slack: bool, hold_integral: bool = False) -> Pair:
         """This cycle's correction (rad); the integrator frozen when the tensions are invalid.
         `take_up_slack` (tracking): a wire a sudden load left slack is reeled in fast."""
         self._integral_before_rad = self.integral_rad
@@ -78,7 +78,7 @@ class TensionFeedback:
                     (error1, error2), (filtered1, filtered2))
             rad1 = self._rad_per_n11 * error1 + self._rad_per_n12 * error2
             rad2 = self._rad_per_n21 * error1 + self._rad_per_n22 * error2
-            gain = self._bandwidth_rad_s * dt
+            gain = 0.0 if hold_integral else self._bandwidth_rad_s * dt
             if take_up_slack:
                 take_up = self.control.slack_take_up_rad_s * dt
                 low = self.control.min_tension_n
