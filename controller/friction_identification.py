@@ -33,6 +33,10 @@ SCALE_LIMITS = (-0.5, 1.0)  # eps: the real mu within x0.5-x2 of the configured 
 FORGET_S = 5.0  # memory of the regression
 STEP_FRACTION = 0.5  # of the least-squares correction taken at once (a margin on the model)
 EVENT_NOISE_MULTIPLE = 5.0
+# A residual this many noise sigmas beyond friction is a load step large enough to hold the
+# tension integrator for (a hung weight leaves 0.1-0.8 rad; move starts and reversals with
+# the arm's dynamics up to ~0.03 rad, which must not hold it).
+STEP_NOISE_MULTIPLE = 25.0
 LOAD_EVENT_HOLD_S = 0.3
 
 
@@ -48,6 +52,7 @@ class FrictionScaleEstimate:
         self.observer_rate_per_s = observer_rate_per_s
         self.floor_rad2 = noise_rad * noise_rad / period_s
         self.event_rad = EVENT_NOISE_MULTIPLE * noise_rad
+        self.step_rad = STEP_NOISE_MULTIPLE * noise_rad
         self.zero_regressor_rad = 0.0  # h
         self.reset()
 
@@ -59,7 +64,7 @@ class FrictionScaleEstimate:
         self._alpha = 0.0
         self._forget = 1.0
         self._frozen_s = 0.0
-        self.load_event = False  # this cycle's residual is more than friction explains
+        self.load_event = False  # this cycle's residual is a load step beyond friction
 
     @property
     def zero_offset_rad(self) -> float:
@@ -86,8 +91,9 @@ class FrictionScaleEstimate:
         self._slow_rad += self._alpha * (regressor - self._slow_rad)
         fast = regressor - self._slow_rad
         span = SCALE_LIMITS[1] - SCALE_LIMITS[0]
-        self.load_event = abs(residual_rad) > span * abs(fast) + self.event_rad
-        if self.load_event:
+        beyond_friction = abs(residual_rad) - span * abs(fast)
+        self.load_event = beyond_friction > self.step_rad
+        if beyond_friction > self.event_rad:
             self._frozen_s = LOAD_EVENT_HOLD_S  # not friction: a load event
         if self._frozen_s > 0.0:
             self._frozen_s -= dt
