@@ -8,6 +8,7 @@ import pytest
 
 from controller.config import ArmConfig, load_arm_config
 from controller.control_config import load_control_config
+from controller.control_law import ControlInput, Mode, TensionController
 from controller.forward import forward_statics
 from controller.friction_identification import FrictionScaleEstimate
 from controller.statics import StaticsModel, TipLoad
@@ -94,3 +95,21 @@ def test_a_weight_hung_during_pretension_is_in_the_zero_pose() -> None:
     running = [s for s in result.samples if s.state is State.RUN]
     assert running, "never reached RUN"
     assert max(abs(s.estimate_rad - s.truth_rad) for s in running) < 0.15
+
+
+def test_a_load_step_holds_the_tension_integrator_and_friction_sized_residuals_do_not(
+        arm: ArmConfig) -> None:
+    estimate = FrictionScaleEstimate(50.0, 0.002, 0.002)
+    ratio, tension, per_tension = (1.06, 0.94), (3.0, 2.0), (0.25, -0.25)
+    estimate.update(0.0, per_tension, tension, ratio, 0.002)
+    estimate.update(0.02, per_tension, tension, ratio, 0.002)  # a move start's transient
+    assert not estimate.load_event
+    estimate.update(0.4, per_tension, tension, ratio, 0.002)  # a weight hung at once
+    assert estimate.load_event
+    law = TensionController(arm, CONTROL)
+    feedback = law._pi
+    inputs = ControlInput(Mode.TRACK, 0.0, (2.0, 2.0), True, (0.0, 0.0))
+    feedback.step((2.5, 2.5), inputs, 0.002, 0.5, take_up_slack=True, hold_integral=True)
+    assert feedback.integral_rad == (0.0, 0.0)
+    feedback.step((2.5, 2.5), inputs, 0.002, 0.5, take_up_slack=True)
+    assert feedback.integral_rad[0] > 0.0
