@@ -80,6 +80,9 @@ class ModelCorrection:
         self.friction_scale = FrictionScaleEstimate(
             self.observer.gain_per_s, control.tip_noise_allowance_rad, control.period_s)
         self._exponent = 1.0
+        self._powered_of: Pair = (math.nan, math.nan)
+        self._powered_exponent = math.nan
+        self._powered: Pair = (1.0, 1.0)
         self._load = known
         self.refresh_cycles = max(REFRESH_MIN_CYCLES, round(REFRESH_PERIOD_S / control.period_s))
         self._cycles = self.refresh_cycles  # the first cycle starts a refresh
@@ -128,12 +131,16 @@ class ModelCorrection:
                 (m11 * error2 - m21 * error1) / determinant)
 
     def _ratio(self) -> Pair:
-        """The capstan ratios with the identified mu (ln r scales with mu)."""
-        ratio1, ratio2 = self.friction.ratio
+        """The capstan ratios with the identified mu (ln r scales with mu); the powers are
+        kept until the ratio or mu moves (a cycle asks for them several times)."""
+        ratio = self.friction.ratio
         exponent = self._exponent
         if exponent == 1.0:
-            return ratio1, ratio2
-        return ratio1 ** exponent, ratio2 ** exponent
+            return ratio
+        if ratio is not self._powered_of or exponent != self._powered_exponent:
+            self._powered_of, self._powered_exponent = ratio, exponent
+            self._powered = (ratio[0] ** exponent, ratio[1] ** exponent)
+        return self._powered
 
     def cell_setpoint(self, arm_tension_n: Pair) -> Pair:
         ratio1, ratio2 = self._ratio()
