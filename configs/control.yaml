@@ -13,6 +13,8 @@ friction_compensation_enabled: true   # cell setpoint T_arm / r, r the capstan r
 routing_friction_coefficient: 0.04    # mu (datasheet); conservative: the observer takes the rest
 routing_wrap_angle_rad: 1.5708        # phi
 routing_presliding_m: 5.0e-5          # travel over which the friction turns round
+friction_identification_enabled: true  # mu from the observer's residual at reversals
+load_event_hold_enabled: true  # tension integrator holds while a load step is unabsorbed
 load_observer_enabled: true           # unknown tip force from the wire-kinematic tip angle
 load_cell_noise_n: 0.01               # datasheet, 1 sigma: bounds the observer's bandwidth
 tip_noise_allowance_rad: 0.002        # tip noise the observer may add
@@ -41,6 +43,8 @@ known_tip_fex_n: 0.0
 known_tip_fey_n: 0.0
 known_tip_me_nm: 0.0
 zero_pose_tip_angle_rad: null  # the rig's tip angle at the pulley zero, measured once; null: model
+zero_pose_anchor_enabled: true  # no measured zero: the wires since both got taut check it
+zero_pose_weight_threshold_n: 0.05  # ... and a tip force above this is a weight hung meanwhile
 safe_action: pretension        # hold | pretension (only after faults that leave the devices healthy)
 safe_slew_rad_s: 1.0
 following_error_limit_rad: 0.1   # normal tracking stays below 0.05 rad

@@ -10,11 +10,9 @@ where s is the pulley reel-in from the wire-length kinematics (path shortening p
 s_ref the reel-in of the reference state (both wires at pretension) and `correction` the PI
 output on the load-cell tension error.
 
-Feedback gains follow from the model, so they carry over to another arm: near the reference
-state a small reel-in ds changes the tensions by dT = C^-1 ds, with the 2x2 compliance
-C = c_w I + J_path H^-1 J_model^T (wire stretch plus the arm bending away). The PI acts as
-ds = C (kp e + w integral(e)), which makes the tension error decay at the configured bandwidth w
-whatever the wire, the arm stiffness or the pulley radius.
+Feedback gains follow from the model, so they carry over to another arm
+(controller.tension_feedback). The zero pose is the statics' at the zero's tensions, checked
+against the wire kinematics since pretension made both wires taut (controller.zero_pose).
 """
 
 from __future__ import annotations
@@ -37,25 +35,16 @@ from controller.kinematics import (
     wire_length_change_m,
 )
 from controller.model_correction import ModelCorrection
+from controller.pretension import Pretension
 from controller.statics import TipLoad
+from controller.tension_feedback import TensionFeedback, clamped, clipped
 from controller.tip_observer import TipAngleLoop, tip_angle_from_wire_sums, tip_angle_from_wires
 from controller.tracking_step import ScalarPose
+from controller.zero_pose import WireSnapshot, anchored_zero
 
-TAKE_UP_FRACTION = 0.25  # a wire carrying a quarter of the pretension is taut
 REACH_LIMIT_TOLERANCE_RAD = 1e-5  # well above the inverse update's 1 urad tolerance
 
 __all__ = ["ControlInput", "ControlOutput", "Mode", "TensionController"]
-
-
-# Conditionals, not min/max or numpy: these run a dozen times per cycle on plain floats.
-def _clipped(value: float, low: float, high: float) -> float:
-    """value clipped to [low, high]; NaN stays NaN, as np.clip leaves it."""
-    return high if value > high else (low if value < low else value)
-
-
-def _clamped(value: float, limit: float) -> float:
-    """value clipped to [-limit, limit]; NaN stays NaN."""
-    return _clipped(value, -limit, limit)
 
 
 class TensionController:
@@ -90,11 +79,8 @@ class TensionController:
         self._correction = ModelCorrection(
             self.inverse, control, self.load,
             self.inverse.solve(Target.tip_angle(self.reference_tip_angle_rad), self.load))
-        # No reading can make the PI pull the model's wire past the fault limit.
-        self.correction_bound = CorrectionBound(control.over_tension_fault_n)
-        self._bandwidth_rad_s = 2.0 * math.pi * control.tension_bandwidth_hz
-        self._filter_dt = math.nan
-        self._filter_alpha = 1.0
+        self._pi = TensionFeedback(control, self._correction, self._pulley_radius_m)
+        self._pretension_phase = Pretension(control, pretension)
         self.reachable_tip_angle_rad = setup.reachable_tip_range_rad(self.inverse, self.load,
                                                                      control)
         self._tip_loop = TipAngleLoop(control.tip_feedback_bandwidth_hz,
@@ -102,52 +88,75 @@ class TensionController:
         self.tip_estimate_rad = math.nan
         self.reset()
 
+    @property
+    def correction_bound(self) -> CorrectionBound:
+        """The bound on the tension PI's correction (model tension under the fault limit)."""
+        return self._pi.bound
+
     def reset(self) -> None:
         """Forget the zero, the integrators and the tracked solution (a fresh start)."""
         self._pulley_zero_rad: Pair | None = None
-        self._integral_rad: Pair = (0.0, 0.0)
         self._last_command_rad: Pair | None = None
-        self._integral_before_rad: Pair = (0.0, 0.0)
-        self._filtered_tension_n: Pair | None = None
+        self._pi.reset()
         self._last_feedforward_rad: Pair | None = None
-        self._pretension_setpoint_n: Pair | None = None
-        self._pretension_base_rad: Pair = (0.0, 0.0)
-        self._take_up_rad: Pair = (0.0, 0.0)
-        self._engaged: tuple[bool, bool] = (False, False)
+        self._pretension_phase.reset()
         self._solution: InverseSolution | None = None
         self._correction.reset()
-        self._set_gains(self.compliance_m_per_n)
-
-    def _set_gains(self, compliance_m_per_n: FloatArray) -> None:
-        """C / r, row by row: the PI's map from a tension error (N) to pulley angles (rad)."""
-        self._correction.set_compliance(compliance_m_per_n)
-        self.correction_bound.set_compliance(compliance_m_per_n, self._pulley_radius_m)
-        (self._rad_per_n11, self._rad_per_n12), (self._rad_per_n21, self._rad_per_n22) = \
-            (compliance_m_per_n / self._pulley_radius_m).tolist()
+        self._pi.set_gains(self.compliance_m_per_n)
 
     def take_zero(self) -> None:
         """Pretension is done: the current command becomes the pulley zero (bumpless)."""
         if self._last_command_rad is None:
             raise ValueError("take_zero() needs at least one PRETENSION cycle first")
         self._pulley_zero_rad = self._last_command_rad
-        self._integral_rad = (0.0, 0.0)
+        self._pi.reset_integral()
         self._tip_loop.reset()
-        self._pretension_setpoint_n = None
-        filtered = self._filtered_tension_n
-        if (self.control.friction_compensation_enabled and filtered is not None
-                and self.control.zero_pose_tip_angle_rad is None):
-            self._zero_from_tensions(filtered)
+        self._pretension_phase.stop()
+        filtered = self._pi.filtered_tension_n
         self._correction.observer.reset()
+        if (filtered is not None and self.control.zero_pose_tip_angle_rad is None
+                and not self._anchor_zero(filtered)
+                and self.control.friction_compensation_enabled):
+            self._zero_from_tensions(filtered)
         self._solution = self.inverse.solve(Target.tip_angle(self.reference_tip_angle_rad),
-                                            self.load)
+                                            self._correction.load)
+        if filtered is not None:
+            self._correction.take_zero(self._reference_theta, filtered, self._solution.stop_side)
+
+    def _anchor_zero(self, cell_tension_n: Pair) -> bool:
+        """The zero pose from the engagement pose and the wires' travel since
+        (controller.zero_pose) when they show a weight hung during pretension; False when
+        they do not, or when off or not possible (the caller keeps the statics' zero)."""
+        engaged = self._pretension_phase.engaged_snapshot
+        pulleys = self._pretension_phase.pulley_rad
+        if not self.control.zero_pose_anchor_enabled or engaged is None or pulleys is None:
+            return False
+        radius, stretch = self._pulley_radius_m, self.arm.wire_compliance_m_per_n
+        correction = self._correction
+        now = WireSnapshot(pulleys, cell_tension_n, correction.arm_tension(cell_tension_n))
+        change_m = (now.path_difference_m(radius, stretch)
+                    - engaged.path_difference_m(radius, stretch))
+        zero = anchored_zero(self.inverse.model, self.load, engaged, now, change_m,
+                             self._reference_theta, correction.observer.limit_n)
+        if zero is None or abs(zero.force_n) <= self.control.zero_pose_weight_threshold_n:
+            return False
+        self._set_reference_pose(zero.theta_rad, cell_tension_n)
+        if correction.observer_on:
+            correction.start_load(zero.force_n)
+        return True
 
     def _zero_from_tensions(self, cell_tension_n: Pair) -> None:
         """The zero pose from the statics at the tensions the arm feels now: pretension
         leaves the routing friction of its last motion in the wires, and the arm stands
         where that differential holds it, not at the frictionless equilibrium."""
         arm_tension = self._correction.arm_tension(cell_tension_n)
-        self._reference_theta = forward_statics(self.inverse.model, arm_tension, self.load,
-                                                self._reference_theta).theta_rad
+        self._set_reference_pose(forward_statics(self.inverse.model, arm_tension, self.load,
+                                                 self._reference_theta).theta_rad,
+                                 cell_tension_n)
+
+    def _set_reference_pose(self, theta_rad: FloatArray, cell_tension_n: Pair) -> None:
+        """The shape the pulley zero stands for, and the reel-ins it implies."""
+        self._reference_theta = theta_rad
         self.reference_tip_angle_rad = self.arm.base_angle_rad + float(
             np.sum(self._reference_theta))
         reel_in1, reel_in2 = pulley_reel_in_m(
@@ -193,7 +202,7 @@ class TensionController:
         if (mode is Mode.EXPERIMENT and self._pulley_zero_rad is not None
                 and self.experiment is not None):
             return self._experiment(inputs, dt)
-        self._pretension_setpoint_n = None
+        self._pretension_phase.stop()
         if mode is Mode.RETURN_TO_ZERO and self._pulley_zero_rad is not None:
             return self._finish(self._pulley_zero_rad, dt, inputs.target_tip_angle_rad,
                                 (self.pretension_n, self.pretension_n), (0.0, 0.0), (0.0, 0.0),
@@ -220,8 +229,8 @@ class TensionController:
         # before the routing friction.
         tension1, tension2 = self._correction.cell_setpoint(
             (float(solution.tension_n[0]), float(solution.tension_n[1])))
-        desired = (_clipped(tension1, control.min_tension_n, control.max_tension_n),
-                   _clipped(tension2, control.min_tension_n, control.max_tension_n))
+        desired = (clipped(tension1, control.min_tension_n, control.max_tension_n),
+                   clipped(tension2, control.min_tension_n, control.max_tension_n))
         feedforward = (0.0, 0.0)
         if control.feedforward_enabled:
             reel_in1, reel_in2 = solution.pulley_reel_in_m.tolist()
@@ -255,13 +264,13 @@ class TensionController:
         correction = self._correction
         if correction.observer_on and self.control.feedback_enabled:
             estimate = self._wire_tip_estimate(inputs, solution)
-            filtered = self._filtered_tension_n
+            filtered = self._pi.filtered_tension_n
             hold = not inputs.tension_valid or filtered is None
             correction.observe_tip(estimate, filtered or (math.nan, math.nan), solution, dt,
                                    hold)
         compliance = correction.refresh(solution)
         if compliance is not None:
-            self._set_gains(compliance)
+            self._pi.set_gains(compliance)
 
     def _wire_tip_estimate(self, inputs: ControlInput, solution: InverseSolution) -> float:
         """The tip angle the wire kinematics read from the pulleys and tensions (rad)."""
@@ -274,12 +283,13 @@ class TensionController:
                    (float(measured2) - zero2) * radius + reference2)
         pose = solution.geometry  # the scalar update's pose holds the sums the estimate needs
         if isinstance(pose, ScalarPose) and pose.theta is solution.theta_rad:
-            self.tip_estimate_rad = tip_angle_from_wire_sums(
+            estimate = tip_angle_from_wire_sums(
                 reel_in, inputs.tension_n, pose.tip_angle_rad, pose.half_sum,
                 len(pose.angles), self.arm)
         else:
-            self.tip_estimate_rad = tip_angle_from_wires(reel_in, inputs.tension_n,
-                                                         solution.theta_rad, self.arm)
+            estimate = tip_angle_from_wires(reel_in, inputs.tension_n, solution.theta_rad,
+                                            self.arm)
+        self.tip_estimate_rad = estimate + self._correction.zero_offset_rad
         return self.tip_estimate_rad
 
     def _corrected_target(self, target_rad: float, inputs: ControlInput, dt: float) -> float:
@@ -305,117 +315,25 @@ class TensionController:
         return min(high, max(low, corrected))
 
     def _pretension(self, inputs: ControlInput, dt: float) -> ControlOutput:
-        """Ramp both tensions to the pretension under feedback, from where the drives are."""
+        """Take up the slack, then ramp both tensions to the pretension (controller.pretension)."""
         assert self._last_command_rad is not None
-        measured1, measured2 = inputs.tension_n
-        measured_tension = (float(measured1), float(measured2))
-        if self._pretension_setpoint_n is None:
-            start1, start2 = measured_tension if inputs.tension_valid else (0.0, 0.0)
-            top = self.control.max_tension_n
-            self._pretension_setpoint_n = (_clipped(start1, 0.0, top), _clipped(start2, 0.0, top))
-            self._integral_rad = (0.0, 0.0)
-            self._pretension_base_rad = self._last_command_rad
-            self._take_up_rad = (0.0, 0.0)
-            self._engaged = (False, False)
-        if not (self._engaged[0] and self._engaged[1]):
-            return self._take_up(inputs, measured_tension, dt)
-        step = self.control.pretension_ramp_n_per_s * dt
-        setpoint1, setpoint2 = self._pretension_setpoint_n
-        setpoint = (setpoint1 + _clamped(self.pretension_n - setpoint1, step),
-                    setpoint2 + _clamped(self.pretension_n - setpoint2, step))
-        self._pretension_setpoint_n = setpoint
-        # Pretension is tension control by definition: feedback_enabled only switches the
-        # tracking feedback (to compare feedforward alone against feedforward + feedback).
-        correction = self._feedback(setpoint, inputs, dt,
-                                    limit_rad=self.control.pulley_travel_rad, always=True)
-        base1, base2 = self._pretension_base_rad
-        take_up1, take_up2 = self._take_up_rad
-        command = (base1 + take_up1 + correction[0], base2 + take_up2 + correction[1])
+        command, setpoint, correction = self._pretension_phase.step(
+            inputs, dt, self._last_command_rad, self._pi, self._correction)
         return self._finish(command, dt, inputs.target_tip_angle_rad, setpoint, (0.0, 0.0),
                             correction)
 
-    def _take_up(self, inputs: ControlInput, measured_tension: Pair,
-                 dt: float) -> ControlOutput:
-        """Reel in each slack wire at a fixed slow speed; hold the taut one.
-
-        A slack wire does not answer the PI (its tension stays 0 whatever the pulley does),
-        and pulling the taut wire alone would only bend the arm away from the slack one. The
-        tension ramp starts, under feedback, once both wires carry tension.
-        """
-        tension1, tension2 = measured_tension
-        engaged1, engaged2 = self._engaged
-        if inputs.tension_valid:
-            taut_n = TAKE_UP_FRACTION * self.pretension_n
-            engaged1 = engaged1 or tension1 >= taut_n
-            engaged2 = engaged2 or tension2 >= taut_n
-            self._engaged = (engaged1, engaged2)
-        step = self.control.pretension_take_up_rad_s * dt
-        take_up1, take_up2 = self._take_up_rad
-        take_up1 += 0.0 if engaged1 else step
-        take_up2 += 0.0 if engaged2 else step
-        self._take_up_rad = (take_up1, take_up2)
-        setpoint = (_clipped(tension1, 0.0, self.pretension_n),
-                    _clipped(tension2, 0.0, self.pretension_n))
-        self._pretension_setpoint_n = setpoint
-        base1, base2 = self._pretension_base_rad
-        return self._finish((base1 + take_up1, base2 + take_up2), dt,
-                            inputs.target_tip_angle_rad, setpoint, (0.0, 0.0), (0.0, 0.0))
-
     def _feedback(self, desired_n: Pair, inputs: ControlInput, dt: float,
                   limit_rad: float | None = None, always: bool = False) -> Pair:
-        """Model-scaled PI with a clamped integrator; frozen when the tensions are invalid."""
+        """The tension PI's correction (controller.tension_feedback); `always` (pretension)
+        runs it whatever `feedback_enabled` says, without the slack take-up."""
         if not (self.control.feedback_enabled or always):
             return (0.0, 0.0)
         limit = self.control.max_correction_rad if limit_rad is None else limit_rad
-        self._integral_before_rad = self._integral_rad
-        integral1, integral2 = self._integral_rad
-        proportional1 = proportional2 = 0.0
-        if inputs.tension_valid:
-            filtered1, filtered2 = self._filter_tension(inputs, dt)
-            error1, error2 = desired_n[0] - filtered1, desired_n[1] - filtered2
-            if self._correction.presliding_on:
-                error1, error2 = self._correction.presliding_error(
-                    (error1, error2), (filtered1, filtered2))
-            rad1 = self._rad_per_n11 * error1 + self._rad_per_n12 * error2
-            rad2 = self._rad_per_n21 * error1 + self._rad_per_n22 * error2
-            gain = self._bandwidth_rad_s * dt
-            if not always:  # tracking: a wire a sudden load left slack is reeled in fast
-                take_up = self.control.slack_take_up_rad_s * dt
-                low = self.control.min_tension_n
-                integral1 += take_up if float(inputs.tension_n[0]) < low else 0.0
-                integral2 += take_up if float(inputs.tension_n[1]) < low else 0.0
-            integral1 = _clamped(integral1 + rad1 * gain, limit)
-            integral2 = _clamped(integral2 + rad2 * gain, limit)
-            self._integral_rad = (integral1, integral2)
-            proportional1 = rad1 * self.control.proportional_ratio
-            proportional2 = rad2 * self.control.proportional_ratio
-        correction1 = _clamped(integral1 + proportional1, limit)
-        correction2 = _clamped(integral2 + proportional2, limit)
-        shift = self.correction_bound.shift_rad(desired_n, correction1, correction2)
-        if shift < 0.0:  # the integrator moves with it: no wind-up against the bound
-            self._integral_rad = (integral1 + shift, integral2 + shift)
-            return (correction1 + shift, correction2 + shift)
-        return (correction1, correction2)
-
-    def _filter_tension(self, inputs: ControlInput, dt: float) -> Pair:
-        """First-order low-pass of the load-cell tensions (noise must not reach the PI at the
-        loop rate, where the drive lag and wire friction leave no phase margin)."""
-        # float(): a numpy scalar coming in would make every output one (and slower).
-        measured1, measured2 = float(inputs.tension_n[0]), float(inputs.tension_n[1])
-        previous = self._filtered_tension_n
-        if previous is None:
-            filtered = (measured1, measured2)
-        else:
-            if dt != self._filter_dt:
-                self._filter_dt = dt
-                self._filter_alpha = 1.0 - math.exp(
-                    -2.0 * math.pi * self.control.tension_filter_hz * dt)
-            alpha = self._filter_alpha
-            filtered1, filtered2 = previous
-            filtered = (filtered1 + alpha * (measured1 - filtered1),
-                        filtered2 + alpha * (measured2 - filtered2))
-        self._filtered_tension_n = filtered
-        return filtered
+        # A load step the observer has not caught up with yet: the setpoints do not know the
+        # load, and pulling the tensions back to them would let the arm sink; the pulleys hold.
+        hold = not always and self.control.load_event_hold_enabled and self._correction.load_event
+        return self._pi.step(desired_n, inputs, dt, limit, take_up_slack=not always,
+                             hold_integral=hold)
 
     def _velocity_feedforward(self, feedforward: Pair, dt: float) -> Pair:
         """Pulley speed of the feedforward path only: the drive's velocity input must follow
@@ -425,8 +343,8 @@ class TensionController:
         if previous is None:
             return (0.0, 0.0)
         limit = self.control.pulley_velocity_limit_rad_s
-        return (_clamped((feedforward[0] - previous[0]) / dt, limit),
-                _clamped((feedforward[1] - previous[1]) / dt, limit))
+        return (clamped((feedforward[0] - previous[0]) / dt, limit),
+                clamped((feedforward[1] - previous[1]) / dt, limit))
 
     def _observe_friction(self, command_step_rad: Pair, feedforward: Pair,
                           tracking: bool) -> None:
@@ -459,19 +377,17 @@ class TensionController:
         if self._pulley_zero_rad is not None:
             zero1, zero2 = self._pulley_zero_rad
             travel = self.control.pulley_travel_rad
-            command1 = zero1 + _clamped(command1 - zero1, travel)
-            command2 = zero2 + _clamped(command2 - zero2, travel)
+            command1 = zero1 + clamped(command1 - zero1, travel)
+            command2 = zero2 + clamped(command2 - zero2, travel)
         last1, last2 = self._last_command_rad
         change1, change2 = command1 - last1, command2 - last2
         rate = self.control.pulley_velocity_limit_rad_s
         if rate_limit_rad_s is not None:
             rate = min(rate, rate_limit_rad_s)
-        limited1, limited2 = _clamped(change1, rate * dt), _clamped(change2, rate * dt)
+        limited1, limited2 = clamped(change1, rate * dt), clamped(change2, rate * dt)
         rate_limited = limited1 != change1 or limited2 != change2
         if rate_limited:
-            # Anti-windup by conditional integration: while the command is rate limited the
-            # error is not the integrator's to fix, so this cycle's integration is undone.
-            self._integral_rad = self._integral_before_rad
+            self._pi.undo_integration()
         new_command = (last1 + limited1, last2 + limited2)
         self._last_command_rad = new_command
         self._observe_friction((limited1, limited2), feedforward, tracking)
