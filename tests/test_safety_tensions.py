@@ -68,7 +68,7 @@ def forged_cell(reading_n: Callable[[], float], index: int = 0) -> Attack:
     return attack
 
 
-def fifth_forgery(sim: SimConfig = SIM) -> list[CycleReport]:
+def fifth_forgery(sim: SimConfig = SIM) -> tuple[list[CycleReport], list[float]]:
     """From TAKEOVER_S the load cell's frames (valid, advancing) read a fifth of the real tension,
     as a forger or a failed gain would: the PI then pulls the real wire to five times the desired
     tension, which no check on the reading alone can see."""
@@ -78,20 +78,23 @@ def fifth_forgery(sim: SimConfig = SIM) -> list[CycleReport]:
         attack = forged_cell(lambda: 0.2 * float(loop.plant.truth().cell_tension_n[0]))
         out = run_attacked(loop, TAKEOVER_S + 1.0, attack)
     reports: list[CycleReport] = out["reports"]
-    return reports
+    real_n = [max(truth.cell_tension_n) for truth in out["truths"]]  # the real wires' pull
+    return reports, real_n
 
 
 @pytest.mark.parametrize("variant", FAMILY, ids=[v.name for v in FAMILY])
 def test_a_load_cell_reading_a_fifth_of_its_wire_is_a_mismatch_on_every_plant(
         variant: PlantVariant) -> None:
-    """The bound from the model's uncertainty (compliance, friction) catches it within 0.2 s
-    on every plant of the family; the whole tension span (the bound before) did not on the
-    shipped one (a 13.3 N residual under 14.5 N)."""
-    reports = fifth_forgery(apply_variant(SIM, ARM, variant))
+    """The bound from the model's uncertainty (compliance, friction) catches it within 0.3 s
+    on every plant of the family, before the real wire is pulled to the tension the law may
+    command; the whole tension span (the bound before) did not on the shipped one (a 13.3 N
+    residual under 14.5 N). Measured: 0.05-0.20 s, real wires at most 5.9 N."""
+    reports, real_n = fifth_forgery(apply_variant(SIM, ARM, variant))
     assert {r.fault for r in reports if r.time_s < TAKEOVER_S} == {FaultReason.NONE}
-    faulted = next(r for r in reports if r.state is State.FAULT)
-    assert faulted.fault is FaultReason.TENSION_MISMATCH
-    assert faulted.time_s - TAKEOVER_S < 0.2
+    at = next(i for i, r in enumerate(reports) if r.state is State.FAULT)
+    assert reports[at].fault is FaultReason.TENSION_MISMATCH
+    assert reports[at].time_s - TAKEOVER_S < 0.3
+    assert max(real_n[:at + 1]) < CONTROL.max_tension_n
 
 
 @pytest.mark.parametrize("variant", FAMILY, ids=[v.name for v in FAMILY])
