@@ -55,7 +55,6 @@ class DriveLoop:
         frames: list[can.Message] = []
         if send:
             for drive, setpoint in zip(self.drives, setpoints_rad, strict=True):
-                frames.extend(drive.poll(self.now_s))
                 frames.extend(drive.command_frames(setpoint, 0.0, enable, self.now_s))
             for frame in frames:
                 self.sim.controller_bus.send(frame)

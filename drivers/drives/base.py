@@ -127,13 +127,6 @@ class MotorDrive(abc.ABC):
         """
         del bus
 
-    def poll(self, now: float) -> list[can.Message]:
-        """Always empty: no back-end overrides it (the CiA 402 SYNC goes out with the first
-        CiA 402 drive's `command_frames`). Kept only while firmware_host/executive.py calls it;
-        remove both together."""
-        del now
-        return []
-
     def final_frames(self) -> list[can.Message]:
         """Frames that make the last commands take effect when no cycle follows (leaving the
         loop): a synchronous CiA 402 RPDO waits for a SYNC. None for our protocol."""

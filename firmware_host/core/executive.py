@@ -336,7 +336,6 @@ class Executive:
         for index, drive in enumerate(self.drives):
             setpoint, enable = guard.bound(index, output.pulley_command_rad[index],
                                            enables[index], dt, now, devices)
-            frames.extend(drive.poll(now))
             frames.extend(drive.command_frames(setpoint, output.pulley_velocity_rad_s[index],
                                                enable, now))
         return frames
@@ -363,7 +362,6 @@ class Executive:
                     position = measured or 0.0
                 position, enable = self.guard.bound(index, position, enables[index],
                                                     self._dt, now, devices)
-                frames.extend(drive.poll(now))
                 frames.extend(drive.command_frames(position, 0.0, enable, now))
             except Exception:  # the fallback of the cycle boundary must not raise itself
                 self.safe_frame_errors += 1
