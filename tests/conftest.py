@@ -5,10 +5,14 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
 
 from controller.config import ArmConfig, load_arm_config
+
+if TYPE_CHECKING:
+    from tests.loop_support import StartedLoops
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -16,6 +20,16 @@ REPO = Path(__file__).resolve().parent.parent
 @pytest.fixture
 def arm() -> ArmConfig:
     return load_arm_config(REPO / "configs" / "arm.yaml")
+
+
+@pytest.fixture(scope="session")
+def started_loops() -> Iterator[StartedLoops]:
+    """Lock-step start-ups shared by the whole session (`tests.loop_support.StartedLoops`)."""
+    from tests.loop_support import StartedLoops
+
+    loops = StartedLoops()
+    yield loops
+    loops.close()
 
 
 @pytest.fixture(autouse=True)

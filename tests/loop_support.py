@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import copy
+import copyreg
 import dataclasses
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -78,3 +81,56 @@ def no_weight(sim: SimConfig = SIM) -> SimConfig:
 
 def send(loop: LockstepLoop, frame: can.Message) -> None:
     loop.send_operator(frame)
+
+
+# Every scenario of the default plant is in RUN by then, and no test acts before it.
+STARTED_S = 2.5
+
+
+def _twin(loop: LockstepLoop) -> LockstepLoop:
+    """A deep copy of `loop`: plant, executive, hub and bus ends. A bus end's condition
+    variable cannot be copied; the twin's ends get fresh ones (nothing waits on a copy)."""
+    copyreg.dispatch_table[threading.Condition] = lambda _: (threading.Condition, ())
+    try:
+        return copy.deepcopy(loop)
+    finally:
+        del copyreg.dispatch_table[threading.Condition]
+
+
+class StartedLoops:
+    """Start-up shared between tests: one loop per (sim, bus) config is stepped to STARTED_S
+    once, and each test gets its own copy of it (lock-step is deterministic: no wall clock,
+    seeded noise, so a copy goes on exactly as a fresh loop would; test_loop_fork checks it).
+
+    Only for loops that `make_loop(sim=..., bus=..., faults=...)` would build: default
+    control, no operator script, the configured drives. Faults must start after STARTED_S
+    (before their start a fault changes nothing in the plant). Not for CiA 402 drives: their
+    canopen SDO client holds locks that cannot be copied."""
+
+    def __init__(self) -> None:
+        self._started: dict[tuple[SimConfig, BusConfig], tuple[LockstepLoop, Trace]] = {}
+
+    def fork(self, *, sim: SimConfig = SIM, bus: BusConfig = BUS,
+             faults: Sequence[str] = ()) -> tuple[LockstepLoop, Trace]:
+        """A loop at STARTED_S and a copy of the trace of its start-up (extend it with
+        `run(loop, seconds, trace)` to get the trace a fresh loop's run would give)."""
+        specs = tuple(parse_fault(text) for text in faults)
+        early = [str(spec) for spec in specs if spec.start_s <= STARTED_S]
+        if early:
+            raise ValueError(f"faults {early} start before the fork at {STARTED_S} s")
+        key = (sim, bus)
+        if key not in self._started:
+            # Kept as a twin, and the original closed at once: the twin's ends are not open
+            # ends of the hub (tests/conftest.py's guard counts those per test).
+            with make_loop(sim=sim, bus=bus) as loop:
+                trace = run(loop, STARTED_S)
+                self._started[key] = (_twin(loop), trace)
+        started, trace = self._started[key]
+        loop = _twin(started)
+        if specs:
+            loop.plant.faults = specs  # as make_loop(faults=...) gives them to the plant
+        return loop, Trace(list(trace.reports), list(trace.truths), list(trace.heartbeats))
+
+    def close(self) -> None:
+        for loop, _ in self._started.values():
+            loop.close()

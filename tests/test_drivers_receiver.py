@@ -24,7 +24,7 @@ from drivers.health import HealthState, RejectReason
 from drivers.jog import OperatorInput
 from drivers.loadcell import LoadCell
 from firmware_host.state_machine import FaultReason, State
-from tests.loop_support import make_loop
+from tests.loop_support import STARTED_S, StartedLoops
 
 CONFIG = BusConfig()
 IDS = FrameIds(CONFIG)
@@ -105,14 +105,15 @@ def test_a_replayed_pair_never_resynchronises_while_the_real_sender_goes_on():
 
 
 @pytest.mark.slow
-def test_replayed_tension_faults_loadcell_stale_in_lock_step():
+def test_replayed_tension_faults_loadcell_stale_in_lock_step(started_loops: StartedLoops):
     """The plant's load cell 1 stops at 3 s and its last frame is replayed every cycle."""
-    with make_loop(faults=["loadcell-silent@3"]) as loop:
+    loop, startup = started_loops.fork(faults=["loadcell-silent@3"])  # at 2.5 s
+    with loop:
         listener = loop.open_listener()
         try:
             last: can.Message | None = None
-            reports = []
-            for _ in range(round(4.0 / loop.period_s)):
+            reports = list(startup.reports)
+            for _ in range(round((4.0 - STARTED_S) / loop.period_s)):
                 if last is not None and loop.cycle_index * loop.period_s >= 3.0 - 1e-9:
                     loop.send_operator(last)
                 report, _ = loop.step()

@@ -34,6 +34,8 @@ from tests.loop_support import (
     IDS,
     PERIOD_S,
     SIM,
+    STARTED_S,
+    StartedLoops,
     Trace,
     make_loop,
     no_weight,
@@ -73,10 +75,11 @@ class DefaultRun:
 
 
 @pytest.fixture(scope="module")
-def default_run() -> DefaultRun:
+def default_run(started_loops: StartedLoops) -> DefaultRun:
     """One run for the start-up and e-stop tests (the e-stop comes at 3 s, in RUN)."""
-    with make_loop() as loop:
-        startup = run(loop, 3.0)
+    loop, startup = started_loops.fork()
+    with loop:
+        run(loop, 3.0 - STARTED_S, startup)
         entered = [t.target for t in loop.executive.machine.history]
         listener = loop.open_listener()
         try:
@@ -147,7 +150,9 @@ FEEDBACK_CONTROL = dataclasses.replace(CONTROL, feedback_enabled=True)
 @pytest.fixture(scope="module")
 def move_script_run() -> Trace:
     """The move script with feedback on, no weight: 8.5 s of plant time (the slowest run of
-    the suite), shared by the two tests that read it."""
+    the suite), shared by the two tests that read it (feedback is on in the shipped control
+    config, so this is also the shipped law's run)."""
+    assert FEEDBACK_CONTROL == CONTROL
     with make_loop(control=FEEDBACK_CONTROL, sim=no_weight(), script=MOVE_SCRIPT) as loop:
         return run(loop, 8.5)
 
@@ -187,7 +192,7 @@ ORIGINAL = dataclasses.replace(CONTROL, friction_compensation_enabled=False,
 
 
 @pytest.mark.slow
-def test_a_measured_zero_pose_removes_the_tip_estimate_bias() -> None:
+def test_a_measured_zero_pose_removes_the_tip_estimate_bias(move_script_run: Trace) -> None:
     """The pulley zero is taken where the rig's arm hangs at the pretension (held there by
     friction), not where the model's equilibrium is; measuring that tip angle once removes
     the estimate's bias, and with it most of the tip error. The shipped law's zero pose from
@@ -206,8 +211,7 @@ def test_a_measured_zero_pose_removes_the_tip_estimate_bias() -> None:
     assert abs(bias) > 0.05 and abs(calibrated_bias) < 0.02, (bias, calibrated_bias)
     tip_rms = _rms(_tracking_errors(default)[1]), _rms(_tracking_errors(calibrated)[1])
     assert tip_rms[1] < 0.8 * tip_rms[0], tip_rms
-    with make_loop(sim=no_weight(), script=MOVE_SCRIPT) as loop:
-        shipped = run(loop, 8.5)
+    shipped = move_script_run  # the shipped control config on the same script
     assert abs(np.mean(_estimate_errors(shipped))) < 0.3 * abs(bias)
 
 
@@ -254,10 +258,11 @@ FAULTS = [
 
 @pytest.mark.slow
 @pytest.mark.parametrize(("fault", "reason", "bound_s"), FAULTS)
-def test_injected_fault_is_detected_in_bound_and_latched(fault: str, reason: FaultReason,
-                                                         bound_s: float) -> None:
-    with make_loop(faults=[fault]) as loop:
-        trace = run(loop, 4.0)
+def test_injected_fault_is_detected_in_bound_and_latched(
+        started_loops: StartedLoops, fault: str, reason: FaultReason, bound_s: float) -> None:
+    loop, trace = started_loops.fork(faults=[fault])
+    with loop:
+        run(loop, 4.0 - STARTED_S, trace)
         zero = loop.executive.controller.pulley_zero_rad
     fault_at = trace.first_time(State.FAULT)
     assert fault_at is not None
@@ -283,9 +288,11 @@ def test_stuck_motor_is_a_drive_fault() -> None:
 
 
 @pytest.mark.slow
-def test_only_an_explicit_reset_leaves_fault_and_the_arm_comes_back() -> None:
-    with make_loop(faults=["loadcell-silent@3:duration=0.2"]) as loop:
-        trace = run(loop, 5.0)          # the load cell is back at 3.2 s
+def test_only_an_explicit_reset_leaves_fault_and_the_arm_comes_back(
+        started_loops: StartedLoops) -> None:
+    loop, trace = started_loops.fork(faults=["loadcell-silent@3:duration=0.2"])
+    with loop:
+        run(loop, 5.0 - STARTED_S, trace)          # the load cell is back at 3.2 s
         assert trace.reports[-1].state is State.FAULT
         loop.send_operator(encode_controller_command(
             IDS.command, ControllerCommand(ControllerCommandKind.RESET, 0)))
@@ -306,12 +313,13 @@ def test_estop_frame_stops_and_reset_recovers(default_run: DefaultRun) -> None:
 
 
 @pytest.mark.slow
-def test_a_fault_with_healthy_devices_moves_back_to_the_zero_at_the_safe_slew() -> None:
+def test_a_fault_with_healthy_devices_moves_back_to_the_zero_at_the_safe_slew(
+        started_loops: StartedLoops) -> None:
     from drivers.teleop_script import OperatorFrames
 
     frames = OperatorFrames(IDS)
-    with make_loop(sim=no_weight()) as loop:
-        run(loop, 2.5)
+    loop, _ = started_loops.fork(sim=no_weight())  # at 2.5 s
+    with loop:
         for cycle in range(250):  # jog, then the pendant dies: JOG_LOST, devices healthy
             if cycle % 10 == 0:
                 loop.send_operator(frames.jog(0.5, True))
@@ -351,12 +359,13 @@ def test_estop_disables_the_drives(default_run: DefaultRun) -> None:
 
 
 @pytest.mark.slow
-def test_jog_stream_lost_while_jogging_faults_within_100_ms() -> None:
+def test_jog_stream_lost_while_jogging_faults_within_100_ms(
+        started_loops: StartedLoops) -> None:
     from drivers.teleop_script import OperatorFrames
 
     frames = OperatorFrames(IDS)
-    with make_loop() as loop:
-        run(loop, 2.5)
+    loop, _ = started_loops.fork()  # at 2.5 s
+    with loop:
         trace = Trace()
         for cycle in range(250):  # jog frames every 20 ms for 0.5 s, then the pendant dies
             if cycle % 10 == 0:
@@ -466,9 +475,9 @@ def _command(kind: ControllerCommandKind, counter: int) -> can.Message:
 
 
 @pytest.mark.slow
-def test_stop_holds_ready_even_with_auto_run() -> None:
-    with make_loop() as loop:
-        run(loop, 2.5)
+def test_stop_holds_ready_even_with_auto_run(started_loops: StartedLoops) -> None:
+    loop, _ = started_loops.fork()  # at 2.5 s
+    with loop:
         loop.send_operator(_command(ControllerCommandKind.STOP, 0))
         stopped = run(loop, 1.0)
         loop.send_operator(_command(ControllerCommandKind.RUN, 1))
@@ -478,11 +487,13 @@ def test_stop_holds_ready_even_with_auto_run() -> None:
 
 
 @pytest.mark.slow
-def test_a_target_sent_while_faulted_does_not_run_after_reset() -> None:
+def test_a_target_sent_while_faulted_does_not_run_after_reset(
+        started_loops: StartedLoops) -> None:
     from drivers.teleop_script import OperatorFrames
 
-    with make_loop(faults=["loadcell-silent@2.6:duration=0.2"]) as loop:
-        run(loop, 3.0)
+    loop, _ = started_loops.fork(faults=["loadcell-silent@2.6:duration=0.2"])
+    with loop:
+        run(loop, 3.0 - STARTED_S)
         assert loop.executive.machine.state is State.FAULT
         loop.send_operator(OperatorFrames(IDS).target(0.7))
         run(loop, 0.1)
@@ -494,9 +505,10 @@ def test_a_target_sent_while_faulted_does_not_run_after_reset() -> None:
 
 
 @pytest.mark.slow
-def test_an_estop_in_the_same_drain_as_a_reset_wins() -> None:
-    with make_loop(faults=["loadcell-silent@2.6:duration=0.2"]) as loop:
-        run(loop, 3.0)
+def test_an_estop_in_the_same_drain_as_a_reset_wins(started_loops: StartedLoops) -> None:
+    loop, _ = started_loops.fork(faults=["loadcell-silent@2.6:duration=0.2"])
+    with loop:
+        run(loop, 3.0 - STARTED_S)
         loop.send_operator(_command(ControllerCommandKind.RESET, 0))
         loop.send_operator(encode_estop(IDS.estop, EStop(True, 9, 0)))
         trace = run(loop, 0.5)

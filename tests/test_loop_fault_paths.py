@@ -31,7 +31,17 @@ from firmware_host.lockstep import LockstepLoop
 from firmware_host.state_machine import FaultReason, State
 from sim.cia402_slave import Cia402Slave
 from sim.odrive_node import OdriveNode
-from tests.loop_support import BUS, CONTROL, IDS, PERIOD_S, make_loop, no_weight, run
+from tests.loop_support import (
+    BUS,
+    CONTROL,
+    IDS,
+    PERIOD_S,
+    STARTED_S,
+    StartedLoops,
+    make_loop,
+    no_weight,
+    run,
+)
 
 pytestmark = pytest.mark.slow  # every test here is a lock-step closed-loop run
 
@@ -88,10 +98,11 @@ def test_a_drive_that_drops_out_while_fault_holds_stays_off(protocol: str) -> No
     assert motors == [DriveState.DISABLED, DriveState.ENABLED]
 
 
-def test_the_move_back_to_zero_becomes_a_hold_when_a_drive_drops_out() -> None:
+def test_the_move_back_to_zero_becomes_a_hold_when_a_drive_drops_out(
+        started_loops: StartedLoops) -> None:
     frames = OperatorFrames(IDS)
-    with make_loop(sim=no_weight()) as loop:
-        run(loop, 2.5)
+    loop, _ = started_loops.fork(sim=no_weight())  # at 2.5 s
+    with loop:
         for cycle in range(500):  # jog a long way, then the pendant dies: JOG_LOST
             if cycle % 10 == 0:
                 loop.send_operator(frames.jog(0.5, True))
@@ -130,9 +141,10 @@ def test_shutdown_disables_the_drives_with_no_cycle_after_it(protocol: str) -> N
     assert motors == [DriveState.DISABLED] * 2
 
 
-def test_reset_is_refused_while_the_estop_is_pressed_and_taken_after_release() -> None:
-    with make_loop() as loop:
-        run(loop, 2.5)
+def test_reset_is_refused_while_the_estop_is_pressed_and_taken_after_release(
+        started_loops: StartedLoops) -> None:
+    loop, _ = started_loops.fork()  # at 2.5 s
+    with loop:
         loop.send_operator(encode_estop(IDS.estop, EStop(True, 9, 0)))
         run(loop, 0.2)
         loop.send_operator(_command(ControllerCommandKind.RESET, 0))
@@ -192,9 +204,9 @@ def test_a_drive_whose_state_cannot_be_read_is_disabled_and_the_other_still_hold
     assert motors == [DriveState.DISABLED, DriveState.ENABLED]
 
 
-def test_stop_then_run_does_not_resume_the_old_goal() -> None:
-    with make_loop() as loop:
-        run(loop, 2.5)
+def test_stop_then_run_does_not_resume_the_old_goal(started_loops: StartedLoops) -> None:
+    loop, _ = started_loops.fork()  # at 2.5 s
+    with loop:
         start_rad = loop.executive.targets.target_rad
         loop.send_operator(encode_target(IDS.target, Target(start_rad + 0.8, 0)))
         run(loop, 0.5)  # on its way, at up to 0.5 rad/s
@@ -208,9 +220,10 @@ def test_stop_then_run_does_not_resume_the_old_goal() -> None:
     assert loop.executive.targets.target_rad == pytest.approx(stopped_rad, abs=1e-9)
 
 
-def test_an_estop_pressed_in_fault_keeps_the_fault_reason() -> None:
-    with make_loop(faults=["loadcell-silent@2.6"]) as loop:
-        run(loop, 3.0)
+def test_an_estop_pressed_in_fault_keeps_the_fault_reason(started_loops: StartedLoops) -> None:
+    loop, _ = started_loops.fork(faults=["loadcell-silent@2.6"])
+    with loop:
+        run(loop, 3.0 - STARTED_S)
         assert loop.executive.machine.fault_reason is FaultReason.LOADCELL_STALE
         loop.send_operator(encode_estop(IDS.estop, EStop(True, 9, 0)))
         trace = run(loop, 0.3)
