@@ -102,15 +102,16 @@ class StartedLoops:
     once, and each test gets its own copy of it (lock-step is deterministic: no wall clock,
     seeded noise, so a copy goes on exactly as a fresh loop would; test_loop_fork checks it).
 
-    Only for loops that `make_loop(sim=..., bus=..., faults=...)` would build: default
-    control, no operator script, the configured drives. Faults must start after STARTED_S
+    Only for loops that `make_loop(sim=..., bus=..., script=..., faults=...)` would build:
+    default control, the configured drives. Faults must start after STARTED_S
     (before their start a fault changes nothing in the plant). Not for CiA 402 drives: their
     canopen SDO client holds locks that cannot be copied."""
 
     def __init__(self) -> None:
-        self._started: dict[tuple[SimConfig, BusConfig], tuple[LockstepLoop, Trace]] = {}
+        self._started: dict[tuple[SimConfig, BusConfig, str],
+                            tuple[LockstepLoop, Trace]] = {}
 
-    def fork(self, *, sim: SimConfig = SIM, bus: BusConfig = BUS,
+    def fork(self, *, sim: SimConfig = SIM, bus: BusConfig = BUS, script: str = "",
              faults: Sequence[str] = ()) -> tuple[LockstepLoop, Trace]:
         """A loop at STARTED_S and a copy of the trace of its start-up (extend it with
         `run(loop, seconds, trace)` to get the trace a fresh loop's run would give)."""
@@ -118,11 +119,11 @@ class StartedLoops:
         early = [str(spec) for spec in specs if spec.start_s <= STARTED_S]
         if early:
             raise ValueError(f"faults {early} start before the fork at {STARTED_S} s")
-        key = (sim, bus)
+        key = (sim, bus, script)
         if key not in self._started:
             # Kept as a twin, and the original closed at once: the twin's ends are not open
             # ends of the hub (tests/conftest.py's guard counts those per test).
-            with make_loop(sim=sim, bus=bus) as loop:
+            with make_loop(sim=sim, bus=bus, script=script) as loop:
                 trace = run(loop, STARTED_S)
                 self._started[key] = (_twin(loop), trace)
         started, trace = self._started[key]

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from controller.calibration.fit import NAMES, _Predictor, fit_statics
+from controller.calibration.fit import NAMES, StaticsFit, _Predictor, fit_statics
 from controller.calibration.points import CalibrationSample, FitPoints, fit_points
 from controller.calibration.result import FitRefusedError, check_fit
 from tests.loop_support import ARM
@@ -61,9 +61,16 @@ def test_noise_free_synthetic_data_gives_the_parameters_back_exactly() -> None:
     assert fit.residual_rms_m < 1e-9 < fit.residual_rms_before_m
 
 
-def test_noisy_data_lands_within_four_of_its_own_std_and_the_stated_tolerances() -> None:
-    fit = fit_statics(ARM, _synthetic(noise_n=0.003, noise_m=1e-6, seed=3),
-                      compliance_start_m_per_n=3e-5)
+@pytest.fixture(scope="module")
+def noisy_fit() -> StaticsFit:
+    """One fit of noisy synthetic data (a few seconds), read by the two tests below."""
+    return fit_statics(ARM, _synthetic(noise_n=0.003, noise_m=1e-6, seed=3),
+                       compliance_start_m_per_n=3e-5)
+
+
+def test_noisy_data_lands_within_four_of_its_own_std_and_the_stated_tolerances(
+        noisy_fit: StaticsFit) -> None:
+    fit = noisy_fit
     tolerances = {"joint_stiffness_nm_per_rad": 0.03, "wire_spacing_m": 0.03,
                   "vertebra_mass_kg": 0.10, "wire_compliance_m_per_n": 0.03}
     for name, tolerance in tolerances.items():
@@ -75,9 +82,8 @@ def test_noisy_data_lands_within_four_of_its_own_std_and_the_stated_tolerances()
     check_fit(fit)  # a good fit is accepted
 
 
-def test_a_too_uncertain_parameter_is_refused_by_name() -> None:
-    fit = fit_statics(ARM, _synthetic(noise_n=0.003, noise_m=1e-6, seed=4),
-                      compliance_start_m_per_n=3e-5)
+def test_a_too_uncertain_parameter_is_refused_by_name(noisy_fit: StaticsFit) -> None:
+    fit = noisy_fit  # any converged fit: the test makes one parameter vague
     spacing = fit.values["wire_spacing_m"]
     vague = dataclasses.replace(fit, values={**fit.values, "wire_spacing_m": dataclasses.replace(
         spacing, std=0.5 * spacing.value)})

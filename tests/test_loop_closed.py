@@ -337,10 +337,12 @@ def test_a_fault_with_healthy_devices_moves_back_to_the_zero_at_the_safe_slew(
 
 @pytest.mark.slow
 @pytest.mark.parametrize("device", [1, 2])
-def test_stuck_pulley_faults_before_anything_is_overloaded(device: int) -> None:
+def test_stuck_pulley_faults_before_anything_is_overloaded(started_loops: StartedLoops,
+                                                           device: int) -> None:
     fault = f"stuck-motor@2.6:device={device}"
-    with make_loop(faults=[fault], script="wait 2.5; jog 0.4 for 2") as loop:
-        trace = run(loop, 4.5)
+    loop, trace = started_loops.fork(faults=[fault], script="wait 2.5; jog 0.4 for 2")
+    with loop:
+        run(loop, 4.5 - STARTED_S, trace)
     # Whichever shows first: the pulley behind its command, the tension off its setpoint,
     # or (the lower wire's pulley stuck while the arm bends up) the lower wire going slack.
     assert loop.executive.machine.fault_reason in (

@@ -9,11 +9,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from firmware_host.state_machine import FaultReason, State
 from tests.loop_support import STARTED_S, StartedLoops, Trace, make_loop, no_weight, run
 
-# Bus frames dropped at random (the plant's noise generator), a wire breaking, a jammed pulley.
-FAULTS = ["drop-frames@2.8:fraction=0.3,duration=0.3", "wire-break@3.4:device=2",
-          "stuck-motor@2.6:device=1"]
+# Bus frames dropped at random (the plant's noise generator), a jammed pulley, a wire breaking,
+# while the scripted pendant jogs.
+FAULTS = ["drop-frames@2.8:fraction=0.3,duration=0.3", "stuck-motor@2.6:device=1",
+          "wire-break@3.4:device=2"]
+SCRIPT = "wait 2.5; jog 0.4 for 1"
 
 
 def _same(fork: Trace, fresh: Trace) -> None:
@@ -29,12 +32,12 @@ def _same(fork: Trace, fresh: Trace) -> None:
 @pytest.mark.slow
 def test_a_forked_loop_with_faults_goes_on_as_a_fresh_one(started_loops: StartedLoops) -> None:
     sim = no_weight()
-    forked, trace = started_loops.fork(sim=sim, faults=FAULTS)
+    forked, trace = started_loops.fork(sim=sim, script=SCRIPT, faults=FAULTS)
     with forked:
         run(forked, 1.5, trace)
-    with make_loop(sim=sim, faults=FAULTS) as fresh:
+    with make_loop(sim=sim, script=SCRIPT, faults=FAULTS) as fresh:
         made = run(fresh, STARTED_S + 1.5)
-    assert {r.state for r in made.reports[-100:]} != {made.reports[0].state}  # faults acted
+    assert fresh.executive.machine.fault_reason is not FaultReason.NONE  # the faults acted
     _same(trace, made)
     assert forked.executive.machine.fault_reason is fresh.executive.machine.fault_reason
 
@@ -45,8 +48,8 @@ def test_two_forks_do_not_share_state(started_loops: StartedLoops) -> None:
     with first, second:
         run(first, 0.3)
         run(second, 0.3, trace)
-    assert first.executive.machine.state.name == "FAULT"
-    assert second.executive.machine.state.name == "RUN"
+    assert first.executive.machine.state is State.FAULT
+    assert second.executive.machine.state is State.RUN
 
 
 def test_a_fault_before_the_fork_is_refused(started_loops: StartedLoops) -> None:

@@ -18,7 +18,7 @@ from drivers.teleop_script import (
 from firmware_host.cycle_report import CycleReport
 from firmware_host.lockstep import LockstepLoop
 from firmware_host.state_machine import State
-from tests.loop_support import ARM, BUS, CONTROL, IDS, SIM, make_loop
+from tests.loop_support import ARM, BUS, CONTROL, IDS, SIM, STARTED_S, StartedLoops, make_loop
 from tests.test_safety_commands import run_attacked
 
 pytestmark = pytest.mark.slow  # lock-step runs of seconds under attack
@@ -40,7 +40,8 @@ def states_after_press(reports: list[CycleReport]) -> set[State]:
     return {r.state for r in reports if r.time_s > PRESS_S + 0.1}
 
 
-def test_a_replayed_release_and_reset_cannot_restart_under_a_held_estop() -> None:
+def test_a_replayed_release_and_reset_cannot_restart_under_a_held_estop(
+        started_loops: StartedLoops) -> None:
     """The attacker sees the live e-stop counter and replays a release with the next counter
     (the real pressed frame then looks like a repeat), then a recorded RESET, every period."""
     releases, resets = recordings()
@@ -55,12 +56,14 @@ def test_a_replayed_release_and_reset_cannot_restart_under_a_held_estop() -> Non
         # every RESET counter: one of them is "last + 1"
         return [releases[(live[0] + 1) % 16], *resets.values()]
 
-    with make_loop(script=HOLD_SCRIPT) as loop:
-        out = run_attacked(loop, PRESS_S + 2.0, attack)
+    loop, _ = started_loops.fork(script=HOLD_SCRIPT)  # at 2.5 s: the attack starts later
+    with loop:
+        out = run_attacked(loop, PRESS_S + 2.0 - STARTED_S, attack)
     assert states_after_press(out["reports"]) == {State.ESTOP}
 
 
-def test_a_replayed_burst_of_consecutive_releases_and_a_reset_cannot_restart() -> None:
+def test_a_replayed_burst_of_consecutive_releases_and_a_reset_cannot_restart(
+        started_loops: StartedLoops) -> None:
     """Three recorded releases with advancing counters in one burst, then RESET."""
     releases, resets = recordings()
 
@@ -73,8 +76,9 @@ def test_a_replayed_burst_of_consecutive_releases_and_a_reset_cannot_restart() -
             return []
         return [*(releases[(live[0] + k) % 16] for k in (1, 2, 3)), *resets.values()]
 
-    with make_loop(script=HOLD_SCRIPT) as loop:
-        out = run_attacked(loop, PRESS_S + 2.0, attack)
+    loop, _ = started_loops.fork(script=HOLD_SCRIPT)  # at 2.5 s: the attack starts later
+    with loop:
+        out = run_attacked(loop, PRESS_S + 2.0 - STARTED_S, attack)
     assert states_after_press(out["reports"]) == {State.ESTOP}
 
 

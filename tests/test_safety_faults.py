@@ -8,7 +8,7 @@ import pytest
 from drivers.codec import ControllerCommand, ControllerCommandKind, encode_controller_command
 from drivers.dispatch import CAN_ERR_BUSOFF
 from firmware_host.state_machine import FaultReason, State
-from tests.loop_support import IDS, make_loop
+from tests.loop_support import IDS, STARTED_S, StartedLoops
 from tests.test_safety_commands import Attack, run_attacked
 
 pytestmark = pytest.mark.slow  # lock-step runs of seconds under attack
@@ -28,24 +28,28 @@ def once_at(t_s: float, frames: list[can.Message]) -> Attack:
     return attack
 
 
-def test_one_garbage_frame_on_our_command_id_is_a_warning_not_a_fault() -> None:
+def test_one_garbage_frame_on_our_command_id_is_a_warning_not_a_fault(
+        started_loops: StartedLoops) -> None:
     garbage = can.Message(arbitration_id=IDS.drive_command[0], data=bytes(8),
                           is_extended_id=False)
-    with make_loop() as loop:
-        out = run_attacked(loop, ATTACK_S + 0.5, once_at(ATTACK_S, [garbage]))
+    loop, _ = started_loops.fork()  # at 2.5 s
+    with loop:
+        out = run_attacked(loop, ATTACK_S + 0.5 - STARTED_S, once_at(ATTACK_S, [garbage]))
         assert {r.state for r in out["reports"] if r.time_s > ATTACK_S} == {State.RUN}
         drive = loop.executive.drives[0]
         assert drive.warning_frames > 0  # type: ignore[attr-defined]
         assert "COMMAND_REJECTED" in drive.health(ATTACK_S + 0.5).detail
 
 
-def test_a_forged_bus_off_error_frame_does_not_latch_through_reset() -> None:
+def test_a_forged_bus_off_error_frame_does_not_latch_through_reset(
+        started_loops: StartedLoops) -> None:
     error = can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True, data=bytes(8),
                         is_extended_id=False)
     reset = encode_controller_command(IDS.command,
                                       ControllerCommand(ControllerCommandKind.RESET, 0))
-    with make_loop() as loop:
-        first = run_attacked(loop, ATTACK_S + 0.5, once_at(ATTACK_S, [error]))
+    loop, _ = started_loops.fork()  # at 2.5 s
+    with loop:
+        first = run_attacked(loop, ATTACK_S + 0.5 - STARTED_S, once_at(ATTACK_S, [error]))
         assert not loop.executive.reader.bus_off  # real traffic followed: not off the bus
         loop.send_operator(reset)
         after = run_attacked(loop, 4.0, lambda now, heard: [])
