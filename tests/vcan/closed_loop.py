@@ -8,6 +8,7 @@ pretension timeouts. These tests check what the processes do, not how fast.
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 import threading
@@ -46,6 +47,12 @@ LOOP_RATE_HZ = 20.0
 #: Freshness windows (controller) and command watchdog (plant drives), seconds.
 STALE_S = 1.0
 WATCHDOG_S = 1.0
+#: The plant's drive status and tension frames, each, per second: 2.5 per controller cycle and
+#: 50 per freshness window. Every frame costs the plant a send and the controller a receive
+#: and a decode, tens of times slower under TCG; at 200 Hz there were 800 a second, 40 per
+#: cycle for a loop that uses one, on two guest CPUs that a loaded host already starves (CI:
+#: the plant fell behind in pretension, tensions overshot to 6-7 N, FOLLOWING_ERROR).
+FRAME_RATE_HZ = 50.0
 
 #: Both programs import numpy and scipy (~10 s each under TCG), then wait for devices and
 #: pretension: ~30 s to RUN in the VM, a second natively.
@@ -96,8 +103,8 @@ def write_loop_configs(folder: Path, channel: str) -> LoopConfigs:
     control = {**_load(CONFIGS / "control.yaml"), **CONTROL_OVERRIDES}
     sim = _load(CONFIGS / "sim.yaml")
     sim["truth_rate_hz"] = 0
-    sim["drives"].update(watchdog_timeout_s=WATCHDOG_S, status_rate_hz=200)
-    sim["load_cells"].update(frame_rate_hz=200)
+    sim["drives"].update(watchdog_timeout_s=WATCHDOG_S, status_rate_hz=FRAME_RATE_HZ)
+    sim["load_cells"].update(frame_rate_hz=FRAME_RATE_HZ)
     configs = LoopConfigs(folder / "bus.yaml", folder / "control.yaml", folder / "sim.yaml")
     for path, data in ((configs.bus, bus), (configs.control, control), (configs.sim, sim)):
         path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
@@ -216,9 +223,10 @@ class BusWatch:
         with self._lock:
             return [b for b in self._beats if b.at_s >= since_s]
 
-    def last_beat(self) -> Beat | None:
+    def last_beat(self, since_s: float = 0.0) -> Beat | None:
         with self._lock:
-            return self._beats[-1] if self._beats else None
+            beat = self._beats[-1] if self._beats else None
+        return beat if beat is not None and beat.at_s >= since_s else None
 
     def status(self, frame_id: int, since_s: float = 0.0) -> DriveStatus | None:
         """The latest status frame on ``frame_id`` read at or after ``since_s``, decoded."""
@@ -284,6 +292,14 @@ def wait_for(
 WARM_CYCLES = 10
 #: How often `start_loop` resets the known spurious start-up DRIVE_FAULT (see there).
 MAX_SPURIOUS_RESETS = 2
+#: How often `start_loop` starts both programs afresh after a start-up fault that a starved
+#: guest explains (see there).
+START_ATTEMPTS = 2
+#: What a plant starved of CPU during start-up shows as (its frames late, its pulleys and
+#: tensions behind their commands): faults of the start-up, not of what the tests check.
+STARVED_REASONS = (FaultReason.DRIVE_STALE, FaultReason.LOADCELL_STALE,
+                   FaultReason.FOLLOWING_ERROR, FaultReason.TENSION_TRACKING,
+                   FaultReason.OVER_TENSION, FaultReason.SLACK_WIRE)
 
 
 @dataclass
@@ -295,15 +311,25 @@ class Loop:
     watch: BusWatch
     ids: FrameIds
     resets: list[float]  # when start_loop reset a spurious start-up DRIVE_FAULT
+    started_s: float  # when (monotonic s) the start-up that reached RUN began
 
     @property
     def children(self) -> tuple[Child, Child]:
         return self.controller, self.plant
 
+    @property
+    def clean_since_s(self) -> float:
+        """Since when the heartbeats are this start-up's, after its last RESET if any."""
+        return self.resets[-1] if self.resets else self.started_s
+
     def drive_statuses(self, since_s: float = 0.0) -> list[DriveStatus] | None:
         """Both drives' latest status read after ``since_s``, or None until both have one."""
         statuses = [self.watch.status(i, since_s) for i in self.ids.drive_status]
         return None if any(s is None for s in statuses) else [s for s in statuses if s is not None]
+
+
+class _StartFaultedError(Exception):
+    """The start-up faulted for a reason in STARVED_REASONS; the message says what was seen."""
 
 
 def start_loop(
@@ -315,7 +341,43 @@ def start_loop(
     log_dir: Path,
 ) -> Loop:
     """Start the controller, then (once it cycles) the plant; wait until the controller is in
-    RUN. Any fault on the way fails at once, except the known spurious one below.
+    RUN (`_start_once`). A start-up fault that a plant starved of CPU explains (STARVED_REASONS:
+    a loaded host stalls the whole TCG guest) stops both programs and starts them afresh, at
+    most START_ATTEMPTS times in all, with a warning; any other fault fails at once. What the
+    tests check begins in RUN, on the start-up that reached it (`Loop.clean_since_s`)."""
+    for attempt in range(1, START_ATTEMPTS + 1):
+        try:
+            return _start_once(processes, configs, watch, command_bus, channel, log_dir)
+        except _StartFaultedError as fault:
+            if attempt == START_ATTEMPTS:
+                pytest.fail(f"{fault} (start-up attempt {attempt} of {START_ATTEMPTS})",
+                            pytrace=False)
+            warnings.warn(f"start-up attempt {attempt} faulted, starting both programs "
+                          f"again: {str(fault).splitlines()[0]}", stacklevel=1)
+    raise AssertionError("unreachable")
+
+
+def _stop_children(children: Sequence[Child]) -> None:
+    for child in children:
+        ProcessGroup.kill(child.proc, signal.SIGTERM)
+    for child in children:
+        try:
+            child.proc.communicate(timeout=EXIT_S)
+        except subprocess.TimeoutExpired:
+            ProcessGroup.kill(child.proc)
+            child.proc.communicate()
+
+
+def _start_once(
+    processes: ProcessGroup,
+    configs: LoopConfigs,
+    watch: BusWatch,
+    command_bus: can.BusABC,
+    channel: str,
+    log_dir: Path,
+) -> Loop:
+    """One start-up: controller, then plant, to RUN. Any fault on the way fails at once, except
+    the known spurious one below (RESET) and those of STARVED_REASONS (`_StartFaultedError`).
 
     The plant starts second because the executive's enable grace (`ENABLE_GRACE_S`, 0.1 s of
     the PRETENSION state) is counted from the cycle that enters PRETENSION, while the enable
@@ -331,16 +393,16 @@ def start_loop(
     controller = start_controller(processes, configs, channel, log_dir)
 
     def cycling() -> Beat | None:
-        beat = watch.last_beat()
+        beat = watch.last_beat(started)
         return beat if beat is not None and beat.cycle >= WARM_CYCLES else None
 
     wait_for("the controller's heartbeat", cycling, STARTUP_S, [controller], watch,
              must_run=[controller])
     plant = start_plant(processes, configs, channel, log_dir)
-    loop = Loop(controller, plant, watch, ids, [])
+    loop = Loop(controller, plant, watch, ids, [], started)
 
     def in_run() -> Beat | None:
-        beat = watch.last_beat()
+        beat = watch.last_beat(started)
         if beat is None:
             return None
         since_reset = watch.beats(loop.resets[-1]) if loop.resets else [beat]
@@ -348,9 +410,13 @@ def start_loop(
             return None  # the RESET is on its way
         if beat.state in (State.FAULT, State.ESTOP):
             if not _spurious_enable_fault(loop, beat):
-                pytest.fail(f"controller went to {beat.state.name} ({beat.fault.name}) before RUN"
-                            f"\n{watch.describe()}\n"
-                            + "\n".join(c.describe() for c in loop.children), pytrace=False)
+                seen = (f"controller went to {beat.state.name} ({beat.fault.name}) before RUN"
+                        f"\n{watch.describe()}\n"
+                        + "\n".join(c.describe() for c in loop.children))
+                if beat.state is State.FAULT and beat.fault in STARVED_REASONS:
+                    _stop_children(loop.children)
+                    raise _StartFaultedError(seen)
+                pytest.fail(seen, pytrace=False)
             warnings.warn(f"controller: spurious start-up DRIVE_FAULT (ENABLE_GRACE_S); "
                           f"RESET {len(loop.resets) + 1}", stacklevel=1)
             counter = len(loop.resets) + 1
@@ -370,8 +436,8 @@ def start_loop(
 def _spurious_enable_fault(loop: Loop, beat: Beat) -> bool:
     if beat.fault is not FaultReason.DRIVE_FAULT or len(loop.resets) >= MAX_SPURIOUS_RESETS:
         return False
-    before = [b.state for b in loop.watch.beats() if b.state is not State.FAULT]
-    statuses = loop.drive_statuses()
+    before = [b.state for b in loop.watch.beats(loop.started_s) if b.state is not State.FAULT]
+    statuses = loop.drive_statuses(loop.started_s)
     return (bool(before) and before[-1] is State.PRETENSION and statuses is not None
             and all(s.state is not DriveState.FAULT and s.faults is DriveFault.NONE
                     for s in statuses))

@@ -3,7 +3,7 @@ simulated rig over the kernel's CAN stack, with the probe (ready, exit 0), and o
 nobody on it (not ready, exit 1, every configured device named missing).
 
 Timing is relaxed for emulated guests (tests/vcan/closed_loop.py: 1 s freshness windows, the
-plant at 200 Hz); what is asserted is what the processes report, never how fast.
+plant's frames at 50 Hz); what is asserted is what the processes report, never how fast.
 """
 
 from __future__ import annotations

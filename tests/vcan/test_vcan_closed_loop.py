@@ -113,7 +113,7 @@ def stop(child: Child) -> dict[str, Any]:
 def test_controller_and_plant_processes_close_the_loop(loop: Loop) -> None:
     """Start-up runs WAIT_DEVICES -> PRETENSION -> (READY ->) RUN over vcan0 and RUN lasts; a
     SIGTERM stops the controller cleanly: it disables the drives, whose watchdog stays quiet."""
-    beats = loop.watch.beats(loop.resets[-1] if loop.resets else 0.0)
+    beats = loop.watch.beats(loop.clean_since_s)
     beats = beats[next(i for i, b in enumerate(beats) if b.state is not State.FAULT):]
     seen = [b.state for i, b in enumerate(beats) if i == 0 or b.state is not beats[i - 1].state]
     assert seen == [s for s in ORDER if s in seen], f"out of order: {[s.name for s in seen]}"
