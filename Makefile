@@ -19,10 +19,15 @@ demo: $(STAMP)
 paper: $(STAMP)
 	$(BIN)/wirearm paper --out out/paper
 
+# pytest on every CPU (pytest-xdist), one test file per worker at a time, so a file's shared
+# lock-step runs (module fixtures) are made once (the lock-step tests are deterministic
+# wherever they run); then, alone on the machine, the tests judged against the wall clock,
+# which the other workers' load would skip.
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q -n auto --dist loadfile -m "not realtime"
+	$(BIN)/pytest -q -m realtime
 
 # The vcan tier (tests/vcan) on a real SocketCAN stack: natively where vcan0 exists, otherwise
 # in a QEMU guest (tools/run-in-vcan-vm; --setup installs qemu and fetches its kernel once).

@@ -69,6 +69,7 @@ def realtime_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
 
 
 @pytest.mark.slow
+@pytest.mark.realtime
 def test_realtime_demo_reaches_run_and_ends_in_run(realtime_run: dict[str, object]) -> None:
     summary = realtime_run
     assert summary["mode"] == "realtime"
@@ -84,6 +85,7 @@ def test_realtime_demo_reaches_run_and_ends_in_run(realtime_run: dict[str, objec
 
 
 @pytest.mark.slow
+@pytest.mark.realtime
 def test_realtime_demo_json_has_the_timing_keys(realtime_run: dict[str, object]) -> None:
     assert set(realtime_run) >= REALTIME_KEYS, REALTIME_KEYS - set(realtime_run)
     assert isinstance(realtime_run["realtime_verdict"], str)
