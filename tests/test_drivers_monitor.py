@@ -18,6 +18,7 @@ from drivers import (
     wirearm_codec as codec,
 )
 from drivers.bus import open_bus
+from drivers.bus_monitor import BusMonitor
 from drivers.config import BusConfig, FrameIds, InterfaceConfig, load_bus_config
 from drivers.wirearm_codec import EStop, Heartbeat, Tension, TensionFlag
 from firmware_host.commands import monitor
@@ -65,7 +66,7 @@ class ScriptedBus(can.BusABC):
 def test_monitor_decodes_counts_and_rejects_until_ctrl_c():
     bus = ScriptedBus(sample_frames())
     seen: list[int] = []
-    report = monitor.run_monitor(bus, monitor.BusMonitor(CONFIG), duration_s=None,
+    report = monitor.run_monitor(bus, BusMonitor(CONFIG), duration_s=None,
                                  listeners=(lambda msg: seen.append(msg.arbitration_id),))
     bus.shutdown()
     assert report["frames"] == 8 and len(seen) == 8  # every frame reached the recorder too
@@ -80,7 +81,7 @@ def test_monitor_decodes_counts_and_rejects_until_ctrl_c():
 
 
 def test_report_rates_are_counts_over_the_elapsed_time():
-    observed = monitor.BusMonitor(CONFIG)
+    observed = BusMonitor(CONFIG)
     for frame in sample_frames():
         observed.observe(frame)
     report = observed.report(elapsed_s=0.5)
@@ -89,7 +90,7 @@ def test_report_rates_are_counts_over_the_elapsed_time():
 
 
 def test_counter_jumps_are_counted_per_id():
-    observed = monitor.BusMonitor(CONFIG)
+    observed = BusMonitor(CONFIG)
     for counter in (0, 1, 5, 6):  # 1 -> 5 skips more than max_counter_step
         observed.observe(codec.encode_tension(IDS.tension[0], Tension(1.0, TensionFlag.NONE,
                                                                        counter)))

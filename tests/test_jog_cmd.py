@@ -32,7 +32,8 @@ from drivers.teleop_script import (
 from drivers.teleop_sender import HeartbeatWatch, ScheduleSender
 from drivers.wirearm_codec import ControllerCommandKind, Heartbeat
 from firmware_host import cli
-from firmware_host.commands.jog import KeyTeleop, describe_heartbeat, run_teleop
+from firmware_host.apps.pendant import KeyTeleop, describe_heartbeat
+from firmware_host.commands.jog import run_teleop
 from tests.test_drivers_command import crc8_sae_j1850_bitwise
 
 CONFIG = BusConfig()

@@ -16,6 +16,7 @@ from mcap.reader import make_reader
 
 from drivers import wirearm_codec as codec
 from drivers.bus import open_bus
+from drivers.bus_monitor import BusMonitor
 from drivers.config import BusConfig, FrameIds, InterfaceConfig
 from drivers.wirearm_codec import EStop, Heartbeat, Tension, TensionFlag
 from firmware_host.commands import monitor
@@ -42,7 +43,7 @@ def test_the_decoded_bus_is_recorded_as_mcap(tmp_path: Path) -> None:
             open_bus(InterfaceConfig(channel=channel)) as sender:
         for frame in _frames():
             sender.send(frame)
-        report = monitor.run_monitor(listener, monitor.BusMonitor(BusConfig()), duration_s=0.2,
+        report = monitor.run_monitor(listener, BusMonitor(BusConfig()), duration_s=0.2,
                                      listeners=(recorder,))
     recorder.stop()
     with path.open("rb") as handle:
