@@ -1,11 +1,12 @@
 """The executive's cycle alone, in this thread's CPU time, on the lock-step loop.
 
 Run: `python -m benchmarks.bench_cycle [--cycles 3000] [--runs 1]`. The `bench_loop` configs
-and jog script (`benchmarks.loop_harness`) through `firmware_host.lockstep.LockstepLoop`: plant,
-pendant and executive in one thread on a simulated clock, frames over the harness's in-process
-bus. The loop is stepped into RUN and 0.5 s further, then each `Executive.cycle` of the next
-`--cycles` RUN cycles is timed with `time.thread_time_ns` (the plant's step between two cycles
-is not timed). Median and p99 in µs and in this run's machine unit u (`machine_speed`).
+and jog script (`benchmarks.loop_harness`) through
+`firmware_host.apps.lockstep_loop.LockstepLoop`: plant, pendant and executive in one thread on
+a simulated clock, frames over the harness's in-process bus. The loop is stepped into RUN
+and 0.5 s further, then each `Executive.cycle` of the next `--cycles` RUN cycles is timed
+with `time.thread_time_ns` (the plant's step between two cycles is not timed). Median and
+p99 in µs and in this run's machine unit u (`machine_speed`).
 
 Why next to `bench_loop`: no second process, socket or scheduler in the measurement, so a
 code change shows with less of the machine's noise; the transport here is the in-process hub,
