@@ -63,8 +63,6 @@ class WirearmDrive(SupervisedDevice[list[Any]], MotorDrive):
         self._tx_counter = COUNTER_MODULO - 1  # so the first command carries counter 0
         self.warning_frames = 0  # status frames with a warning bit (COMMAND_REJECTED)
         self._reset_requested = False
-        self._reading_key: tuple[list[Any], float, int] | None = None
-        self._reading: DriveReading | None = None
 
     @classmethod
     def from_config(cls, config: BusConfig, index: int) -> WirearmDrive:
@@ -127,19 +125,11 @@ class WirearmDrive(SupervisedDevice[list[Any]], MotorDrive):
         latest, received_s = self._rx.latest, self._rx.last_valid_s
         if latest is None or received_s is None:
             return None
-        # Asked twice a cycle (snapshot, command guard) between the same frame and command:
-        # the reading is immutable, so it is built once per (frame, command counter). The
-        # cache holds the frame's list, so no later frame can take its identity.
-        key = (latest, received_s, self._tx_counter)
-        cached = self._reading_key
-        if (cached is not None and cached[0] is latest and cached[1] == received_s
-                and cached[2] == key[2]):
-            return self._reading
+        # Asked once a cycle, by the read phase's snapshot (the command guard judges on the
+        # snapshot): a reading cached per (frame, command counter) would never be asked again.
         lag = (self._tx_counter - latest[_ACCEPTED_COUNTER]) % COUNTER_MODULO
-        reading = reading_of(latest[_POSITION], latest[_VELOCITY], latest[_STATE],
-                             latest[_FAULTS], received_s, lag)
-        self._reading_key, self._reading = key, reading
-        return reading
+        return reading_of(latest[_POSITION], latest[_VELOCITY], latest[_STATE],
+                          latest[_FAULTS], received_s, lag)
 
     def health(self, now: float) -> Health:
         state = self.health_state(now)
