@@ -322,18 +322,16 @@ class TensionController:
         return self._finish(command, dt, inputs.target_tip_angle_rad, setpoint, (0.0, 0.0),
                             correction)
 
-    def _feedback(self, desired_n: Pair, inputs: ControlInput, dt: float,
-                  limit_rad: float | None = None, always: bool = False) -> Pair:
-        """The tension PI's correction (controller.tension_feedback); `always` (pretension)
-        runs it whatever `feedback_enabled` says, without the slack take-up."""
-        if not (self.control.feedback_enabled or always):
+    def _feedback(self, desired_n: Pair, inputs: ControlInput, dt: float) -> Pair:
+        """The tracking tension PI's correction (controller.tension_feedback), with the slack
+        take-up; pretension runs the PI itself (controller.pretension)."""
+        if not self.control.feedback_enabled:
             return (0.0, 0.0)
-        limit = self.control.max_correction_rad if limit_rad is None else limit_rad
         # A load step the observer has not caught up with yet: the setpoints do not know the
         # load, and pulling the tensions back to them would let the arm sink; the pulleys hold.
-        hold = not always and self.control.load_event_hold_enabled and self._correction.load_event
-        return self._pi.step(desired_n, inputs, dt, limit, take_up_slack=not always,
-                             hold_integral=hold)
+        hold = self.control.load_event_hold_enabled and self._correction.load_event
+        return self._pi.step(desired_n, inputs, dt, self.control.max_correction_rad,
+                             take_up_slack=True, hold_integral=hold)
 
     def _velocity_feedforward(self, feedforward: Pair, dt: float) -> Pair:
         """Pulley speed of the feedforward path only: the drive's velocity input must follow

@@ -132,12 +132,6 @@ def pulley_reel_in_m(
     return reel_in
 
 
-def pulley_reel_in_one_m(wire_length_change_m: float, tension_n: float,
-                         arm: ArmConfig) -> float:
-    """`pulley_reel_in_m` for one wire, on Python floats (m from m and N)."""
-    return tension_n * arm.wire_compliance_m_per_n - wire_length_change_m
-
-
 def pulley_angle_rad(reel_in_m: FloatArray, arm: ArmConfig) -> FloatArray:
     """Pulley angle of each motor for a reel-in length, shape (2,), rad."""
     angle: FloatArray = np.divide(reel_in_m, arm.pulley_radius_m)
