@@ -24,13 +24,9 @@ from collections.abc import Sequence
 
 from controller.control_config import ControlConfig
 from drivers import MotorDrive
+from drivers.drives.base import DriveState
 from drivers.health import HealthState
-from drivers.wirearm_codec import (
-    DriveState,
-)
-from firmware_host.core.cycle_inputs import (
-    DeviceSnapshot,
-)
+from firmware_host.core.cycle_inputs import DeviceSnapshot
 
 log = logging.getLogger("firmware_host.executive")
 

@@ -10,9 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
+from drivers.drives.base import DriveState
 from drivers.health import HealthState
 from drivers.jog import JogReading
-from drivers.wirearm_codec import DriveState
 from firmware_host.core.state_machine import Event
 
 __all__ = ["NO_EVENTS", "CycleInputs", "DeviceSnapshot", "JogSource"]

@@ -13,16 +13,10 @@ import logging
 from collections.abc import Sequence
 
 from drivers import MotorDrive
+from drivers.drives.base import DriveState
 from drivers.health import HealthState
-from drivers.wirearm_codec import (
-    DriveState,
-)
-from firmware_host.core.cycle_inputs import (
-    DeviceSnapshot,
-)
-from firmware_host.core.state_machine import (
-    StatePolicy,
-)
+from firmware_host.core.cycle_inputs import DeviceSnapshot
+from firmware_host.core.state_machine import StatePolicy
 
 log = logging.getLogger("firmware_host.executive")
 

@@ -75,8 +75,6 @@ TRANSITIONS: dict[tuple[State, Event], State] = {
 }
 
 
-
-
 class SafeAction(enum.Enum):
     """What FAULT does with a taken zero (control.yaml `safe_action`)."""
 

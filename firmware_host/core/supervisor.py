@@ -16,7 +16,7 @@ from collections.abc import Callable
 from controller.control_config import ControlConfig
 from controller.control_law import ControlOutput, Mode, TensionController
 from controller.teleop import TargetGenerator
-from drivers.wirearm_codec import DriveState
+from drivers.drives.base import DriveState
 from firmware_host.core.cycle_inputs import CycleInputs, DeviceSnapshot
 from firmware_host.core.drive_enable import DriveEnables
 from firmware_host.core.state_machine import (

@@ -21,16 +21,10 @@ from __future__ import annotations
 import math
 
 from controller.control_config import ControlConfig
+from drivers.drives.base import DriveState
 from drivers.health import HealthState
-from drivers.wirearm_codec import (
-    DriveState,
-)
-from firmware_host.core.cycle_inputs import (
-    DeviceSnapshot,
-)
-from firmware_host.core.state_machine import (
-    FaultReason,
-)
+from firmware_host.core.cycle_inputs import DeviceSnapshot
+from firmware_host.core.state_machine import FaultReason
 
 SLACK_CYCLES = 10
 FOLLOWING_CYCLES = 10
