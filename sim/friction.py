@@ -66,8 +66,3 @@ class RoutingFriction:
 def _read_only(ratio: FloatArray) -> FloatArray:
     ratio.flags.writeable = False  # handed out (truth snapshots share it): never changed
     return ratio
-
-
-def capstan_ratio(coefficient: float, wrap_angle_rad: float) -> float:
-    """exp(mu phi): tension ratio across a wrap at full sliding."""
-    return math.exp(coefficient * wrap_angle_rad)

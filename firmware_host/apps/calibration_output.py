@@ -13,7 +13,6 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 
 from controller.calibration.fit import StaticsFit
@@ -142,12 +141,3 @@ def plot_fit(path: Path, fit: StaticsFit, points: Sequence[FitPoints]) -> Path:
     figure.savefig(path, dpi=90)
     plt.close(figure)
     return path
-
-
-def residual_summary(fit: StaticsFit) -> dict[str, float]:
-    return {"before_m": fit.residual_rms_before_m, "after_m": fit.residual_rms_m,
-            "chi2_reduced": fit.chi2_reduced}
-
-
-def finite_or_none(value: float) -> float | None:
-    return float(value) if np.isfinite(value) else None
