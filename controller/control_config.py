@@ -81,7 +81,8 @@ class ControlConfig:
         "the slack before the slack-wire fault (20 ms)")
     max_correction_rad: float = spec(default=0.5, unit="rad", min=0.0, max=100.0,
                                      doc="largest feedback correction (anti-windup clamp)")
-    # The model's uncertainty, as the tension cross-check (firmware_host.tension_check) uses it.
+    # The model's uncertainty, as the tension cross-check (firmware_host.core.tension_check)
+    # uses it.
     model_compliance_max_ratio: float = spec(
         default=3.6, min=1.0, max=100.0,
         doc="the real wires' common-mode compliance (stretch plus what is in series: load "
