@@ -405,8 +405,7 @@ class InverseStatics:
         # On floats, one array per output: on a pair, numpy arithmetic costs more than it does.
         tension1, tension2 = tensions
         change1, change2 = wire_length_change_from_half_sum(half_sum, theta.size, self.arm)
-        # `pulley_reel_in_m` per wire on floats, the wire compliance read once (an ArmConfig
-        # property)
+        # `pulley_reel_in_m` per wire on floats, the wire compliance read once (a property)
         compliance = self._wire_compliance_m_per_n
         reel_in1 = tension1 * compliance - change1
         reel_in2 = tension2 * compliance - change2
