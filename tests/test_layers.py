@@ -1,4 +1,6 @@
-"""The embedded core stands alone: no simulator, no plotting, no Foxglove, no application."""
+"""The layers import downwards: the embedded core stands alone (no simulator, no plotting, no
+Foxglove, no application), the drivers import neither the host nor the plant, and the control
+law no driver, host or plant."""
 
 from __future__ import annotations
 
@@ -43,3 +45,24 @@ def test_importing_the_whole_core_loads_none_of_them() -> None:
                             text=True).stdout.split()
     assert "firmware_host.core.executive" in loaded
     assert not [name for name in loaded if _forbidden(name)]
+
+
+def _imports_below(package: str, forbidden: tuple[str, ...]) -> dict[str, list[str]]:
+    """Per module of `package` (recursively), the imports of `forbidden` roots it has."""
+    root = CORE_DIR.parent.parent / package
+    found: dict[str, list[str]] = {}
+    for path in sorted(root.rglob("*.py")):
+        bad = [name for name in _imported(path)
+               if any(name == r or name.startswith(r + ".") for r in forbidden)]
+        if bad:
+            found[str(path.relative_to(root.parent))] = bad
+    return found
+
+
+def test_the_drivers_import_neither_the_host_nor_the_plant() -> None:
+    """A protocol's emulation is named as a "module:function" string (drivers.drives.base)."""
+    assert not _imports_below("drivers", ("firmware_host", "sim"))
+
+
+def test_the_control_law_imports_no_driver_host_or_plant() -> None:
+    assert not _imports_below("controller", ("drivers", "firmware_host", "sim"))
