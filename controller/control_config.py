@@ -79,6 +79,15 @@ class ControlConfig:
         "top of the PI: a weight hung suddenly unloads the lower wire by more than the "
         "pretension, and the PI, scaled to the arm's compliance, is far too slow to take up "
         "the slack before the slack-wire fault (20 ms)")
+    max_unknown_tip_mass_kg: float = spec(
+        default=0.020, unit="kg", min=0.0, max=10.0,
+        doc="the largest weight that may be hung at the tip unannounced (along the arm's "
+        "gravity): the slack-wire bound of controller.slack_margin is computed for it")
+    pretension_from_tip_load_enabled: bool = spec(
+        default=False, doc="hold the larger of the arm's pretension_n and the smallest "
+        "pretension for which max_unknown_tip_mass_kg, hung at once at the worst reachable "
+        "pose, cannot unload a wire below min_tension_n before the pulleys move "
+        "(controller.slack_margin; an error names this key when that is above max_tension_n)")
     max_correction_rad: float = spec(default=0.5, unit="rad", min=0.0, max=100.0,
                                      doc="largest feedback correction (anti-windup clamp)")
     # The model's uncertainty, as the tension cross-check (firmware_host.tension_check) uses it.

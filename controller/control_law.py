@@ -36,6 +36,7 @@ from controller.kinematics import (
 )
 from controller.model_correction import ModelCorrection
 from controller.pretension import Pretension
+from controller.slack_margin import law_pretension_n
 from controller.statics import TipLoad
 from controller.tension_feedback import TensionFeedback, clamped, clipped
 from controller.tip_observer import TipAngleLoop, tip_angle_from_wire_sums, tip_angle_from_wires
@@ -60,7 +61,8 @@ class TensionController:
         self.experiment = experiment  # what Mode.EXPERIMENT runs (wirearm calibrate)
         self.load = TipLoad(control.known_tip_fex_n, control.known_tip_fey_n,
                             control.known_tip_me_nm)
-        pretension = float(max(arm.pretension_n, control.min_tension_n))
+        # The arm's pretension, or the one no unknown tip weight can slacken (slack_margin).
+        pretension = law_pretension_n(arm, control, self.load)
         self.pretension_n = pretension
         self.inverse = InverseStatics(arm, pretension_n=pretension,
                                       max_tension_n=control.max_tension_n)
