@@ -22,6 +22,8 @@ presliding_gain_enabled: true         # PI on C with the presliding spring in se
 tension_gain_schedule_enabled: true   # PI on C at the current solution, free joints
 slack_take_up_rad_s: 2.0              # reel in a wire a sudden load left slack
 min_tension_n: 0.5
+max_unknown_tip_mass_kg: 0.020       # heaviest weight hung unannounced (controller/slack_margin.py)
+pretension_from_tip_load_enabled: false  # true: hold Tp* = 3.55 N so it cannot slacken a wire; costs tip RMS (docs/controller.md)
 max_tension_n: 15.0
 over_tension_fault_n: 18.0
 pulley_travel_rad: 3.0
