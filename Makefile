@@ -32,12 +32,15 @@ test: $(STAMP)
 # The vcan tier (tests/vcan) on a real SocketCAN stack: natively where vcan0 exists, otherwise
 # in a QEMU guest (tools/run-in-vcan-vm; --setup installs qemu and fetches its kernel once).
 VCAN_PYTEST := $(BIN)/pytest -q -m vcan tests/vcan
+# The tier took 9 min 45 s on this quiet 2-core host (TCG guest, seven process start-ups of
+# 50-66 s each); the VM's default 900 s left no margin on a loaded one.
+VCAN_TIMEOUT_S ?= 1800
 test-vcan: $(STAMP)
 	@if [ -e /sys/class/net/vcan0 ]; then \
 		echo "vcan0 exists: running the vcan tier natively"; \
 		WIREARM_REQUIRE_VCAN=1 $(VCAN_PYTEST); \
 	else \
-		tools/run-in-vcan-vm --setup && tools/run-in-vcan-vm -- $(VCAN_PYTEST); \
+		tools/run-in-vcan-vm --setup && tools/run-in-vcan-vm --timeout $(VCAN_TIMEOUT_S) -- $(VCAN_PYTEST); \
 	fi
 
 bench: $(STAMP)
