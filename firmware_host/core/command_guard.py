@@ -26,7 +26,7 @@ from controller.control_config import ControlConfig
 from drivers import MotorDrive
 from drivers.drives.base import DriveState
 from drivers.health import HealthState
-from firmware_host.core.cycle_inputs import DeviceSnapshot
+from firmware_host.core.cycle_inputs import DeviceSnapshot, fresh_status
 
 log = logging.getLogger("firmware_host.executive")
 
@@ -104,13 +104,7 @@ def _trusted_in_snapshot(devices: DeviceSnapshot, index: int) -> float | None:
 def _trusted_position(drive: MotorDrive, now: float) -> float | None:
     """The drive's measured position if its health is FRESH and its state not FAULT, else
     None (a driver that raises here is not trusted either)."""
-    try:
-        if drive.health_state(now) is not HealthState.FRESH:
-            return None
-        status = drive.status()
-    except Exception:
-        log.exception("cannot read %s; not enabling it", drive.name)
-        return None
+    status = fresh_status(drive, now, "not enabling it")
     if status is None or status.state is DriveState.FAULT:
         return None
     return status.position_rad

@@ -7,10 +7,11 @@ the supervisor and the control update; nothing later in the cycle asks a device 
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from typing import Protocol
 
-from drivers.drives.base import DriveState
+from drivers.drives.base import DriveReading, DriveState, MotorDrive
 from drivers.health import HealthState
 from drivers.jog import JogReading
 from firmware_host.core.state_machine import Event
@@ -87,3 +88,17 @@ class CycleInputs:
     missed_deadlines: int = 0
     lateness_s: float = 0.0
     compute_s: float = 0.0
+
+
+def fresh_status(drive: MotorDrive, now: float, consequence: str) -> DriveReading | None:
+    """The drive's latest status if its health is FRESH, else None: what the read phase would
+    have seen of it, asked directly where a cycle failed before its read. A driver that raises
+    here gives None too, logged with what the caller does about it (`consequence`)."""
+    try:
+        if drive.health_state(now) is not HealthState.FRESH:
+            return None
+        return drive.status()
+    except Exception:
+        logging.getLogger("firmware_host.executive").exception(
+            "cannot read %s; %s", drive.name, consequence)
+        return None

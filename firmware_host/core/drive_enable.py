@@ -9,16 +9,13 @@ Before the zero, and in ESTOP, they are disabled: their brakes hold.
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Sequence
 
 from drivers import MotorDrive
 from drivers.drives.base import DriveState
 from drivers.health import HealthState
-from firmware_host.core.cycle_inputs import DeviceSnapshot
+from firmware_host.core.cycle_inputs import DeviceSnapshot, fresh_status
 from firmware_host.core.state_machine import StatePolicy
-
-log = logging.getLogger("firmware_host.executive")
 
 
 class DriveEnables:
@@ -81,11 +78,5 @@ def _readable_state(drive: MotorDrive, now: float) -> DriveState | None:
     """The drive's last reported state if it is FRESH; None where there is none, it is stale or
     faulted, or it cannot be read (a driver that raises here is disabled, and the other drive
     still holds). One stale or faulted cycle drops the drive from the hold for good."""
-    try:
-        if drive.health_state(now) is not HealthState.FRESH:
-            return None
-        status = drive.status()
-    except Exception:
-        log.exception("cannot read %s's state; disabling it", drive.name)
-        return None
+    status = fresh_status(drive, now, "disabling it")
     return None if status is None else status.state
