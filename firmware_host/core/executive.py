@@ -260,7 +260,9 @@ class Executive:
             pulley_angle_rad=(None if status1 is None else status1.position_rad,
                               None if status2 is None else status2.position_rad),
             jog_rate_rad_s=jog.tip_angle_rate_rad_s,
-            pulley_torque_nm=(drive1.pulley_torque_nm(now), drive2.pulley_torque_nm(now)),
+            # asked only where a drive reports a torque (the torque cross-check reads it)
+            pulley_torque_nm=((drive1.pulley_torque_nm(now), drive2.pulley_torque_nm(now))
+                              if self.supervisor.torque_check is not None else (None, None)),
         )
 
     def _jog(self, now: float) -> JogReading:
