@@ -313,7 +313,8 @@ def _cut_wire_moment(
     def hole(angle: float, axial: float) -> FloatArray:
         axis = np.array([math.cos(angle), math.sin(angle)])
         normal = np.array([-math.sin(angle), math.cos(angle)])
-        return pin + axial * axis + offset * normal
+        point: FloatArray = pin + axial * axis + offset * normal
+        return point
 
     proximal_hole = hole(alpha_prev, -half_gap)
     distal_hole = hole(alpha_next, half_gap)

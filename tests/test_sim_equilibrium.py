@@ -74,7 +74,7 @@ def test_the_states_cover_stops_slack_and_broken_wires():
     assert solved["wire 1 broken"].spring_tension_n[0] == 0.0
     assert solved["wire 1 broken"].stretch_m[0] > 0.0  # stretched, but carries nothing
     taut = solved["tip load, friction"]
-    np.testing.assert_allclose(taut.arm_tension_n, [1.08, 0.92] * taut.spring_tension_n)
+    np.testing.assert_allclose(taut.arm_tension_n, np.array([1.08, 0.92]) * taut.spring_tension_n)
 
 
 def test_a_warm_started_trajectory_follows_the_reference_tick_by_tick():
