@@ -226,6 +226,20 @@ class AuthConfig:
         default=5.0, unit="s", min=0.0, max=3600.0,
         doc="the first tag accepted may be this much older than the controller's start "
             "(the pendant's and the controller's wall clocks must agree that well)")
+    other_operator_node_ids: tuple[int, ...] = spec(
+        default=(), min=1, max=255,
+        doc="operator nodes besides pendant_node_id whose signed frames count, each with its "
+            "own key (other_operator_key_files, in the same order)")
+    other_operator_key_files: tuple[str, ...] = spec(
+        default=(), doc="the key file of each of other_operator_node_ids (mode 600 each)")
+    drive_auth_base: int = spec(
+        default=0x028, min=0, max=MAX_STD_ID,
+        doc="+ drive node id: the DriveAuth frame (freshness + tag) after each DriveCommand "
+            "to a wirearm drive")
+    drive_key_files: tuple[str, str] = spec(
+        default=("", ""), doc="the key of drive 1 and 2 (wirearm protocol: it acts only on "
+                              "signed commands while auth is on; mode 600; the drive holds "
+                              "the same key)")
 
 
 _DEFAULT_AUTH = AuthConfig()
@@ -273,6 +287,26 @@ class BusConfig:
                                  f"already used by {seen[self.auth.auth_id]}"))
             if not self.auth.key_file:
                 problems.append(("auth.key_file", "", "needed when auth.enabled"))
+            problems.extend(self._auth_problems(seen))
+        return problems
+
+    def _auth_problems(self, seen: dict[int, str]) -> list[tuple[str, object, str]]:
+        auth = self.auth
+        problems: list[tuple[str, object, str]] = []
+        if len(auth.other_operator_key_files) != len(auth.other_operator_node_ids):
+            problems.append(("auth.other_operator_key_files", auth.other_operator_key_files,
+                             f"one key file per node of other_operator_node_ids "
+                             f"{list(auth.other_operator_node_ids)}"))
+        if self.pendant_node_id in auth.other_operator_node_ids:
+            problems.append(("auth.other_operator_node_ids", auth.other_operator_node_ids,
+                             f"must not repeat pendant_node_id {self.pendant_node_id} (its "
+                             "key is auth.key_file)"))
+        for name, frame_id in FrameIds(self).drive_auth_named().items():
+            if frame_id > MAX_STD_ID or frame_id in seen or frame_id == auth.auth_id:
+                other = seen.get(frame_id, "auth.auth_id")
+                problems.append(("auth.drive_auth_base", hex(auth.drive_auth_base),
+                                 f"{name} 0x{frame_id:03x} is not a free 11-bit id "
+                                 f"({other})"))
         return problems
 
     def _drive_problems(self, ids: dict[str, int]) -> list[tuple[str, object, str]]:
@@ -336,6 +370,12 @@ class FrameIds:
             if name not in to_controller}))
         # The operator frames' tags (drivers.operator_auth), when they are on
         self.auth = (config.auth.auth_id,) if config.auth.enabled else ()
+        # Each wirearm drive's DriveAuth frame (the tag of its DriveCommand), when auth is on;
+        # None for a drive that speaks another protocol (its firmware verifies no tag).
+        self.drive_auth: tuple[int | None, ...] = tuple(
+            config.auth.drive_auth_base + d.node_id
+            if config.auth.enabled and drive_protocol(d.protocol).wirearm_frames else None
+            for d in config.drives)
 
     def named_ids(self) -> dict[str, int]:
         """Every frame name (as in the DBC) and its ID, in priority order."""
@@ -348,6 +388,10 @@ class FrameIds:
                       "TruthTipPosition": self.truth_tip_position})
         return dict(sorted(named.items(), key=lambda item: item[1]))
 
+    def drive_auth_named(self) -> dict[str, int]:
+        """The DriveAuth frames in use (auth on, wirearm drives), by name as in the DBC."""
+        return {f"DriveAuth{i + 1}": f for i, f in enumerate(self.drive_auth) if f is not None}
+
     def controller_receive_ids(self) -> tuple[int, ...]:
         """What the controller listens to (its kernel filter on socketcan)."""
         return (self.estop, self.jog, self.target, self.command, *self.auth, *self.tension,
@@ -355,7 +399,8 @@ class FrameIds:
 
     def plant_receive_ids(self) -> tuple[int, ...]:
         """What a simulated plant (drives + load cells) listens to."""
-        return (self.estop, *self.drive_command, self.heartbeat, *self.protocol_to_drives)
+        return (self.estop, *self.drive_command, *self.drive_auth_named().values(),
+                self.heartbeat, *self.protocol_to_drives)
 
 
 def load_bus_config(path: str | Path) -> BusConfig:

@@ -1,8 +1,9 @@
 """Render the DBC description of the frame set from `drivers.layout` (configs/wirearm.dbc).
 
 The committed `configs/wirearm.dbc` is this output for the default `configs/bus.yaml`; a site
-with other node IDs renders its own with `render_dbc(load_bus_config(path))`. Tests check that
-cantools, reading the DBC, decodes exactly what the codec encodes.
+with other node IDs renders its own with `render_dbc(load_bus_config(path))`; with `auth.enabled`
+the rendering also has the tag frames (Auth, DriveAuth1/2). Tests check that cantools, reading
+the DBC, decodes exactly what the codec encodes.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import enum
 
 from drivers.config import BusConfig, FrameIds
 from drivers.layout import (
+    AUTH,
     CONTROLLER_COMMAND,
     CRC_SIGNAL_NAME,
     DRIVE_COMMAND,
@@ -41,6 +43,8 @@ _SIGNAL_COMMENTS = {
     "deadman": "1 while the operator holds the deadman; 0 means rate 0",
     "command": "state machine request; NONE is a no-op that only advances the counter",
     "step": "simulation step number of this truth sample",
+    "freshness": "sender's value, +1 per signed frame, from its wall clock in ms (mod 2^32)",
+    "tag": "HMAC-SHA256 with the sender's (Auth) or the drive's (DriveAuth) key, 4 bytes",
 }
 
 
@@ -60,6 +64,10 @@ def _frames(ids: FrameIds) -> list[tuple[str, int, Layout, str, str]]:
                ("TruthTipAngle", ids.truth_tip_angle, TRUTH_TIP_ANGLE, "Plant", _NOBODY),
                ("TruthTipPosition", ids.truth_tip_position, TRUTH_TIP_POSITION, "Plant",
                 _NOBODY)]
+    if ids.auth:  # the tags, while `auth.enabled`
+        frames.append(("Auth", ids.auth[0], AUTH, "Operator", "Controller"))
+    frames += [(name, f, AUTH, "Controller", name.replace("DriveAuth", "Drive"))
+               for name, f in ids.drive_auth_named().items()]
     return sorted(frames, key=lambda frame: frame[1])
 
 

@@ -90,15 +90,20 @@ class OperatorInput:
 
     @classmethod
     def from_config(cls, config: BusConfig) -> OperatorInput:
-        """With `auth.enabled`, the key file is read and checked here (start-up): a missing
-        or unprotected key raises `OperatorKeyError` naming the file."""
+        """With `auth.enabled`, every operator node's key file is read and checked here
+        (start-up): a missing or unprotected key raises `OperatorKeyError` naming the file."""
         ids = FrameIds(config)
         auth = None
         if config.auth.enabled:
-            auth = FrameAuthenticator.from_key_file(
-                config.auth.key_file, config.pendant_node_id, config.auth.auth_id,
-                (ids.jog, ids.target, ids.command, ids.estop), ids.estop,
-                config.auth.freshness_window_s)
+            key_files = {config.pendant_node_id: (config.auth.key_file, "auth.key_file")}
+            key_files.update({
+                node: (path, f"auth.other_operator_key_files[{index}]")
+                for index, (node, path) in enumerate(zip(
+                    config.auth.other_operator_node_ids, config.auth.other_operator_key_files,
+                    strict=True))})
+            auth = FrameAuthenticator.from_key_files(
+                key_files, config.auth.auth_id, (ids.jog, ids.target, ids.command, ids.estop),
+                ids.estop, config.auth.freshness_window_s)
         return cls(ids.jog, ids.target, ids.estop, ids.command, auth=auth,
                    jog_rate_limit_rad_s=config.limits.jog_rate_limit_rad_s,
                    target_limit_rad=config.limits.target_limit_rad,

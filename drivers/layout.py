@@ -224,6 +224,16 @@ TRUTH_TIP_POSITION = Layout("TruthTipPosition", 8, (
     _i("tip_y_m", 32, 32, 1e-6, "m"),
 ), protected=False, doc="simulated plant only (debug range): true tip position")
 
+# The tag frame of authenticated frames (drivers.operator_auth, drivers.command_auth), only on
+# the bus while `auth.enabled`: the operator's Auth and each wirearm drive's DriveAuth. Its
+# bytes are built with `struct` there (an HMAC is no signal); this layout describes them for
+# the DBC. Not in ALL_LAYOUTS: no codec function encodes it.
+AUTH = Layout("Auth", 8, (
+    _u("freshness", 0, 32),
+    _u("tag", 32, 32),
+), protected=False, doc="the frame before it, authenticated: sender's monotonic freshness "
+                        "value and HMAC-SHA256(key, id | dlc | payload | freshness)[:4]")
+
 ALL_LAYOUTS: tuple[Layout, ...] = (
     ESTOP, DRIVE_COMMAND, JOG, TARGET, CONTROLLER_COMMAND, TENSION, DRIVE_STATUS, HEARTBEAT,
     TRUTH_TIP_ANGLE, TRUTH_TIP_POSITION,

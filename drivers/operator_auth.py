@@ -13,9 +13,10 @@ restart of the pendant. The controller accepts a node's tag only with a freshnes
 one it accepted from that node (modulo 2^32, less than half the range ahead), and the first one
 only from `freshness_window_s` before its own start-up clock: a frame recorded before the
 controller started, or one already seen, is never accepted again (a replay). Each node has its
-own key (`auth.key_file`: hex, at least 16 bytes, a file only its user can read, checked at
-start-up); the controller holds the key of the node it takes operator frames from
-(`pendant_node_id`).
+own key (hex, at least 16 bytes, a file only its user can read, checked at start-up): the
+pendant's (`pendant_node_id`) is `auth.key_file`, further operator nodes' are
+`auth.other_operator_key_files`. Any operator node's tag authenticates a jog, target or
+command; an e-stop release only with the key of the node it names (`source_node`).
 
 E-stop *presses* need no tag: any node may stop the arm, and a lost tag must never be a missed
 e-stop. Python's `hmac` and `hashlib`; no home-made crypto. The 32-bit tag makes a blind forgery
@@ -31,7 +32,7 @@ import os
 import stat
 import struct
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 
 import can
@@ -45,35 +46,40 @@ _AUTH = struct.Struct("<I4s")
 _HEADER = struct.Struct("<HB")
 _MODULO = 1 << 32
 _HALF = 1 << 31
+FRESHNESS_MODULO = _MODULO  # freshness values wrap here; "after" is less than half ahead
+FRESHNESS_HALF = _HALF
 
 
 class OperatorKeyError(DriverError, ValueError):
     """The key file is missing, unreadable, readable by others or not a key."""
 
 
-def load_key(path: str | Path) -> bytes:
+def load_key(path: str | Path, setting: str = "auth.key_file") -> bytes:
     """The key in `path` (hex text). The file must be a regular file of the current user that
-    nobody else can read or write (mode 0600 or 0400): a key others can read is no key."""
+    nobody else can read or write (mode 0600 or 0400): a key others can read is no key.
+    `setting` is the config key that named the file (in the errors)."""
+    if not str(path):
+        raise OperatorKeyError(f"{setting}: needed when auth.enabled")
     path = Path(path)
     try:
         info = path.stat()
     except OSError as err:
-        raise OperatorKeyError(f"auth.key_file {path}: {err.strerror}") from err
+        raise OperatorKeyError(f"{setting} {path}: {err.strerror}") from err
     if not stat.S_ISREG(info.st_mode):
-        raise OperatorKeyError(f"auth.key_file {path}: not a regular file")
+        raise OperatorKeyError(f"{setting} {path}: not a regular file")
     if info.st_mode & 0o077:
         raise OperatorKeyError(
-            f"auth.key_file {path}: mode {stat.S_IMODE(info.st_mode):04o} lets others read "
+            f"{setting} {path}: mode {stat.S_IMODE(info.st_mode):04o} lets others read "
             f"or write it; chmod 600 {path}")
     if hasattr(os, "getuid") and info.st_uid != os.getuid():
-        raise OperatorKeyError(f"auth.key_file {path}: owned by uid {info.st_uid}, not by "
+        raise OperatorKeyError(f"{setting} {path}: owned by uid {info.st_uid}, not by "
                                f"this user ({os.getuid()})")
     try:
         key = bytes.fromhex(path.read_text(encoding="ascii").strip())
     except (OSError, ValueError) as err:
-        raise OperatorKeyError(f"auth.key_file {path}: not hex text ({err})") from err
+        raise OperatorKeyError(f"{setting} {path}: not hex text ({err})") from err
     if len(key) < MIN_KEY_BYTES:
-        raise OperatorKeyError(f"auth.key_file {path}: {len(key)} bytes, at least "
+        raise OperatorKeyError(f"{setting} {path}: {len(key)} bytes, at least "
                                f"{MIN_KEY_BYTES} needed (e.g. `openssl rand -hex 32`)")
     return key
 
@@ -82,6 +88,14 @@ def frame_tag(key: bytes, frame_id: int, payload: bytes, freshness: int) -> byte
     """The truncated HMAC-SHA256 of one frame and its freshness value."""
     message = _HEADER.pack(frame_id, len(payload)) + payload + struct.pack("<I", freshness)
     return hmac.new(key, message, hashlib.sha256).digest()[:TAG_BYTES]
+
+
+def parse_auth(auth: can.Message) -> tuple[int, bytes] | None:
+    """(freshness, tag) of an Auth or DriveAuth frame, or None if it has not 8 bytes."""
+    if len(auth.data) != _AUTH.size:
+        return None
+    freshness, tag = _AUTH.unpack(bytes(auth.data))
+    return freshness, tag
 
 
 def wall_clock_ms() -> int:
@@ -129,9 +143,18 @@ class FrameAuthenticator:
     def from_key_file(cls, key_file: str | Path, node_id: int, auth_id: int,
                       protected_ids: Iterable[int], estop_id: int, freshness_window_s: float,
                       clock_ms: Callable[[], int] = wall_clock_ms) -> FrameAuthenticator:
+        return cls.from_key_files({node_id: (key_file, "auth.key_file")}, auth_id,
+                                  protected_ids, estop_id, freshness_window_s, clock_ms)
+
+    @classmethod
+    def from_key_files(cls, key_files: Mapping[int, tuple[str | Path, str]], auth_id: int,
+                       protected_ids: Iterable[int], estop_id: int, freshness_window_s: float,
+                       clock_ms: Callable[[], int] = wall_clock_ms) -> FrameAuthenticator:
+        """One key per operator node: `key_files` maps its node id to (key file, the config
+        key naming it); each file is checked (`load_key`) here, at start-up."""
+        keys = {node: load_key(path, setting) for node, (path, setting) in key_files.items()}
         floor = clock_ms() - round(freshness_window_s * 1e3)
-        return cls({node_id: load_key(key_file)}, auth_id, protected_ids, estop_id,
-                   freshness_floor=floor)
+        return cls(keys, auth_id, protected_ids, estop_id, freshness_floor=floor)
 
     def hold(self, msg: can.Message) -> bool:
         """True if `msg` waits for its tag (kept, not acted on yet)."""
@@ -160,6 +183,8 @@ class FrameAuthenticator:
             if not 0 < ahead < _HALF:
                 continue  # replayed, or from before the controller's start-up window
             for frame_id, msg in self._held.items():
+                if frame_id == self.estop_id and not self._released_by(msg, node_id):
+                    continue  # a node's key releases only that node's own e-stop
                 if hmac.compare_digest(tag, frame_tag(key, frame_id, bytes(msg.data),
                                                       freshness)):
                     del self._held[frame_id]
@@ -168,3 +193,10 @@ class FrameAuthenticator:
                     return msg
         self.rejected += 1
         return None
+
+    @staticmethod
+    def _released_by(msg: can.Message, node_id: int) -> bool:
+        try:
+            return decode_estop(msg).source_node == node_id
+        except FrameError:
+            return False

@@ -11,9 +11,11 @@ import math
 import can
 import numpy as np
 
+from drivers.command_auth import CommandVerifier
 from drivers.errors import FrameError
 from drivers.wirearm_codec import (
     COUNTER_MODULO,
+    DriveCommand,
     DriveControl,
     DriveFault,
     DriveState,
@@ -41,8 +43,12 @@ class SimDrive:
     and then an explicit ENABLE transition. DISABLED and FAULT hold the pulley (brake).
     """
 
-    def __init__(self, config: DriveSimConfig, status_id: int) -> None:
+    def __init__(self, config: DriveSimConfig, status_id: int, *,
+                 verifier: CommandVerifier | None = None) -> None:
         self.config = config
+        # While the bus's auth is on: a command counts only once its DriveAuth tag verifies
+        # (drivers.command_auth), as our drive firmware does; None: every valid frame counts.
+        self.verifier = verifier
         self.status_id = status_id
         self.state = DriveState.STARTING
         self.faults = DriveFault.NONE
@@ -66,11 +72,27 @@ class SimDrive:
 
     # -- receive -------------------------------------------------------------------------------
     def handle(self, msg: can.Message, now_s: float) -> bool:
-        """A DriveCommand for this drive: CRC and counter checked; True if it was accepted."""
+        """A DriveCommand for this drive: CRC and counter checked; True if it was accepted.
+        With a verifier it waits for its tag instead (`handle_auth`)."""
         try:
             command = decode_drive_command(msg)
         except FrameError:
             return self._reject(now_s)
+        if self.verifier is not None:
+            self.verifier.hold(msg)
+            return False
+        return self._accept(command, now_s)
+
+    def handle_auth(self, msg: can.Message, now_s: float) -> bool:
+        """This drive's DriveAuth frame: the held command it verifies is taken (True)."""
+        if self.verifier is None:
+            return False
+        verified = self.verifier.verify(msg)
+        if verified is None:
+            return False
+        return self._accept(decode_drive_command(verified), now_s)
+
+    def _accept(self, command: DriveCommand, now_s: float) -> bool:
         if self._last_counter is not None:
             step = (command.counter - self._last_counter) % COUNTER_MODULO
             if not 1 <= step <= self.config.max_counter_step:

@@ -1,12 +1,13 @@
 """The plant core: `Plant.handle(msg, now_s)`, `Plant.step(now_s)`, `Plant.outgoing(now_s)`.
 
-One object is the two drives, the two load cells and the arm. It never reads a clock and never
-touches a bus: the real-time runner (`sim.realtime`) and the lock-step harness
-(`sim.lockstep`) drive the same code, so a lock-step run is deterministic for a given seed.
-Per call of `step`: faults that start now take effect, the drives integrate in sub-steps of at
-most `step_period_s`, the routing friction follows the pulley motion, the shape is re-solved
-warm-started from the previous ones (quasi-static; `CoupledArm.solve`), and the load cells
-sample.
+One object is the two drives, the two load cells and the arm. It never reads a clock (but once,
+with `auth.enabled`: the wall clock in ms as its drives' first acceptable DriveAuth freshness,
+which no simulated quantity depends on) and never touches a bus: the real-time runner
+(`sim.realtime`) and the lock-step harness (`sim.lockstep`) drive the same code, so a lock-step
+run is deterministic for a given seed. Per call of `step`: faults that start now take effect,
+the drives integrate in sub-steps of at most `step_period_s`, the routing friction follows the
+pulley motion, the shape is re-solved warm-started from the previous ones (quasi-static;
+`CoupledArm.solve`), and the load cells sample.
 """
 
 from __future__ import annotations
@@ -18,8 +19,10 @@ import can
 import numpy as np
 
 from controller.statics import NO_LOAD, TipLoad
+from drivers.command_auth import CommandVerifier
 from drivers.config import BusConfig, FrameIds
 from drivers.errors import FrameError
+from drivers.operator_auth import load_key, wall_clock_ms
 from drivers.wirearm_codec import DriveFault, TensionFlag, decode_estop
 from sim.config import SimConfig
 from sim.devices import SimDrive, SimLoadCell
@@ -48,6 +51,18 @@ class _Periodic:
         return True
 
 
+def drive_verifiers(bus_config: BusConfig) -> list[CommandVerifier | None]:
+    """Each wirearm drive's check of its signed commands while `auth.enabled` (the drive's
+    key file from `auth.drive_key_files`, checked like the controller's), else None."""
+    auth, drive_auth = bus_config.auth, FrameIds(bus_config).drive_auth
+    if not auth.enabled:
+        return [None] * len(drive_auth)
+    floor = wall_clock_ms() - round(auth.freshness_window_s * 1e3)
+    return [None if frame_id is None else CommandVerifier(
+        load_key(auth.drive_key_files[index], f"auth.drive_key_files[{index}]"),
+        freshness_floor=floor) for index, frame_id in enumerate(drive_auth)]
+
+
 class Plant:
     """The simulated arm on the bus (drives, load cells, wires, arm), stepped by its caller.
 
@@ -63,7 +78,9 @@ class Plant:
         self.ids = FrameIds(bus_config)
         self.faults = tuple(config.scenario.fault_specs() if faults is None else faults)
         seeds = np.random.SeedSequence(config.seed).spawn(3)
-        self.drives = [SimDrive(config.drives, status_id) for status_id in self.ids.drive_status]
+        self.drives = [SimDrive(config.drives, status_id, verifier=verifier)
+                       for status_id, verifier in zip(self.ids.drive_status,
+                                                      drive_verifiers(bus_config), strict=True)]
         # The firmware in front of each motor for cia402/odrive drives (None: our protocol).
         self.protocol_devices = make_protocol_devices(bus_config, self.drives, start_s)
         self.cells = [SimLoadCell(config.load_cells, i, frame_id, np.random.default_rng(seeds[i]))
@@ -105,6 +122,8 @@ class Plant:
                 if device is not None and frame_id in device.receive_ids()]
         if used:
             return any(used)
+        if frame_id in self.ids.drive_auth:
+            return self.drives[self.ids.drive_auth.index(frame_id)].handle_auth(msg, now_s)
         if frame_id in self.ids.drive_command:
             index = self.ids.drive_command.index(frame_id)
             if self.protocol_devices[index] is not None:

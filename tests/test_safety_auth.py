@@ -91,9 +91,20 @@ def test_a_press_needs_no_tag_and_a_release_does() -> None:
     assert auth.hold(codec.encode_estop(IDS.estop, EStop(False, OPERATOR_NODE_ID, 2)))
 
 
+DRIVE_KEYS = (bytes(range(100, 132)), bytes(range(200, 232)))
+
+
 def auth_bus(tmp_path: Path) -> BusConfig:
-    return dataclasses.replace(BUS, auth=AuthConfig(enabled=True,
-                                                    key_file=str(key_file(tmp_path))))
+    """Auth on: the pendant's key and each wirearm drive's (drivers.command_auth)."""
+    drive_keys = []
+    for index, key in enumerate(DRIVE_KEYS):
+        path = tmp_path / f"drive{index + 1}.key"
+        path.write_text(key.hex(), encoding="ascii")
+        path.chmod(0o600)
+        drive_keys.append(str(path))
+    return dataclasses.replace(BUS, auth=AuthConfig(
+        enabled=True, key_file=str(key_file(tmp_path)),
+        drive_key_files=(drive_keys[0], drive_keys[1])))
 
 
 def signed_loop(bus: BusConfig, script: str, *, sign: bool = True) -> LockstepLoop:

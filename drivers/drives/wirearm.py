@@ -23,6 +23,7 @@ from drivers.frame_supervisor import (
     position_jump,
 )
 from drivers.health import Health, HealthState
+from drivers.operator_auth import FrameSigner, load_key
 from drivers.supervised import SupervisedDevice
 from drivers.wirearm_codec import (
     COUNTER_MODULO,
@@ -51,8 +52,11 @@ class WirearmDrive(SupervisedDevice[list[Any]], MotorDrive):
     def __init__(self, name: str, command_id: int, status_id: int, *,
                  position_limit_rad: float, velocity_limit_rad_s: float,
                  stale_after_s: float, max_counter_step: int = 2,
-                 log_interval_s: float = 1.0) -> None:
+                 log_interval_s: float = 1.0, signer: FrameSigner | None = None) -> None:
         self.name = name
+        # While `auth.enabled`: each command is followed by its DriveAuth frame, which the
+        # drive verifies before acting (drivers.command_auth); None: unsigned commands.
+        self._signer = signer
         self.command_id = command_id
         self._position_limit_rad = position_limit_rad
         self._velocity_limit_rad_s = velocity_limit_rad_s
@@ -67,8 +71,13 @@ class WirearmDrive(SupervisedDevice[list[Any]], MotorDrive):
     @classmethod
     def from_config(cls, config: BusConfig, index: int) -> WirearmDrive:
         ids, node_id = config.ids, config.drives[index].node_id  # as `FrameIds` has them
+        signer = None
+        if config.auth.enabled:  # the key is checked here, at start-up
+            setting = f"auth.drive_key_files[{index}]"
+            signer = FrameSigner(load_key(config.auth.drive_key_files[index], setting),
+                                 config.auth.drive_auth_base + node_id)
         return cls(f"drive{index + 1}", ids.drive_command_base + node_id,
-                   ids.drive_status_base + node_id,
+                   ids.drive_status_base + node_id, signer=signer,
                    position_limit_rad=config.limits.pulley_position_limit_rad,
                    velocity_limit_rad_s=config.limits.pulley_velocity_limit_rad_s,
                    stale_after_s=config.timing.drive_stale_after_s,
@@ -104,7 +113,8 @@ class WirearmDrive(SupervisedDevice[list[Any]], MotorDrive):
 
     def command_frames(self, position_rad: float, velocity_rad_s: float, enable: bool,
                        now: float) -> list[can.Message]:
-        """One `DriveCommand` frame; raises `FrameEncodeError` (a ValueError) if out of range."""
+        """One `DriveCommand` frame (and its DriveAuth frame while authentication is on);
+        raises `FrameEncodeError` (a ValueError) if out of range."""
         del now  # our drive needs no time; the interface has it for SYNC-driven back-ends
         if self._reset_requested:
             control = DriveControl.FAULT_RESET
@@ -116,7 +126,7 @@ class WirearmDrive(SupervisedDevice[list[Any]], MotorDrive):
         # Only advance after a successful encode: a rejected setpoint must not leave a gap.
         self._tx_counter = counter
         self._reset_requested = False
-        return [frame]
+        return [frame] if self._signer is None else self._signer.signed(frame)
 
     def request_fault_reset(self) -> None:
         self._reset_requested = True
