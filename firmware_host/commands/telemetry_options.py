@@ -4,7 +4,9 @@ jog. One meaning in every command (docs/telemetry.md).
     --log-format csv|mcap|both   what the run writes (default csv: the CSV as before)
     --mcap PATH                  the MCAP's path (implies mcap when --log-format is not given)
     --foxglove [HOST:]PORT       serve the live view (host 127.0.0.1 unless given)
-    --allow-remote-jog           accept jog from Foxglove's Teleop panel (needs --foxglove)
+    --allow-remote-jog           accept jog from Foxglove's Teleop panel (needs --foxglove;
+                                 refused while bus.yaml's auth.enabled: its messages are not
+                                 authenticated)
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ def add_telemetry_arguments(parser: argparse.ArgumentParser, *, jog: bool = True
     if jog:
         group.add_argument("--allow-remote-jog", action="store_true",
                            help=f"jog from Foxglove's Teleop panel ({TELEOP_TOPIC}, angular.z "
-                           "in rad/s); needs --foxglove")
+                           "in rad/s); needs --foxglove; refused with auth.enabled")
 
 
 def parse_address(text: str) -> tuple[str, int]:
@@ -119,6 +121,11 @@ def open_telemetry(args: argparse.Namespace, csv_path: Path | None, *, arm: ArmC
     allow_jog = bool(getattr(args, "allow_remote_jog", False))
     if allow_jog and address is None:
         raise UserError("--allow-remote-jog needs --foxglove [HOST:]PORT to jog through")
+    if allow_jog and bus is not None and bus.auth.enabled:
+        raise UserError("--allow-remote-jog with auth.enabled (bus.yaml): Foxglove's Teleop "
+                        "messages carry no tag, so they would bypass the authenticated "
+                        "operator frames; remote jog is refused while auth is on "
+                        "(docs/safety.md)")
     mcap_path = None
     if want_mcap:
         mcap_path = args.mcap or (csv_path.with_suffix(".mcap") if csv_path else None)

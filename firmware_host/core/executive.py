@@ -72,6 +72,11 @@ class Executive:
                  operator: OperatorInput | None = None,
                  experiment: ExperimentProgram | None = None,
                  remote_jog: JogSource | None = None) -> None:
+        if remote_jog is not None and bus_config.auth.enabled:
+            # Its messages come over a WebSocket with no tag: taking them would bypass the
+            # authenticated operator frames (docs/safety.md).
+            raise ValueError("a remote jog source with auth.enabled: its messages are not "
+                             "authenticated, so remote jog is refused while auth is on")
         self.bus = bus
         self.control = control
         self.ids = FrameIds(bus_config)
