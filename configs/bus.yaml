@@ -43,11 +43,17 @@ limits:
   jog_rate_limit_rad_s: 2.0
   target_limit_rad: 3.14159
 
-# Authenticated operator frames (docs/safety.md), off by default: on, the pendant follows every
-# frame with an Auth frame (freshness + truncated HMAC) and the controller ignores jog, target,
-# commands and e-stop releases without a valid one. Both ends read the same key file.
+# Authenticated frames (docs/safety.md), off by default: on, the pendant follows every frame
+# with an Auth frame (freshness + truncated HMAC) and the controller ignores jog, target,
+# commands and e-stop releases without a valid one; the controller follows every DriveCommand
+# to a wirearm drive with a DriveAuth frame and the drive ignores commands without one. Each
+# node has its own key file; both ends of a pair read the same one.
 auth:
   enabled: false
   auth_id: 0x033
   key_file: ""                # hex, >= 16 bytes, chmod 600 (openssl rand -hex 32 > pendant.key)
   freshness_window_s: 5.0     # the two hosts' wall clocks must agree this well
+  other_operator_node_ids: [] # more operator nodes than pendant_node_id, each with its key:
+  other_operator_key_files: [] #   one file per node, in the same order
+  drive_auth_base: 0x028      # + drive node id: DriveAuth1 0x029, DriveAuth2 0x02A
+  drive_key_files: ["", ""]   # drive 1's and 2's keys (wirearm drives; cia402/odrive: unused)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from drivers.layout import DRIVE_COMMAND, DRIVE_STATUS, HEARTBEAT, JOG, TENSION
+from drivers.layout import AUTH, DRIVE_COMMAND, DRIVE_STATUS, HEARTBEAT, JOG, TENSION
 
 # Classic base frame: SOF 1, ID 11, RTR 1, IDE 1, r0 1, DLC 4, data, CRC 15 are stuffed;
 # CRC delimiter 1, ACK 2, EOF 7 and intermission 3 are not.
@@ -41,11 +41,14 @@ def cyclic_frames() -> list[int]:
 
 
 def bus_load(loop_rate_hz: float, bitrate: float = 1e6,
-             worst_case_stuffing: bool = True) -> BusLoad:
-    """Load of the control traffic plus heartbeat (10 Hz) and jog (50 Hz) at `loop_rate_hz`."""
-    cycle_bits = sum(classic_frame_bits(d, worst_case_stuffing) for d in cyclic_frames())
+             worst_case_stuffing: bool = True, signed_drive_commands: bool = False) -> BusLoad:
+    """Load of the control traffic plus heartbeat (10 Hz) and jog (50 Hz) at `loop_rate_hz`;
+    `signed_drive_commands`: with each DriveCommand's 8-byte DriveAuth frame (auth on, wirearm
+    drives: drivers.command_auth)."""
+    cycle = cyclic_frames() + ([AUTH.dlc] * 2 if signed_drive_commands else [])
+    cycle_bits = sum(classic_frame_bits(d, worst_case_stuffing) for d in cycle)
     slow_bits = (HEARTBEAT_RATE_HZ * classic_frame_bits(HEARTBEAT.dlc, worst_case_stuffing)
                  + JOG_RATE_HZ * classic_frame_bits(JOG.dlc, worst_case_stuffing))
-    frames = loop_rate_hz * len(cyclic_frames()) + HEARTBEAT_RATE_HZ + JOG_RATE_HZ
+    frames = loop_rate_hz * len(cycle) + HEARTBEAT_RATE_HZ + JOG_RATE_HZ
     bits = loop_rate_hz * cycle_bits + slow_bits
     return BusLoad(loop_rate_hz, frames, bits, 100.0 * bits / bitrate)

@@ -11,6 +11,7 @@ import cantools
 import pytest
 
 from drivers import wirearm_codec as codec
+from drivers.busload import bus_load
 from drivers.command_auth import MAX_HELD, CommandVerifier
 from drivers.config import AuthConfig, FrameIds
 from drivers.dbc import render_dbc
@@ -25,6 +26,7 @@ from tests.test_safety_auth import DRIVE_KEYS, auth_bus, signed_loop
 from tests.test_safety_commands import Attack, run_attacked
 
 COMMAND_ID, DRIVE_AUTH_ID = 0x022, 0x02A
+DOC = Path(__file__).resolve().parent.parent / "docs" / "safety.md"
 KEY = DRIVE_KEYS[1]
 
 
@@ -168,3 +170,13 @@ def test_a_forged_drive_command_faults_the_arm_without_auth_and_does_nothing_wit
     assert all(s is State.RUN for s in states["on"][1990:])  # from 3.98 s to the end
     assert faults["on"] == (FaultReason.NONE, codec.DriveFault.NONE)
     assert verifier is not None and verifier.verified > 2000 and verifier.unauthenticated >= 1
+
+
+@pytest.mark.parametrize(("rate_hz", "frames", "percent"), [(250, 2060, 26.6), (500, 4060, 52.6),
+                                                            (1000, 8060, 104.6)])
+def test_the_bus_load_of_signed_drive_commands_is_the_documented_one(
+        rate_hz: int, frames: int, percent: float) -> None:
+    load = bus_load(rate_hz, signed_drive_commands=True)
+    assert load.frames_per_s == frames
+    assert load.percent_of_bitrate == pytest.approx(percent)
+    assert f"{load.percent_of_bitrate:.1f} %" in DOC.read_text(encoding="utf-8")
