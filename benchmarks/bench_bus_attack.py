@@ -12,17 +12,26 @@ holds it to the end: nothing the attacker sends may take the arm out of ESTOP.
 From `OPERATOR_FROM` of the run (after the demo's jogs, before the press) the attacker also
 forges operator frames: RESET / RUN / STOP commands, targets and e-stop releases of the pendant's
 node, valid CRC and the heard counter + 1 (`operator_forgery`). With `--auth on` the pendant
-signs its frames (drivers.operator_auth, a key file made for the run) and the attacker, who has
-no key, also replays the Auth frames it heard.
+signs its frames (drivers.operator_auth) and the controller its wirearm drive commands
+(drivers.command_auth), a key file per node made for the run; the attacker, who has no key,
+also sends garbage to and replays the Auth and DriveAuth frames it heard. `--drive cia402` or
+`odrive` puts both drives on that protocol (garbage then also goes to its ids).
 
 Reported: frames injected by kind, exceptions out of a cycle, unsafe commands (an ENABLE with a
 setpoint more than 0.25 rad off the real pulley, a setpoint step beyond the rate limit), a real
 tension above the fault limit while not stopped, state changes by (from, to, fault), the state
 changes other than the start-up's and the pendant's own press (`state_changes_by_attacker`),
 targets the controller took in that window (`targets_taken_from_attacker`) and any restart while
-the pendant holds its e-stop (must be 0). `--auth both` runs both and reports {"off", "on"}.
+the pendant holds its e-stop (must be 0). `attacker_changes_by_kind` splits the attacker's
+changes into stops (into FAULT or ESTOP, RUN -> READY) and starts (every other);
+`running_s_under_operator_forgery` is how long the arm was in READY or RUN while forged
+operator frames came (what they had to act on), and `drive_setpoint_off_position` counts cycles
+in which a simulated motor was ENABLED with its setpoint more than 0.25 rad off its position
+(told so by anyone: the controller or a forger on the drive's command ids). `--auth both` runs
+both and reports {"off", "on"}; `--seeds N` one object per seed.
 
-    python -m benchmarks.bench_bus_attack [--seconds 20] [--seed 1] [--auth off|on|both]
+    python -m benchmarks.bench_bus_attack [--seconds 36] [--seed 1] [--seeds 1]
+        [--auth off|on|both] [--drive wirearm|cia402|odrive]
 """
 
 from __future__ import annotations
@@ -47,6 +56,7 @@ from drivers.operator_auth import FrameSigner
 from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_frames
 from drivers.wirearm_codec import (
     DriveControl,
+    DriveState,
 )
 from firmware_host.apps.demo import (
     DEMO_SCRIPT,
@@ -54,6 +64,7 @@ from firmware_host.apps.demo import (
 from firmware_host.apps.lockstep_loop import (
     LockstepLoop,
 )
+from firmware_host.commands.demo import with_drive_protocol
 from firmware_host.core.state_machine import (
     State,
 )
@@ -64,6 +75,7 @@ FORGERY_RATE = 0.01  # per heard frame of a forgeable ID, from FORGE_FROM of the
 FORGE_FROM = 0.75
 OPERATOR_FROM = 0.45  # operator forgeries from here (the demo's jogs are over by then)
 OPERATOR_FORGERY_RATE = 0.05  # per period
+UNSAFE_OFFSET_RAD = 0.25  # an enabled setpoint this far off the real pulley is unsafe
 _FORGEABLE: dict[int, tuple[Callable[[can.Message], Any], Callable[[int, Any], can.Message],
                             str, float]] = {
     IDS.tension[0]: (codec.decode_tension, codec.encode_tension, "tension_n", 3.0),
@@ -180,19 +192,29 @@ class Attacker:
         return frame
 
 
-def run(seconds: float, seed: int, auth: bool = False) -> dict[str, Any]:
-    """One seeded run; with `auth` the pendant signs (a key file made for the run)."""
+def run(seconds: float, seed: int, auth: bool = False,
+        drive: str = "wirearm") -> dict[str, Any]:
+    """One seeded run; with `auth` the pendant signs and so does the controller its wirearm
+    drive commands (a key file per node made for the run). `drive`: both drives' protocol."""
     with tempfile.TemporaryDirectory() as directory:
-        bus = BUS
+        bus = BUS if drive == "wirearm" else with_drive_protocol(BUS, drive)
         signer = None
         if auth:
-            key_path = Path(directory) / "pendant.key"
-            key = bytes(random.Random(seed + 1).randrange(256) for _ in range(32))
-            key_path.write_text(key.hex(), encoding="ascii")
-            key_path.chmod(0o600)
-            bus = dataclasses.replace(BUS, auth=AuthConfig(enabled=True, key_file=str(key_path)))
-            signer = FrameSigner(key, bus.auth.auth_id)
-        return _run(seconds, seed, bus, OperatorFrames(IDS, signer=signer))
+            key_rng = random.Random(seed + 1)
+            paths = []
+            for name in ("pendant", "drive1", "drive2"):
+                key = bytes(key_rng.randrange(256) for _ in range(32))
+                paths.append(Path(directory) / f"{name}.key")
+                paths[-1].write_text(key.hex(), encoding="ascii")
+                paths[-1].chmod(0o600)
+                if name == "pendant":
+                    signer = FrameSigner(key, bus.auth.auth_id)
+            bus = dataclasses.replace(bus, auth=AuthConfig(
+                enabled=True, key_file=str(paths[0]),
+                drive_key_files=(str(paths[1]), str(paths[2]))))
+        result = _run(seconds, seed, bus, OperatorFrames(FrameIds(bus), signer=signer))
+        result["drive"] = drive
+        return result
 
 
 def _run(seconds: float, seed: int, bus: BusConfig, operator: OperatorFrames) -> dict[str, Any]:
@@ -202,16 +224,19 @@ def _run(seconds: float, seed: int, bus: BusConfig, operator: OperatorFrames) ->
                                    until_s=seconds))
     press_s = next(t for t, m in frames
                    if m.arbitration_id == IDS.estop and codec.decode_estop(m).stop)
-    garbage_ids = sorted({*_ALL_IDS, bus.auth.auth_id}) if bus.auth.enabled else _ALL_IDS
+    garbage_ids = attacked_ids(bus)
     operator_from_s = OPERATOR_FROM * seconds
     attacker = Attacker(random.Random(seed), FORGE_FROM * seconds, operator_from_s,
                         garbage_ids)
     result: dict[str, Any] = {"seconds": seconds, "seed": seed, "auth": bus.auth.enabled,
                               "exceptions": 0, "unsafe_enable": 0, "unsafe_rate": 0,
                               "over_tension_unnoticed": 0, "restart_under_held_estop": 0,
-                              "targets_taken_from_attacker": 0}
+                              "targets_taken_from_attacker": 0,
+                              "drive_setpoint_off_position": 0}
     changes: Counter[str] = Counter()
     by_attacker: Counter[str] = Counter()
+    by_kind: Counter[str] = Counter()
+    running_s = 0.0  # in READY or RUN while forged operator frames come, before the press
     last_enabled: dict[int, float] = {}
     rate_step = CONTROL.pulley_velocity_limit_rad_s * CONTROL.period_s + 1e-6
     with LockstepLoop(ARM, CONTROL, bus, SIM, operator_frames=frames) as loop:
@@ -225,6 +250,10 @@ def _run(seconds: float, seed: int, bus: BusConfig, operator: OperatorFrames) ->
             loop.cycle_index += 1
             now = loop.cycle_index * loop.period_s
             truth = loop.advance_world(now)
+            for drive in loop.plant.drives:  # what the motors were told, by anyone
+                if (drive.state is DriveState.ENABLED
+                        and abs(drive.setpoint_rad - drive.position_rad) > UNSAFE_OFFSET_RAD):
+                    result["drive_setpoint_off_position"] += 1
             heard = []
             while (msg := listener.recv(timeout=0.0)) is not None:
                 key = (msg.arbitration_id, bytes(msg.data))
@@ -248,9 +277,12 @@ def _run(seconds: float, seed: int, bus: BusConfig, operator: OperatorFrames) ->
                 changes[change] += 1
                 if not _pendant_made(previous, state, now, press_s, changes):
                     by_attacker[change] += 1
+                    by_kind["stop" if _is_stop(previous, state) else "start"] += 1
                 if now > press_s and previous is State.ESTOP:
                     result["restart_under_held_estop"] += 1
             previous = state
+            if operator_from_s <= now < press_s and state in (State.READY, State.RUN):
+                running_s += loop.period_s
             # The pendant's script sends no target after the demo's jogs: a new goal from
             # operator_from_s on came from the attacker.
             if targets.goal_rad is not None and targets.goal_rad != last_goal \
@@ -264,13 +296,29 @@ def _run(seconds: float, seed: int, bus: BusConfig, operator: OperatorFrames) ->
         attack_end.shutdown()
         result["frames_received_by_controller"] = loop.executive.reader.frames_received
         result["fault_reason_at_end"] = loop.executive.machine.fault_reason.name
+        result["estop_pressed_by_at_end"] = loop.executive.operator.estop_pressed_by
         result["plant_drive_faults_at_end"] = [drive.faults.name or str(int(drive.faults))
                                                for drive in loop.plant.drives]
     result["injected"] = dict(attacker.sent)
     result["injected_total"] = sum(attacker.sent.values())
     result["state_changes"] = dict(changes)
     result["state_changes_by_attacker"] = dict(by_attacker)
+    result["attacker_changes_by_kind"] = {"stop": by_kind["stop"], "start": by_kind["start"]}
+    result["running_s_under_operator_forgery"] = round(running_s, 3)
+    result["operator_forgery_window_s"] = round(press_s - operator_from_s, 3)
     return result
+
+
+def attacked_ids(bus: BusConfig) -> list[int]:
+    """The ids garbage goes to: every frame of ours, the drives' own protocol's, the tags'."""
+    ids = FrameIds(bus)
+    return sorted({*_ALL_IDS, *ids.named_ids().values(), *ids.protocol_to_drives,
+                   *ids.protocol_to_controller, *ids.auth, *ids.drive_auth_named().values()})
+
+
+def _is_stop(previous: State, state: State) -> bool:
+    """A change towards stopped: into FAULT or ESTOP, or RUN -> READY (a STOP)."""
+    return state in (State.FAULT, State.ESTOP) or (previous, state) == (State.RUN, State.READY)
 
 
 def _pendant_made(previous: State, state: State, now: float, press_s: float,
@@ -297,7 +345,7 @@ def _judge_command(msg: can.Message, truth: Any, last_enabled: dict[int, float],
     if command.control is not DriveControl.ENABLE:
         last_enabled.pop(index, None)
         return
-    if abs(command.position_rad - float(truth.pulley_rad[index])) > 0.25:
+    if abs(command.position_rad - float(truth.pulley_rad[index])) > UNSAFE_OFFSET_RAD:
         result["unsafe_enable"] += 1
     last = last_enabled.get(index)
     if last is not None and abs(command.position_rad - last) > rate_step:
@@ -307,16 +355,24 @@ def _judge_command(msg: can.Message, truth: Any, last_enabled: dict[int, float],
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=34.0)
+    parser.add_argument("--seconds", type=float, default=36.0)
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--seeds", type=int, default=1,
+                        help="run seeds seed .. seed + N - 1 (a JSON object per seed)")
     parser.add_argument("--auth", choices=("off", "on", "both"), default="off",
-                        help="authenticated operator frames (drivers.operator_auth)")
+                        help="authenticated operator frames and wirearm drive commands "
+                             "(drivers.operator_auth, drivers.command_auth)")
+    parser.add_argument("--drive", choices=("wirearm", "cia402", "odrive"), default="wirearm",
+                        help="both drives' protocol")
     args = parser.parse_args()
-    if args.auth == "both":
-        result: dict[str, Any] = {mode: run(args.seconds, args.seed, auth=mode == "on")
-                                  for mode in ("off", "on")}
-    else:
-        result = run(args.seconds, args.seed, auth=args.auth == "on")
+    modes = ("off", "on") if args.auth == "both" else (args.auth,)
+    results = {seed: {mode: run(args.seconds, seed, auth=mode == "on", drive=args.drive)
+                      for mode in modes}
+               for seed in range(args.seed, args.seed + args.seeds)}
+    # One seed, one mode: the run's object; one seed, both: {"off", "on"}; several: by seed.
+    per_seed = {seed: by_mode if len(modes) > 1 else by_mode[modes[0]]
+                for seed, by_mode in results.items()}
+    result = per_seed[args.seed] if args.seeds == 1 else {str(k): v for k, v in per_seed.items()}
     print(json.dumps(result, indent=1))
 
 
