@@ -29,10 +29,15 @@ def consumed_ids(config: BusConfig) -> set[int]:
 
 
 def signed(config: BusConfig, tmp_path: Path) -> BusConfig:
-    key = tmp_path / "pendant.key"
-    key.write_text(bytes(range(32)).hex() + "\n", encoding="ascii")
-    key.chmod(0o600)
-    return dataclasses.replace(config, auth=AuthConfig(enabled=True, key_file=str(key)))
+    """Auth on: the pendant's key, and each wirearm drive's (its commands are signed)."""
+    keys = []
+    for name in ("pendant", "drive1", "drive2"):
+        key = tmp_path / f"{name}.key"
+        key.write_text(bytes(range(32)).hex() + "\n", encoding="ascii")
+        key.chmod(0o600)
+        keys.append(str(key))
+    return dataclasses.replace(config, auth=AuthConfig(enabled=True, key_file=keys[0],
+                                                       drive_key_files=(keys[1], keys[2])))
 
 
 @pytest.mark.parametrize("protocol", protocol_names())
