@@ -148,6 +148,9 @@ class OperatorInput:
             # NONE only keeps the counter in step; it must not cancel a pending RESET.
             if command is not None and command.command is not ControllerCommandKind.NONE:
                 self._pending_command = command.command
+                if self.auth is not None and command.command is ControllerCommandKind.RESET:
+                    # Under auth a command frame gets here only with a verified tag.
+                    self.estops.acknowledge_keyless(self.auth.keys)
             return command is not None
         return self._jog.handle(msg, now) is not None
 

@@ -58,3 +58,31 @@ def test_any_operator_key_signs_a_jog_but_only_its_own_node_releases_an_estop() 
     release, tag = pendant.signed(codec.encode_estop(IDS.estop, EStop(False, PENDANT, 4)))
     assert auth.hold(release) and auth.verify(tag) is release
     assert auth.verified == 3 and auth.rejected == 1
+
+
+def test_a_signed_reset_ends_a_keyless_nodes_press_but_never_a_keyed_one(
+        tmp_path: Path) -> None:
+    """Under auth a press from a node with no key could never be released (its release needs
+    that node's key): the operator's signed RESET ends it; a keyed node's press stays."""
+    operator = OperatorInput.from_config(two_operator_bus(tmp_path))
+    pendant = FrameSigner(KEY, AUTH_ID)
+    stranger = 159
+    operator.handle(codec.encode_estop(IDS.estop, EStop(True, stranger, 1)), 1.0)
+    assert operator.estop_pressed_by == [stranger]
+    unsigned = codec.encode_controller_command(
+        IDS.command, codec.ControllerCommand(codec.ControllerCommandKind.RESET, 1))
+    assert not operator.handle(unsigned, 1.01)  # held for its tag: nothing acknowledged
+    assert operator.estop_pressed_by == [stranger]
+    reset, tag = pendant.signed(codec.encode_controller_command(
+        IDS.command, codec.ControllerCommand(codec.ControllerCommandKind.RESET, 2)))
+    operator.handle(reset, 1.02)
+    assert operator.handle(tag, 1.02)
+    assert operator.estop_pressed_by == [] and not operator.estop_asserted
+    # The second operator node presses: a signed RESET does not end a keyed node's press.
+    operator.handle(codec.encode_estop(IDS.estop, EStop(True, SECOND, 1)), 1.1)
+    operator.handle(codec.encode_estop(IDS.estop, EStop(True, stranger, 2)), 1.1)
+    reset, tag = pendant.signed(codec.encode_controller_command(
+        IDS.command, codec.ControllerCommand(codec.ControllerCommandKind.RESET, 3)))
+    operator.handle(reset, 1.12)
+    assert operator.handle(tag, 1.12)
+    assert operator.estop_pressed_by == [SECOND]
