@@ -23,11 +23,18 @@ import argparse
 import dataclasses
 import math
 import sys
+import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
-from controller.config import load_arm_config
+from benchmarks.tracking_calibration import (
+    PROTRACTOR_RESOLUTION_DEG,
+    PlantCalibration,
+    calibrate_plant,
+)
+from controller.config import ArmConfig, load_arm_config
 from controller.config.paths import default_config_path
 from controller.control_config import ControlConfig, load_control_config
 from controller.control_law import ControlInput, ControlOutput, Mode, TensionController
@@ -69,6 +76,7 @@ wait 3.5
 }
 SETTLE_S = 0.5
 LIMITS = {"tip_rms": 0.03, "tip_max": 0.10, "tension_rms": 0.08, "chatter": 0.02}
+CALIBRATED_TIP_RMS = 0.02  # issue 14's target with configs from `wirearm calibrate`
 
 
 def before_law(control: ControlConfig) -> ControlConfig:
@@ -95,6 +103,8 @@ class Row:
     tension_rms_settled: float
     final_state: str
     wall_s: float
+    estimate_rms: float = math.nan  # wire-kinematic tip estimate minus truth
+    control_rms: float = math.nan   # target minus that estimate (what the loops see)
 
     def meets(self) -> bool:
         return (self.tip_rms <= LIMITS["tip_rms"] and self.tip_max <= LIMITS["tip_max"]
@@ -107,19 +117,24 @@ class Row:
                 f"{self.tip_max:7.3f} {self.tension_rms[0]:6.3f}/{self.tension_rms[1]:5.3f} "
                 f"{self.chatter[0]:6.3f}/{self.chatter[1]:5.3f} {self.min_tension:5.2f} "
                 f"{self.max_tension:6.2f} {self.tip_rms_settled:7.4f} "
-                f"{self.tension_rms_settled:6.3f} {self.final_state:<6} "
+                f"{self.tension_rms_settled:6.3f} {self.estimate_rms:7.4f} "
+                f"{self.control_rms:7.4f} {self.final_state:<6} "
                 f"{'yes' if self.meets() else 'no':<4}{self.wall_s:5.0f}")
 
 
 HEADER = (f"{'plant':<22} {'script':<8} {'law':<6} {'tipRMS':>7} {'tipMax':>7} "
           f"{'T RMS 1/2 (N)':>12} {'chatter 1/2':>12} {'minT':>5} {'maxT':>6} "
-          f"{'~hang tip':>7} {'T':>6} "
+          f"{'~hang tip':>7} {'T':>6} {'est':>7} {'ctl':>7} "
           f"{'final':<6} {'ok':<4}{'wall':>5}")
 
 
-def run_one(variant: PlantVariant, script: str, control: ControlConfig) -> dict[str, object]:
-    arm = load_arm_config(default_config_path("arm.yaml"))
-    sim = apply_variant(load_sim_config(default_config_path("sim.yaml")), arm, variant)
+def run_one(variant: PlantVariant, script: str, control: ControlConfig,
+            arm: ArmConfig | None = None) -> dict[str, object]:
+    """One lock-step run of `script` on `variant`; `arm` the controller's model (default the
+    shipped `configs/arm.yaml`, which also defines the plant's truth through the variant)."""
+    model = load_arm_config(default_config_path("arm.yaml"))
+    sim = apply_variant(load_sim_config(default_config_path("sim.yaml")), model, variant)
+    arm = arm or model
     settings = DemoSettings(duration_s=DURATION_S, lockstep=True, script=script,
                             tip_weight=None)
     result = run_demo(settings, arm, control, load_bus_config(default_config_path("bus.yaml")), sim)
@@ -135,6 +150,10 @@ def run_one(variant: PlantVariant, script: str, control: ControlConfig) -> dict[
                                                                 strict=True) if m is not None]
     summary["settled"] = (math.sqrt(sum(tip) / len(tip)) if tip else math.nan,
                           math.sqrt(sum(tension) / len(tension)) if tension else math.nan)
+    control_error = [(s.target_rad - s.estimate_rad) ** 2 for s in result.samples
+                     if s.state is State.RUN and math.isfinite(s.estimate_rad)]
+    summary["control_rms"] = (math.sqrt(sum(control_error) / len(control_error))
+                              if control_error else math.nan)
     return summary
 
 
@@ -144,9 +163,9 @@ def _pair(value: object) -> tuple[float, float]:
 
 
 def measure(variant: PlantVariant, script_name: str, law: str,
-            control: ControlConfig) -> Row:
+            control: ControlConfig, arm: ArmConfig | None = None) -> Row:
     start = time.perf_counter()
-    summary = run_one(variant, SCRIPTS[script_name], control)
+    summary = run_one(variant, SCRIPTS[script_name], control, arm)
     tip_rms, tip_max = summary["tip_angle_rms_error_rad"], summary["tip_angle_max_error_rad"]
     max_tension = summary["max_tension_n"]
     return Row(variant.name, script_name, law,
@@ -156,7 +175,12 @@ def measure(variant: PlantVariant, script_name: str, law: str,
                float(summary["min_run_tension_n"]),  # type: ignore[arg-type]
                float(max_tension) if isinstance(max_tension, float) else math.nan,
                *_pair(list(summary["settled"])),  # type: ignore[call-overload]
-               str(summary["final_state"]), time.perf_counter() - start)
+               str(summary["final_state"]), time.perf_counter() - start,
+               _number(summary["tip_estimate_rms_error_rad"]), _number(summary["control_rms"]))
+
+
+def _number(value: object) -> float:
+    return float(value) if isinstance(value, float | int) else math.nan
 
 
 def recorded_inputs(control: ControlConfig, seconds: float = 6.0) -> list[ControlInput]:
@@ -215,8 +239,42 @@ def with_keys(control: ControlConfig, settings: Sequence[str]) -> ControlConfig:
     return dataclasses.replace(control, **changes)  # type: ignore[arg-type]
 
 
-def plants(sampled: int) -> list[PlantVariant]:
-    return [*FAMILY, *sampled_family(sampled, seed=14)]
+def plants(sampled: int, seed: int = 14) -> list[PlantVariant]:
+    return [*FAMILY, *sampled_family(sampled, seed=seed)]
+
+
+def run_calibrated(chosen: Sequence[PlantVariant], scripts: Sequence[str],
+                   shipped: ControlConfig, settings: Sequence[str],
+                   zero_from_experiments: bool = False) -> list[Row]:
+    """Per plant: `wirearm calibrate --lockstep` on it (unloaded, once), then every script
+    with the shipped configs (`uncal`) and with the calibrated ones (`cal`), `settings`
+    applied to both control configs."""
+    rows: list[Row] = []
+    calibrations: dict[str, PlantCalibration] = {}
+    with tempfile.TemporaryDirectory(prefix="wirearm-cal-") as root:
+        for variant in chosen:
+            if variant.name not in calibrations:
+                calibrations[variant.name] = calibrate_plant(
+                    variant, Path(root) / variant.name, zero_from_experiments)
+                print(f"  calibrated {variant.name}: {calibrations[variant.name].describe()}",
+                      flush=True)
+            calibration = calibrations[variant.name]
+            for script in scripts:
+                for row in (measure(variant, script, "uncal", shipped),
+                            measure(variant, script, "cal",
+                                    with_keys(calibration.control, settings),
+                                    calibration.arm)):
+                    rows.append(row)
+                    print(row.line(), flush=True)
+    for law in ("uncal", "cal"):
+        mine = [row for row in rows if row.law == law]
+        if not mine:
+            continue
+        good = sum(row.tip_rms <= CALIBRATED_TIP_RMS for row in mine)
+        print(f"{law}: tip RMS <= {CALIBRATED_TIP_RMS} rad on {good} of {len(mine)} runs, "
+              f"mean tip RMS {sum(row.tip_rms for row in mine) / len(mine):.4f} rad, "
+              f"every target met on {sum(row.meets() for row in mine)}")
+    return rows
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -233,8 +291,28 @@ def main(argv: Sequence[str] | None = None) -> int:
                         "e.g. presliding_gain_enabled=false")
     parser.add_argument("--cost-only", action="store_true",
                         help="only the per-update cost of each law")
+    parser.add_argument("--seed", type=int, default=14, help="seed of the sampled plants")
+    parser.add_argument("--calibrated", action="store_true",
+                        help="per plant: calibrate it as `wirearm calibrate --lockstep` does, "
+                        "then the shipped law with shipped (uncal) and calibrated (cal) configs")
+    parser.add_argument("--zero-from-experiments", action="store_true",
+                        help="with --calibrated: the zero pose read in the experiments' start-up "
+                        "(input configs) instead of after one with the calibrated configs")
     args = parser.parse_args(list(argv) if argv is not None else [])
     after = with_keys(load_control_config(default_config_path("control.yaml")), args.set)
+    chosen = [p for p in plants(args.sampled, args.seed)
+              if not args.plants or p.name in args.plants]
+    scripts = args.scripts or sorted(SCRIPTS)
+    if args.calibrated:
+        print(f"tip tracking, lock-step {DURATION_S:g} s per run, shipped law; uncal: shipped "
+              f"configs, cal: `wirearm calibrate --lockstep` configs (zero pose: the simulated "
+              f"protractor read to {PROTRACTOR_RESOLUTION_DEG} deg); target with calibration: "
+              f"tip RMS <= {CALIBRATED_TIP_RMS} rad")
+        for variant in chosen:
+            print(f"  {variant.name}: {variant.describe()}")
+        print(HEADER)
+        run_calibrated(chosen, scripts, after, args.set, args.zero_from_experiments)
+        return 0
     laws = {"before": before_law(after), "after": after}
     inputs = recorded_inputs(after)
     print(f"control-law update, TRACK cycles of a 6 s closed-loop run replayed "
@@ -244,8 +322,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"  {law:<6} median {median:6.1f}  p99 {p99:6.1f}")
     if args.cost_only:
         return 0
-    chosen = [p for p in plants(args.sampled) if not args.plants or p.name in args.plants]
-    scripts = args.scripts or sorted(SCRIPTS)
     print(f"tip tracking, lock-step {DURATION_S:g} s per run, shipped uncalibrated configs; "
           f"targets: tip RMS <= {LIMITS['tip_rms']} rad, max <= {LIMITS['tip_max']} rad, "
           f"tension RMS <= {LIMITS['tension_rms']} N, chatter <= {LIMITS['chatter']} N")

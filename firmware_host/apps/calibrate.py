@@ -202,6 +202,34 @@ def run_lockstep(arm: ArmConfig, control: ControlConfig, bus_config: BusConfig,
         return session.result()
 
 
+def zero_pose_after_startup(arm: ArmConfig, control: ControlConfig, bus_config: BusConfig,
+                            sim_config: SimConfig, timeout_s: float = 20.0) -> float:
+    """The simulated protractor's reading (rad) of the tip angle at the pulley zero of one
+    start-up with `arm` and `control` (the calibrated configs) on the simulated plant.
+
+    Routing friction holds the arm at the end of pretension wherever the wires' last motion
+    left it, and that motion is the tension PI's, whose gain is the configured compliance: the
+    calibrated one makes it run at its designed speed instead of the input config's, and on a
+    high-friction routing the arm then stands up to 2 deg elsewhere (stiff-heavy-sticky,
+    docs/calibration.md). A zero pose read in the experiments' start-up (input configs) is
+    stale for every start-up with the configs it goes into, so it is read in one of those.
+    """
+    control = with_auto_run(control)  # READY once the zero is taken
+    rng = np.random.default_rng(sim_config.seed + 7919)
+    with LockstepLoop(arm, control, bus_config, sim_config) as loop:
+        try:
+            while not loop.executive.controller.zeroed:
+                report, truth = loop.step()
+                if report.state in (State.FAULT, State.ESTOP) or report.time_s > timeout_s:
+                    raise CalibrationAbortedError(
+                        f"zero-pose start-up with the calibrated configs ended in "
+                        f"{report.state.name} ({report.fault.name}) at {report.time_s:.1f} s; "
+                        "nothing was written")
+            return float(truth.tip.angle_rad + PROTRACTOR_STD_RAD * rng.standard_normal())
+        finally:
+            loop.executive.shutdown(loop.cycle_index * loop.period_s)
+
+
 def run_on_bus(executive: Executive, program: ExperimentProgram, period_s: float, *,
                zero_pose_rad: float | None, progress: ProgressCallback | None = None,
                timeout_s: float = 120.0) -> ExperimentRun:

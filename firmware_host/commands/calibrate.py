@@ -19,6 +19,7 @@ from typing import Any
 from controller.calibration.fit import StaticsFit, fit_statics
 from controller.calibration.points import FitPoints
 from controller.calibration.result import (
+    Calibrated,
     FitRefusedError,
     calibrated_configs,
     check_fit,
@@ -35,6 +36,7 @@ from firmware_host.apps.calibrate import (
     run_lockstep,
     run_on_bus,
     with_auto_run,
+    zero_pose_after_startup,
 )
 from firmware_host.commands.common import (
     LoopConfigs,
@@ -128,6 +130,11 @@ def run(args: argparse.Namespace) -> int:
         zero_std = math.radians(args.zero_pose_std_deg)
         calibrated = calibrated_configs(configs.arm, configs.control, fit,
                                         experiment_run.zero_pose_tip_angle_rad, zero_std)
+        if args.lockstep and zero_pose is None and not args.no_protractor:
+            # The protractor is read again after a start-up with the calibrated configs: the
+            # pose friction leaves at the zero depends on them (firmware_host.apps.calibrate).
+            calibrated = calibrated_configs(configs.arm, configs.control, fit, _zero_pose_read(
+                args, configs, calibrated), zero_std)
         summary["parameters"] = calibrated.parameters
         where = "lock-step simulated plant" if args.lockstep else f"{args.interface} bus"
         texts = output.render(calibrated, f"{args.arm_config}, {args.control_config}",
@@ -136,6 +143,10 @@ def run(args: argparse.Namespace) -> int:
         summary["refused"] = str(err)
         _emit(args, summary, error=str(err))
         return 3
+    except CalibrationAbortedError as err:  # the zero-pose start-up faulted
+        summary["refused"] = err.reason
+        _emit(args, summary, error=err.reason)
+        return err.exit_code
     summary["out_dir"] = str(args.out)
     summary["written"] = True
     output.write(args.out, texts, summary, fit, points)
@@ -176,6 +187,14 @@ def _experiments(args: argparse.Namespace, configs: LoopConfigs, zero_pose: floa
                           progress=progress.update, timeout_s=args.timeout)
     finally:
         bus.shutdown()
+
+
+def _zero_pose_read(args: argparse.Namespace, configs: LoopConfigs,
+                    calibrated: Calibrated) -> float:
+    from sim.config import load_sim_config
+
+    return zero_pose_after_startup(calibrated.arm, calibrated.control, configs.bus,
+                                   load_sim_config(args.sim_config))
 
 
 def _fit_summary(fit: StaticsFit, points: list[FitPoints],
