@@ -45,7 +45,7 @@ known_tip_fex_n: 0.0
 known_tip_fey_n: 0.0
 known_tip_me_nm: 0.0
 zero_pose_tip_angle_rad: null  # the rig's tip angle at the pulley zero, measured once; null: model
-zero_pose_anchor_enabled: true  # no measured zero: the wires since both got taut check it
+zero_pose_anchor_enabled: true  # the wires since both got taut check the zero (a weight hung meanwhile)
 zero_pose_weight_threshold_n: 0.05  # ... and a tip force above this is a weight hung meanwhile
 safe_action: pretension        # hold | pretension (only after faults that leave the devices healthy)
 safe_slew_rad_s: 1.0

@@ -142,7 +142,7 @@ class ControlConfig:
         "measured once on the rig (camera, protractor); null: assume the model's equilibrium "
         "at the pretension. The wire-kinematic tip estimate is relative to this pose")
     zero_pose_anchor_enabled: bool = spec(
-        default=True, doc="without a measured zero pose: check the statics' zero pose against "
+        default=True, doc="check the zero pose (the statics', or the measured one) against "
         "the wire kinematics since pretension first made both wires taut; a tip weight hung "
         "during pretension (a force above zero_pose_weight_threshold_n) moves the zero pose "
         "to where the wires say and starts the load observer from that force")

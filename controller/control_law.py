@@ -116,14 +116,17 @@ class TensionController:
         self._pretension_phase.stop()
         filtered = self._pi.filtered_tension_n
         self._correction.observer.reset()
-        if (filtered is not None and self.control.zero_pose_tip_angle_rad is None
-                and not self._anchor_zero(filtered)
+        # A weight hung during pretension moves the zero pose, a measured (unloaded) one too.
+        anchored = filtered is not None and self._anchor_zero(filtered)
+        measured = not anchored and self.control.zero_pose_tip_angle_rad is not None
+        if (filtered is not None and not anchored and not measured
                 and self.control.friction_compensation_enabled):
             self._zero_from_tensions(filtered)
         self._solution = self.inverse.solve(Target.tip_angle(self.reference_tip_angle_rad),
                                             self._correction.load)
         if filtered is not None:
-            self._correction.take_zero(self._reference_theta, filtered, self._solution.stop_side)
+            self._correction.take_zero(self._reference_theta, filtered, self._solution.stop_side,
+                                       measured)
 
     def _anchor_zero(self, cell_tension_n: Pair) -> bool:
         """The zero pose from the engagement pose and the wires' travel since

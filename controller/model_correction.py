@@ -161,11 +161,15 @@ class ModelCorrection:
         return self.friction_scale.zero_offset_rad if self.identify_on else 0.0
 
     def take_zero(self, theta_rad: FloatArray, cell_tension_n: Pair,
-                  stop_side: np.ndarray) -> None:
-        """The zero pose is taken: how its tip moves per unit of mu's relative error."""
+                  stop_side: np.ndarray, measured: bool = False) -> None:
+        """The zero pose is taken: how its tip moves per unit of mu's relative error
+        (`measured`: the zero pose is the configured measurement, not the statics')."""
         self.friction_scale.reset()
         self._exponent = 1.0
-        if not self.identify_on:
+        self.friction_scale.zero_regressor_rad = 0.0
+        if not self.identify_on or measured:
+            # A measured zero pose is where the arm stood, whatever mu is: only a zero taken
+            # from the statics at the friction-held tensions moves with mu's error (h = 0).
             return
         arm_tension = self.arm_tension(cell_tension_n)
         at_zero = sensitivity_at(self.model, theta_rad, arm_tension, self._load, stop_side)
