@@ -130,3 +130,22 @@ def test_friction_compensation_asks_the_cells_for_the_arm_tension_over_the_ratio
     assert output.desired_tension_n[0] == pytest.approx(solution.tension_n[0] * capstan)
     assert output.desired_tension_n[1] == pytest.approx(
         max(solution.tension_n[1] / capstan, CONTROL.min_tension_n))
+
+
+def test_a_measured_zero_pose_takes_no_offset_from_the_friction_identification(
+        arm: ArmConfig) -> None:
+    # The estimate's offset eps * h is how the statics' zero pose moves with mu's error; a
+    # measured zero pose is where the arm stood whatever mu is, so eps must not move it.
+    unanchored = dataclasses.replace(CONTROL, zero_pose_anchor_enabled=False)
+    offsets = []
+    for measured in (None, TensionController(arm, unanchored).reference_tip_angle_rad):
+        law = TensionController(arm, dataclasses.replace(unanchored,
+                                                         zero_pose_tip_angle_rad=measured))
+        for _ in range(50):  # wire 1 above the pretension pays out, wire 2 reels in
+            law.update(ControlInput(Mode.PRETENSION, 0.0, (2.5, 1.5), True, (1.0, -1.0)), 0.002)
+        law.take_zero()
+        law._correction.friction_scale.scale = 0.5  # mu learnt 1.5x the configured one
+        offsets.append(law._correction.zero_offset_rad)
+    statics_zero, measured_zero = offsets
+    assert abs(statics_zero) > 1e-3
+    assert measured_zero == 0.0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -83,14 +84,19 @@ def test_the_friction_scale_is_learnt_at_reversals_and_a_hung_weight_does_not_te
     assert still.scale == 0.0
 
 
-def test_a_weight_hung_during_pretension_is_in_the_zero_pose() -> None:
+@pytest.mark.parametrize("measured_zero", [False, True])
+def test_a_weight_hung_during_pretension_is_in_the_zero_pose(measured_zero: bool) -> None:
     """stiff-wide-rigid hangs 20 g at 1.0 s, during the pretension ramp: the estimate stood
-    0.59 rad off the truth for the whole run when the zero came from the statics alone."""
+    0.59 rad off the truth for the whole run when the zero came from the statics alone, and
+    0.62 rad with a zero pose measured unloaded (as `wirearm calibrate` measures it)."""
     arm = load_arm_config(REPO / "configs" / "arm.yaml")
     sim = apply_variant(load_sim_config(REPO / "configs" / "sim.yaml"), arm,
                         variant_by_name("stiff-wide-rigid"))
+    control = CONTROL
+    if measured_zero:  # the unloaded arm's pose (-0.40 rad on this plant), as a protractor read it
+        control = dataclasses.replace(CONTROL, zero_pose_tip_angle_rad=math.radians(-23.0))
     settings = DemoSettings(duration_s=2.2, lockstep=True, script="wait 3.0", tip_weight=None)
-    result = run_demo(settings, arm, CONTROL, load_bus_config(REPO / "configs" / "bus.yaml"),
+    result = run_demo(settings, arm, control, load_bus_config(REPO / "configs" / "bus.yaml"),
                       sim)
     running = [s for s in result.samples if s.state is State.RUN]
     assert running, "never reached RUN"
