@@ -15,6 +15,13 @@ law can meet in zero time, tip and tension RMS again without the 0.5 s after the
 (`~hang`). Targets (issue 14): tip RMS <= 0.03 rad, max <= 0.10
 rad, tension RMS <= 0.08 N, chatter <= 0.02 N, no fault, no slack wire. A lock-step run of
 14 s costs ~10-25 s here; `--plants` and `--scripts` pick a subset.
+
+`--calibrated`: per plant, `wirearm calibrate --lockstep` on it first (unloaded, once per run:
+benchmarks.tracking_calibration), then the shipped law with the shipped configs (`uncal`) and
+with the calibrated ones (`cal`); the columns add the wire estimate's RMS error against the
+truth (`est`) and the control error target - estimate (`ctl`). Issue 14's target there: tip
+RMS <= 0.02 rad (docs/calibration.md, "What calibration buys"). `--seed` picks the sampled
+plants' seed (15, 16: plants nobody tuned on).
 """
 
 from __future__ import annotations
