@@ -13,7 +13,12 @@ from controller.config import load_arm_config
 from controller.control_config import load_control_config
 from controller.control_law import TensionController
 from controller.experiment import ExperimentPlan, ProgramStatus
-from firmware_host.apps.calibrate import CalibrationAbortedError, run_lockstep, with_auto_run
+from firmware_host.apps.calibrate import (
+    CalibrationAbortedError,
+    run_lockstep,
+    with_auto_run,
+    zero_pose_after_startup,
+)
 from firmware_host.cli import main
 from tests.conftest import REPO
 from tests.loop_support import ARM, BUS, CONTROL, SIM
@@ -96,6 +101,11 @@ def test_lockstep_calibration_writes_loadable_configs_close_to_the_plant(tmp_pat
     friction = summary["parameters"]["routing_friction_exponent"]["value"]
     assert friction == pytest.approx(SIM.friction.coefficient * math.pi / 2, rel=0.05)
     assert control.zero_pose_tip_angle_rad is not None
+    # Read after a start-up with the calibrated configs (where friction leaves the arm
+    # depends on them), not the experiments' own: the same simulated protractor, so the
+    # same reading.
+    assert control.zero_pose_tip_angle_rad == pytest.approx(
+        zero_pose_after_startup(arm, control, BUS, SIM), abs=1e-9)
     assert "fitted by wirearm calibrate" in (out / "arm.yaml").read_text(encoding="utf-8")
 
 
