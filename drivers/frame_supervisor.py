@@ -153,9 +153,17 @@ class FrameSupervisor(Generic[V]):
             # Silence, not staleness, resets the counter: rejected repeats count as heard, so
             # a frozen sender can never come back as a "first" frame (the stale test, inline).
             heard_s, self._heard_s = self._heard_s, now
+            check = self.counter
             if heard_s is None or now - heard_s > self.stale_after_s:
-                self.counter.last = None
-            reason = self.counter.check(counter_of(value), now)
+                check.last = None
+            # `check.check`'s usual case inline (an advance by 1..max_step from a counter
+            # it has); a first frame, a repeat or a jump goes to the method, same verdicts.
+            counter, last = counter_of(value), check.last
+            if last is not None and 0 < (counter - last) % COUNTER_MODULO <= check.max_step:
+                check.last, check._candidate = counter, None
+                reason = None
+            else:
+                reason = check.check(counter, now)
             if reason is not None:
                 if reason is RejectReason.COUNTER_REPEAT and msg.data != self._latest_data:
                     reason = RejectReason.COUNTER_CONFLICT

@@ -26,6 +26,7 @@ Unpack = Callable[[int, bytes | bytearray], list[float]]
 Pack = Callable[[int, Sequence[float]], bytes]
 
 _CODES = {8: "b", 16: "h", 32: "i", 64: "q"}
+_CRC_BYTES = tuple(bytes((value,)) for value in range(256))
 
 
 def _fields(layout: Layout) -> dict[int, tuple[int, str]] | None:
@@ -146,7 +147,9 @@ def compile_pack(layout: Layout, reference: Pack) -> Pack:
         packer = struct.Struct(_format(fields, payload_bytes))
         arguments = ", ".join(" | ".join(parts[offset]) for offset in sorted(parts))
         source.append(f"    payload = _fields.pack({arguments})")
-    source.append("    return payload + bytes((_frame_crc(frame_id, payload),))"
+    # The CRC byte from a table of the 256 one-byte strings, not a tuple and bytes per frame
+    source.append("    return payload + _crc_byte[_frame_crc(frame_id, payload)]"
                   if layout.protected else "    return payload")
     return _compile(source, "pack", layout, {  # type: ignore[return-value]
-        "_reference": reference, "_fields": packer, "_frame_crc": frame_crc})
+        "_reference": reference, "_fields": packer, "_frame_crc": frame_crc,
+        "_crc_byte": _CRC_BYTES})

@@ -164,6 +164,8 @@ def _values(layout: Layout, msg: can.Message) -> list[float]:
 _UNPACK_DRIVE_STATUS = DRIVE_STATUS.compiled.unpack
 _PACK_DRIVE_COMMAND = DRIVE_COMMAND.compiled.pack
 _UNPACK_TENSION = TENSION.compiled.unpack
+_PACK_DRIVE_STATUS = DRIVE_STATUS.compiled.pack
+_PACK_TENSION = TENSION.compiled.pack
 
 
 class _EnumTable(Generic[E]):
@@ -218,9 +220,21 @@ def decode_drive_command(msg: can.Message) -> DriveCommand:
 
 
 def encode_drive_status(frame_id: int, status: DriveStatus) -> can.Message:
-    return _message(DRIVE_STATUS, frame_id, (
-        status.position_rad, status.velocity_rad_s, int(status.state), int(status.faults),
-        status.accepted_counter, status.counter))
+    return encode_drive_status_fields(frame_id, status.position_rad, status.velocity_rad_s,
+                                      status.state, status.faults, status.accepted_counter,
+                                      status.counter)
+
+
+def encode_drive_status_fields(frame_id: int, position_rad: float, velocity_rad_s: float,
+                               state: DriveState, faults: DriveFault | int,
+                               accepted_counter: int, counter: int) -> can.Message:
+    """`encode_drive_status` without the `DriveStatus`: a simulated drive sends one every
+    tick, and the frozen value costs about as much as the rest of the encode."""
+    if not 0 <= frame_id <= 0x7FF:  # `_message`, with the layout's packer bound once
+        raise FrameEncodeError(f"frame id 0x{frame_id:x} is not an 11-bit standard id")
+    data = _PACK_DRIVE_STATUS(frame_id, (position_rad, velocity_rad_s, int(state), int(faults),
+                                         accepted_counter, counter))
+    return can.Message(arbitration_id=frame_id, is_extended_id=False, data=data)
 
 
 def drive_status_fields(msg: can.Message) -> list[Any]:
@@ -239,7 +253,16 @@ def decode_drive_status(msg: can.Message) -> DriveStatus:
 
 
 def encode_tension(frame_id: int, tension: Tension) -> can.Message:
-    return _message(TENSION, frame_id, (tension.tension_n, int(tension.flags), tension.counter))
+    return encode_tension_fields(frame_id, tension.tension_n, tension.flags, tension.counter)
+
+
+def encode_tension_fields(frame_id: int, tension_n: float, flags: TensionFlag | int,
+                          counter: int) -> can.Message:
+    """`encode_tension` without the `Tension` (a simulated cell sends one every tick)."""
+    if not 0 <= frame_id <= 0x7FF:
+        raise FrameEncodeError(f"frame id 0x{frame_id:x} is not an 11-bit standard id")
+    data = _PACK_TENSION(frame_id, (tension_n, int(flags), counter))
+    return can.Message(arbitration_id=frame_id, is_extended_id=False, data=data)
 
 
 def tension_fields(msg: can.Message) -> list[Any]:

@@ -19,12 +19,10 @@ from drivers.wirearm_codec import (
     DriveControl,
     DriveFault,
     DriveState,
-    DriveStatus,
-    Tension,
     TensionFlag,
     decode_drive_command,
-    encode_drive_status,
-    encode_tension,
+    encode_drive_status_fields,
+    encode_tension_fields,
     next_counter,
 )
 from sim.config import DriveSimConfig, LoadCellSimConfig
@@ -199,9 +197,10 @@ class SimDrive:
         if now_s - self._rejected_s <= self.config.rejected_flag_hold_s:
             faults |= DriveFault.COMMAND_REJECTED
         self._status_counter = next_counter(self._status_counter)
-        status = DriveStatus(self.measured_position_rad(), round(self.velocity_rad_s, 3),
-                             self.state, faults, self._accepted_counter, self._status_counter)
-        return encode_drive_status(self.status_id, status)
+        # the fields straight to the codec: a `DriveStatus` per tick cost ~1 us of ~4
+        return encode_drive_status_fields(
+            self.status_id, self.measured_position_rad(), round(self.velocity_rad_s, 3),
+            self.state, faults, self._accepted_counter, self._status_counter)
 
 
 class SimLoadCell:
@@ -254,4 +253,4 @@ class SimLoadCell:
 
     def frame(self) -> can.Message:
         self._counter = next_counter(self._counter)
-        return encode_tension(self.frame_id, Tension(self.reading_n, self.flags, self._counter))
+        return encode_tension_fields(self.frame_id, self.reading_n, self.flags, self._counter)
