@@ -182,10 +182,10 @@ class _EnumTable(Generic[E]):
                 members.append(kind(raw))
             except ValueError:
                 members.append(None)
-        self._members = tuple(members)
+        self.members = tuple(members)  # indexed by the raw value (an int: unpack's scale 1)
 
     def __call__(self, raw: float) -> E:
-        member = self._members[int(raw)]
+        member = self.members[int(raw)]
         if member is None:
             raise FrameError(RejectReason.OUT_OF_RANGE, f"{self._layout.name}: {int(raw)} is "
                                                         f"not a {self._kind.__name__}")
@@ -197,6 +197,9 @@ _DRIVE_STATE = _EnumTable(DriveState, DRIVE_STATUS, "state")
 _DRIVE_FAULTS = _EnumTable(DriveFault, DRIVE_STATUS, "faults")
 _TENSION_FLAGS = _EnumTable(TensionFlag, TENSION, "flags")
 _COMMAND_KIND = _EnumTable(ControllerCommandKind, CONTROLLER_COMMAND, "command")
+_STATE_MEMBERS = _DRIVE_STATE.members
+_FAULT_MEMBERS = _DRIVE_FAULTS.members
+_FLAG_MEMBERS = _TENSION_FLAGS.members
 
 
 def encode_drive_command(frame_id: int, command: DriveCommand) -> can.Message:
@@ -242,8 +245,12 @@ def drive_status_fields(msg: can.Message) -> list[Any]:
     what a drive driver keeps of every status frame (building the frozen value costs more
     than the decode). Checked and converted alike: state and faults as their enum members."""
     fields: list[Any] = _UNPACK_DRIVE_STATUS(msg.arbitration_id, msg.data)
-    fields[2] = _DRIVE_STATE(fields[2])
-    fields[3] = _DRIVE_FAULTS(fields[3])
+    # The tables' lookups inline (a call of each table costs more than its lookup); a raw
+    # value that is no member goes to the table, which raises as before.
+    state = _STATE_MEMBERS[fields[2]]
+    fields[2] = _DRIVE_STATE(fields[2]) if state is None else state
+    faults = _FAULT_MEMBERS[fields[3]]
+    fields[3] = _DRIVE_FAULTS(fields[3]) if faults is None else faults
     return fields
 
 
@@ -269,7 +276,8 @@ def tension_fields(msg: can.Message) -> list[Any]:
     """`decode_tension` as the list of its fields in order (flags a `TensionFlag`), without the
     `Tension`: what a load-cell driver keeps of every frame."""
     fields: list[Any] = _UNPACK_TENSION(msg.arbitration_id, msg.data)
-    fields[1] = _TENSION_FLAGS(fields[1])
+    flags = _FLAG_MEMBERS[fields[1]]
+    fields[1] = _TENSION_FLAGS(fields[1]) if flags is None else flags
     return fields
 
 
