@@ -69,13 +69,17 @@ class Watchdog:
             return FaultReason.BUS_OFF
         (health1, health2), (state1, state2) = snapshot.drive_health, snapshot.drive_states
         faulted, stale, enabled = HealthState.FAULTED, HealthState.STALE, DriveState.ENABLED
-        for health, state in ((health1, state1), (health2, state2)):
-            if health is faulted:
-                return FaultReason.DRIVE_FAULT
-            if health is stale:
-                return FaultReason.DRIVE_STALE
-            if drives_enabled and state is not enabled:
-                return FaultReason.DRIVE_FAULT
+        # Both drives fine (the usual cycle) in one test; otherwise drive 1's tests, then
+        # drive 2's, in that order (the pairs' loop, which builds its tuples only here).
+        if (health1 is faulted or health1 is stale or health2 is faulted or health2 is stale
+                or (drives_enabled and (state1 is not enabled or state2 is not enabled))):
+            for health, state in ((health1, state1), (health2, state2)):
+                if health is faulted:
+                    return FaultReason.DRIVE_FAULT
+                if health is stale:
+                    return FaultReason.DRIVE_STALE
+                if drives_enabled and state is not enabled:
+                    return FaultReason.DRIVE_FAULT
         if drives_enabled and self._not_following(commanded_rad, snapshot.pulley_angle_rad):
             return FaultReason.FOLLOWING_ERROR
         cell1, cell2 = snapshot.load_cell_health
@@ -107,12 +111,11 @@ class Watchdog:
                        measured: tuple[float | None, float | None]) -> bool:
         """A pulley that stays far from its command: stuck, jammed or overloaded."""
         behind = False
-        if command is not None:
+        if command is not None:  # the pair unrolled (no zip per cycle)
             limit = self.control.following_error_limit_rad
-            for c, m in zip(command, measured, strict=True):
-                if m is not None and abs(c - m) > limit:
-                    behind = True
-                    break
+            (command1, command2), (measured1, measured2) = command, measured
+            behind = ((measured1 is not None and abs(command1 - measured1) > limit)
+                      or (measured2 is not None and abs(command2 - measured2) > limit))
         self._following_cycles = self._following_cycles + 1 if behind else 0
         return self._following_cycles >= FOLLOWING_CYCLES
 
@@ -121,12 +124,13 @@ class Watchdog:
         """A tension far from what the loop asks, persistently: a pulley that cannot pay out
         or reel in (jammed, overloaded), long before its following error shows."""
         off = False
-        if tracking and desired is not None:
+        if tracking and desired is not None:  # the pair unrolled (no zip per cycle)
             limit = self.control.tension_error_fault_n
-            for d, m in zip(desired, measured, strict=True):
-                if m is not None and math.isfinite(d) and abs(d - m) > limit:
-                    off = True
-                    break
+            (desired1, desired2), (measured1, measured2) = desired, measured
+            off = ((measured1 is not None and math.isfinite(desired1)
+                    and abs(desired1 - measured1) > limit)
+                   or (measured2 is not None and math.isfinite(desired2)
+                       and abs(desired2 - measured2) > limit))
         self._tension_error_cycles = self._tension_error_cycles + 1 if off else 0
         return self._tension_error_cycles >= TENSION_ERROR_CYCLES
 
