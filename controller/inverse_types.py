@@ -49,7 +49,15 @@ class Target:
 
     @classmethod
     def tip_angle(cls, angle_rad: float) -> Target:
-        return cls(TargetKind.TIP_ANGLE, (float(angle_rad),))
+        value = float(angle_rad)
+        if cls is not Target or not math.isfinite(value):
+            return cls(TargetKind.TIP_ANGLE, (value,))  # the checks, and their error
+        # The control loop's target, once per cycle: stored as `solution_of` stores a
+        # solution (one `__dict__` instead of `__init__`'s two `object.__setattr__` and
+        # `__post_init__`, whose checks a finite angle passes). The same frozen instance.
+        target = _new_instance(Target)
+        _store(target, "__dict__", {"kind": TargetKind.TIP_ANGLE, "value": (value,)})
+        return target
 
     @classmethod
     def tip_x(cls, x_m: float) -> Target:

@@ -10,6 +10,7 @@ import math
 import pytest
 
 from controller.control_types import ControlInput, ControlOutput, Mode, input_of, output_of
+from controller.inverse_types import Target, TargetKind
 from controller.kinematics import TipPose, tip_pose_of
 
 
@@ -53,3 +54,15 @@ def test_tip_pose_of_is_tip_pose() -> None:
     assert set(vars(fast)) == {f.name for f in dataclasses.fields(TipPose)}
     with pytest.raises(dataclasses.FrozenInstanceError):
         fast.x_m = 0.0  # type: ignore[misc]
+
+
+def test_tip_angle_target_is_target() -> None:
+    fast = Target.tip_angle(0.25)
+    slow = Target(TargetKind.TIP_ANGLE, (0.25,))
+    assert fast == slow and hash(fast) == hash(slow) and type(fast) is Target
+    assert set(vars(fast)) == {f.name for f in dataclasses.fields(Target)}
+    assert fast.kind is TargetKind.TIP_ANGLE and fast.value == (0.25,)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fast.value = (0.0,)  # type: ignore[misc]
+    with pytest.raises(ValueError, match="finite"):  # still checked on the fast path
+        Target.tip_angle(math.nan)
