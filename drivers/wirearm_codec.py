@@ -165,6 +165,7 @@ _UNPACK_DRIVE_STATUS = DRIVE_STATUS.compiled.unpack
 _PACK_DRIVE_COMMAND = DRIVE_COMMAND.compiled.pack
 _UNPACK_TENSION = TENSION.compiled.unpack
 _PACK_DRIVE_STATUS = DRIVE_STATUS.compiled.pack
+_UNPACK_DRIVE_COMMAND = DRIVE_COMMAND.compiled.unpack
 _PACK_TENSION = TENSION.compiled.pack
 
 
@@ -198,6 +199,7 @@ _DRIVE_FAULTS = _EnumTable(DriveFault, DRIVE_STATUS, "faults")
 _TENSION_FLAGS = _EnumTable(TensionFlag, TENSION, "flags")
 _COMMAND_KIND = _EnumTable(ControllerCommandKind, CONTROLLER_COMMAND, "command")
 _STATE_MEMBERS = _DRIVE_STATE.members
+_CONTROL_MEMBERS = _DRIVE_CONTROL.members
 _FAULT_MEMBERS = _DRIVE_FAULTS.members
 _FLAG_MEMBERS = _TENSION_FLAGS.members
 
@@ -217,9 +219,18 @@ def encode_drive_command_fields(frame_id: int, position_rad: float, velocity_rad
     return can.Message(arbitration_id=frame_id, is_extended_id=False, data=data)
 
 
+def drive_command_fields(msg: can.Message) -> list[Any]:
+    """`decode_drive_command` as the list of its fields in order (control a `DriveControl`),
+    without the `DriveCommand`: what a simulated drive reads of every command frame."""
+    fields: list[Any] = _UNPACK_DRIVE_COMMAND(msg.arbitration_id, msg.data)
+    control = _CONTROL_MEMBERS[fields[2]]
+    fields[2] = _DRIVE_CONTROL(fields[2]) if control is None else control
+    return fields
+
+
 def decode_drive_command(msg: can.Message) -> DriveCommand:
-    position, velocity, control, counter = _values(DRIVE_COMMAND, msg)
-    return DriveCommand(position, velocity, _DRIVE_CONTROL(control), int(counter))
+    position, velocity, control, counter = drive_command_fields(msg)
+    return DriveCommand(position, velocity, control, int(counter))
 
 
 def encode_drive_status(frame_id: int, status: DriveStatus) -> can.Message:

@@ -7,6 +7,7 @@ Nothing here reads a clock: every method takes `now_s` from the plant.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import can
 import numpy as np
@@ -15,12 +16,11 @@ from drivers.command_auth import CommandVerifier
 from drivers.errors import FrameError
 from drivers.wirearm_codec import (
     COUNTER_MODULO,
-    DriveCommand,
     DriveControl,
     DriveFault,
     DriveState,
     TensionFlag,
-    decode_drive_command,
+    drive_command_fields,
     encode_drive_status_fields,
     encode_tension_fields,
     next_counter,
@@ -72,14 +72,14 @@ class SimDrive:
     def handle(self, msg: can.Message, now_s: float) -> bool:
         """A DriveCommand for this drive: CRC and counter checked; True if it was accepted.
         With a verifier it waits for its tag instead (`handle_auth`)."""
-        try:
-            command = decode_drive_command(msg)
+        try:  # the fields, not a `DriveCommand`: one frame per drive every tick
+            fields = drive_command_fields(msg)
         except FrameError:
             return self._reject(now_s)
         if self.verifier is not None:
             self.verifier.hold(msg)
             return False
-        return self._accept(command, now_s)
+        return self._accept(fields, now_s)
 
     def handle_auth(self, msg: can.Message, now_s: float) -> bool:
         """This drive's DriveAuth frame: the held command it verifies is taken (True)."""
@@ -88,19 +88,21 @@ class SimDrive:
         verified = self.verifier.verify(msg)
         if verified is None:
             return False
-        return self._accept(decode_drive_command(verified), now_s)
+        return self._accept(drive_command_fields(verified), now_s)
 
-    def _accept(self, command: DriveCommand, now_s: float) -> bool:
+    def _accept(self, fields: list[Any], now_s: float) -> bool:
+        """A command's fields (`drive_command_fields`), counter checked, then applied."""
+        position_rad, velocity_rad_s, control, counter = fields
         if self._last_counter is not None:
-            step = (command.counter - self._last_counter) % COUNTER_MODULO
+            step = (counter - self._last_counter) % COUNTER_MODULO
             if not 1 <= step <= self.config.max_counter_step:
-                self._last_counter = command.counter  # re-synchronise, as the drivers do
+                self._last_counter = counter  # re-synchronise, as the drivers do
                 return self._reject(now_s)
-        self._last_counter = command.counter
-        self._accepted_counter = command.counter
+        self._last_counter = counter
+        self._accepted_counter = counter
         self._last_valid_s = now_s
         self.commands_accepted += 1
-        self._apply(command.control, command.position_rad, command.velocity_rad_s)
+        self._apply(control, position_rad, velocity_rad_s)
         return True
 
     def _reject(self, now_s: float) -> bool:
