@@ -65,7 +65,7 @@ def encode_frame(msg: can.Message) -> bytes:
              | (_ERROR if msg.is_error_frame else 0) | (_FD if msg.is_fd else 0)
              | (_BRS if msg.bitrate_switch else 0)
              | (_ESI if msg.error_state_indicator else 0))
-    return HEADER.pack(msg.arbitration_id, flags, msg.dlc) + bytes(msg.data)
+    return HEADER.pack(msg.arbitration_id, flags, msg.dlc) + msg.data  # bytes + buffer: bytes
 
 
 def decode_frame(datagram: bytes, timestamp: float, channel: str) -> can.Message:
@@ -103,12 +103,14 @@ class IpcBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """Send one frame; wait up to `timeout` s for buffer space (None: forever, 0: not)."""
         datagram = encode_frame(msg)
-        deadline = None if timeout is None else time.monotonic() + timeout
+        deadline = None  # taken at the first full buffer: a send that fits needs no clock
         while True:
             try:
                 self._sock.send(datagram)
                 return
             except BlockingIOError as err:
+                if timeout is not None and deadline is None:
+                    deadline = time.monotonic() + timeout
                 remaining = None if deadline is None else deadline - time.monotonic()
                 if remaining is not None and remaining <= 0.0:
                     raise can.CanOperationError("Transmit buffer full (IPC socket)",
@@ -121,25 +123,39 @@ class IpcBus(can.BusABC):
                 raise can.CanOperationError(f"IPC send failed: {err}",
                                             error_code=err.errno) from err
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """`BusABC.recv`; a read that does not wait (`timeout` <= 0, a drain's) with no
+        software filters reads the socket directly: the base's retry loop, clock and filter
+        test have nothing to do there (and its level-9 "Received" log line is not written)."""
+        if timeout is None or timeout > 0.0 or self._filters is not None:
+            return super().recv(timeout)
+        return self._read_waiting()
+
+    def _read_waiting(self) -> can.Message | None:
+        """The next frame if one is waiting, else None; never blocks."""
+        try:
+            datagram = self._sock.recv(MAX_DATAGRAM)
+        except BlockingIOError:
+            return None
+        except OSError as err:
+            raise can.CanOperationError(f"IPC receive failed: {err}",
+                                        error_code=err.errno) from err
+        if not datagram:  # every frame has a header: an empty read is the peer closing
+            raise can.CanOperationError("IPC peer closed the link")
+        return decode_frame(datagram, time.monotonic(), self._channel)
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
-            try:
-                datagram = self._sock.recv(MAX_DATAGRAM)
-            except BlockingIOError:
-                remaining = None if deadline is None else deadline - time.monotonic()
-                if remaining is not None and remaining <= 0.0:
-                    return None, False
-                readable, _, _ = select.select([self._sock], [], [], remaining)
-                if not readable and deadline is not None:
-                    return None, False
-                continue
-            except OSError as err:
-                raise can.CanOperationError(f"IPC receive failed: {err}",
-                                            error_code=err.errno) from err
-            if not datagram:  # every frame has a header: an empty read is the peer closing
-                raise can.CanOperationError("IPC peer closed the link")
-            return decode_frame(datagram, time.monotonic(), self._channel), False
+            msg = self._read_waiting()
+            if msg is not None:
+                return msg, False
+            remaining = None if deadline is None else deadline - time.monotonic()
+            if remaining is not None and remaining <= 0.0:
+                return None, False
+            readable, _, _ = select.select([self._sock], [], [], remaining)
+            if not readable and deadline is not None:
+                return None, False
 
     def fileno(self) -> int:
         return self._sock.fileno()

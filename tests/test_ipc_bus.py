@@ -91,6 +91,23 @@ def test_receive_returns_none_when_nothing_arrives_and_the_frame_when_one_does(
     assert receiver.recv(timeout=0.0) is not None
 
 
+def test_a_read_that_does_not_wait_still_applies_software_filters(
+        link: tuple[IpcBus, IpcBus]) -> None:
+    # recv(timeout=0) reads the socket directly only where no filter is set; with one, the
+    # base class's filter test runs as before: a filtered-out frame is never returned (and,
+    # as python-can does with no time left, that read gives None; the next one the frame).
+    sender, receiver = link
+    receiver.set_filters([{"can_id": 0x7FF, "can_mask": 0x7FF, "extended": False}])
+    sender.send(FRAMES[0])  # 0x020: filtered out
+    sender.send(FRAMES[1])  # 0x7FF: kept
+    received = [receiver.recv(timeout=0.0) for _ in range(3)]
+    assert [msg.arbitration_id for msg in received if msg is not None] == [0x7FF]
+    receiver.set_filters(None)
+    sender.send(FRAMES[0])
+    direct = receiver.recv(timeout=0.0)
+    assert direct is not None and direct.arbitration_id == 0x020
+
+
 def _fill(sender: IpcBus) -> int:
     sent = 0
     with pytest.raises(can.CanOperationError, match="Transmit buffer full"):
