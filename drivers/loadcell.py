@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from drivers.config import BusConfig, FrameIds
-from drivers.frame_supervisor import FrameSupervisor
+from drivers.frame_supervisor import CONFLICT_HOLD_S, FrameSupervisor
 from drivers.health import Health, HealthState
 from drivers.supervised import SupervisedDevice
 from drivers.wirearm_codec import TensionFlag, tension_fields
@@ -92,6 +92,6 @@ class LoadCell(SupervisedDevice[list[Any]]):
         # `rx.freshness(now)`, inline: this runs for both cells every cycle
         if received_s is None or latest is None or now - received_s > rx.stale_after_s:
             return HealthState.STALE
-        if latest[_FLAGS] != 0 or rx.conflicted(now):
+        if latest[_FLAGS] != 0 or now - rx.conflict_s <= CONFLICT_HOLD_S:  # rx.conflicted
             return HealthState.FAULTED
         return HealthState.FRESH

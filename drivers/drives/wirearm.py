@@ -18,6 +18,7 @@ from drivers.drives.base import (
     reading_of,
 )
 from drivers.frame_supervisor import (
+    CONFLICT_HOLD_S,
     CONTINUITY_MARGIN_S,
     FrameSupervisor,
     position_jump,
@@ -164,7 +165,7 @@ class WirearmDrive(SupervisedDevice[list[Any]], MotorDrive):
         # Warning bits (COMMAND_REJECTED: the drive dropped a bad command frame, which any
         # node can cause with one garbage frame) are counted, never a drive fault.
         if (latest[_STATE] is DriveState.FAULT or _bits_of(latest[_FAULTS], _FAULT_BITS)
-                or rx.conflicted(now)):
+                or now - rx.conflict_s <= CONFLICT_HOLD_S):  # `rx.conflicted(now)`
             return HealthState.FAULTED
         return HealthState.FRESH
 

@@ -212,7 +212,8 @@ class Executive:
         self.writer.send_all(frames, now)
         snapshot = None if inputs is None else inputs.devices
         tension_n, pulley_angle_rad = self._report_readings(snapshot)
-        report = CycleReport(now, self.machine.state, self.machine.fault_reason, output,
+        machine = self.supervisor.machine  # `self.machine` without the property call
+        report = CycleReport(now, machine.state, machine.fault_reason, output,
                              tension_n, pulley_angle_rad)
         self._record(report, lateness_s, compute_s, missed_deadlines)
         self.last_report = report
@@ -311,7 +312,7 @@ class Executive:
         if mode is None:
             return None
         devices = inputs.devices
-        if STATE_POLICY[self.machine.state].follows_targets:
+        if STATE_POLICY[self.supervisor.machine.state].follows_targets:
             if inputs.goal_rad is not None:
                 self.targets.set_goal(inputs.goal_rad)
             self.targets.update(devices.jog_rate_rad_s, dt)
@@ -336,8 +337,8 @@ class Executive:
                         now: float) -> list[can.Message]:
         if output is None:
             return self._safe_frames(now, devices)
-        enables = self.enables.decide(STATE_POLICY[self.machine.state], self.controller.zeroed,
-                                      devices, now)
+        enables = self.enables.decide(STATE_POLICY[self.supervisor.machine.state],
+                                      self.controller.zeroed, devices, now)
         frames: list[can.Message] = []
         guard, dt = self.guard, self._dt
         for index, drive in enumerate(self.drives):
