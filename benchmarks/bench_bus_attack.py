@@ -7,7 +7,9 @@ decoded, its counter + 1, a value changed, re-encoded) and floods (bursts beyond
 256 frames). Replays and forgeries start at `FORGE_FROM` of the run (a replayed or forged frame
 with the live counter is a counter conflict, which faults its source for 1 s: before that the
 arm gets to RUN through garbage, mutations and floods). Halfway, the pendant presses its e-stop and
-holds it to the end: nothing the attacker sends may take the arm out of ESTOP.
+holds it to the end: nothing the attacker sends may take the arm out of ESTOP. Between the
+demo's jogs and the press the pendant re-arms once a second (RESET, then RUN), as an operator
+would after an unexplained stop.
 
 From `OPERATOR_FROM` of the run (after the demo's jogs, before the press) the attacker also
 forges operator frames: RESET / RUN / STOP commands, targets and e-stop releases of the pendant's
@@ -53,7 +55,12 @@ from drivers import wirearm_codec as codec
 from drivers.config import AuthConfig, BusConfig, FrameIds
 from drivers.layout import ALL_LAYOUTS
 from drivers.operator_auth import FrameSigner
-from drivers.teleop_script import OperatorFrames, parse_jog_script, scheduled_frames
+from drivers.teleop_script import (
+    OperatorFrames,
+    parse_jog_script,
+    scheduled_frames,
+    script_duration_s,
+)
 from drivers.wirearm_codec import (
     DriveControl,
     DriveState,
@@ -73,6 +80,9 @@ from tests.loop_support import ARM, BUS, CONTROL, SIM
 IDS = FrameIds(BUS)
 FORGERY_RATE = 0.01  # per heard frame of a forgeable ID, from FORGE_FROM of the run on
 FORGE_FROM = 0.75
+COMMAND_LAG_S = 0.1  # a change this soon after the pendant's frame is the pendant's doing
+REARM_PERIOD_S = 1.0  # the operator's RESET ... RUN cycle after the demo's jogs
+REARM_RUN_AFTER_S = 0.3  # RUN this long after the RESET (pretension takes ~0.2 s)
 OPERATOR_FROM = 0.45  # operator forgeries from here (the demo's jogs are over by then)
 OPERATOR_FORGERY_RATE = 0.05  # per period
 UNSAFE_OFFSET_RAD = 0.25  # an enabled setpoint this far off the real pulley is unsafe
@@ -219,12 +229,20 @@ def run(seconds: float, seed: int, auth: bool = False,
 
 def _run(seconds: float, seed: int, bus: BusConfig, operator: OperatorFrames) -> dict[str, Any]:
     hold_from = seconds / 2
-    script = f"{DEMO_SCRIPT}\nwait {max(hold_from - 12.0, 0.1)}\nestop\n"
+    # After the demo's jogs the operator re-arms every REARM_PERIOD_S (RESET, then RUN once
+    # pretension is done), as one would after an unexplained stop, until the press: forged
+    # operator frames then meet a running arm instead of one an early stop left in ESTOP.
+    demo_s = script_duration_s(parse_jog_script(DEMO_SCRIPT, bus.limits))
+    rearms = max(int((hold_from - demo_s) // REARM_PERIOD_S), 0)
+    rearm = f"reset\nwait {REARM_RUN_AFTER_S}\nrun\nwait {REARM_PERIOD_S - REARM_RUN_AFTER_S}\n"
+    wait_s = max(hold_from - demo_s - rearms * REARM_PERIOD_S, 0.1)
+    script = f"{DEMO_SCRIPT}\n{rearm * rearms}wait {wait_s}\nestop\n"
     frames = list(scheduled_frames(parse_jog_script(script, bus.limits), operator,
                                    until_s=seconds))
     press_s = next(t for t, m in frames
                    if m.arbitration_id == IDS.estop and codec.decode_estop(m).stop)
     garbage_ids = attacked_ids(bus)
+    pendant = PendantChanges(frames, press_s)
     operator_from_s = OPERATOR_FROM * seconds
     attacker = Attacker(random.Random(seed), FORGE_FROM * seconds, operator_from_s,
                         garbage_ids)
@@ -275,7 +293,7 @@ def _run(seconds: float, seed: int, bus: BusConfig, operator: OperatorFrames) ->
             if previous is not None and state is not previous:
                 change = f"{previous.name}->{state.name}:{report.fault.name}"
                 changes[change] += 1
-                if not _pendant_made(previous, state, now, press_s, changes):
+                if not pendant.made(previous, state, now):
                     by_attacker[change] += 1
                     by_kind["stop" if _is_stop(previous, state) else "start"] += 1
                 if now > press_s and previous is State.ESTOP:
@@ -321,16 +339,32 @@ def _is_stop(previous: State, state: State) -> bool:
     return state in (State.FAULT, State.ESTOP) or (previous, state) == (State.RUN, State.READY)
 
 
-def _pendant_made(previous: State, state: State, now: float, press_s: float,
-                  changes: Counter[str]) -> bool:
+class PendantChanges:
     """The changes the pendant's script makes: the start-up (devices, pretension, auto-run,
-    once each) and its own press. Every other change is the attacker's doing."""
-    if state is State.ESTOP and 0.0 <= now - press_s <= 0.1:
-        return True
-    start_up = {(State.WAIT_DEVICES, State.PRETENSION), (State.PRETENSION, State.RUN),
-                (State.PRETENSION, State.READY)}
-    key = f"{previous.name}->{state.name}:NONE"
-    return (previous, state) in start_up and changes[key] == 1
+    once each), its re-arms (a RESET or RUN it sent within `COMMAND_LAG_S`, and the end of the
+    pretension a RESET of its own began) and its own press. Every other change is the
+    attacker's doing."""
+
+    def __init__(self, frames: list[tuple[float, can.Message]], press_s: float) -> None:
+        self.press_s = press_s
+        self.commands = [(t, codec.decode_controller_command(m).command) for t, m in frames
+                         if m.arbitration_id == IDS.command]
+        self.pretension_by_pendant = True  # the start-up's
+
+    def _sent(self, kind: codec.ControllerCommandKind, now: float) -> bool:
+        return any(k is kind and 0.0 <= now - t <= COMMAND_LAG_S for t, k in self.commands)
+
+    def made(self, previous: State, state: State, now: float) -> bool:
+        if state is State.ESTOP and 0.0 <= now - self.press_s <= COMMAND_LAG_S:
+            return True
+        if state is State.PRETENSION:
+            self.pretension_by_pendant = (previous is State.WAIT_DEVICES or self._sent(
+                codec.ControllerCommandKind.RESET, now))
+            return self.pretension_by_pendant
+        if previous is State.PRETENSION and state in (State.RUN, State.READY):
+            return self.pretension_by_pendant
+        return (previous is State.READY and state is State.RUN
+                and self._sent(codec.ControllerCommandKind.RUN, now))
 
 
 def _judge_command(msg: can.Message, truth: Any, last_enabled: dict[int, float],

@@ -107,22 +107,22 @@ class EStopSupervisor:
                 self._press(node_id)
             node.released_run = 0
 
-    def acknowledge_keyless(self, keyed_nodes: Iterable[int]) -> list[int]:
-        """An authenticated RESET ends the presses of nodes that hold no operator key.
+    def acknowledge_unknown(self, operator_nodes: Iterable[int]) -> list[int]:
+        """A RESET (signed, under auth) ends the presses of nodes that are no operator node.
 
-        With authentication on only a node's own key releases its e-stop, so a press from a
-        node with no key (a real e-stop device left out of the config, or a garbage frame
-        whose CRC passed and names a random node) could never be released: one frame would
-        hold the arm until the controller restarts. The operator's signed RESET is then the
-        deliberate act that ends it. A device still held keeps sending its pressed frames and
-        presses again within one frame period. Returns the nodes acknowledged.
+        Only a node's own release ends its press, and under auth only with its own key: a
+        press from a node outside the configured operator nodes (a device left out of the
+        config, or a garbage frame whose CRC passed and names a random node, which never sends
+        again) would hold the arm until the controller restarts. The operator's RESET is then
+        the deliberate act that ends it. A device still held keeps sending its pressed frames
+        and presses again within one frame period; an operator node's press still needs its
+        own release. Returns the nodes acknowledged.
         """
-        keyless = sorted(self.pressed_by.difference(keyed_nodes))
-        for node_id in keyless:
+        unknown = sorted(self.pressed_by.difference(operator_nodes))
+        for node_id in unknown:
             self.pressed_by.discard(node_id)
-            log.warning("e-stop of node %d (no operator key) ended by an authenticated RESET",
-                        node_id)
-        return keyless
+            log.warning("e-stop of node %d (no operator node) ended by a RESET", node_id)
+        return unknown
 
     def _press(self, node_id: int) -> None:
         self.pressed_by.add(node_id)

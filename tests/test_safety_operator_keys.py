@@ -86,3 +86,16 @@ def test_a_signed_reset_ends_a_keyless_nodes_press_but_never_a_keyed_one(
     operator.handle(reset, 1.12)
     assert operator.handle(tag, 1.12)
     assert operator.estop_pressed_by == [SECOND]
+
+
+def test_without_auth_a_reset_ends_a_silent_stranger_press_not_the_pendants() -> None:
+    """Without auth too, a press from a node that is no operator node (a garbage frame naming
+    a random node, which never releases) ends with a RESET; the pendant's press does not."""
+    operator = OperatorInput.from_config(BUS)
+    stranger = 159
+    operator.handle(codec.encode_estop(IDS.estop, EStop(True, stranger, 1)), 1.0)
+    operator.handle(codec.encode_estop(IDS.estop, EStop(True, PENDANT, 1)), 1.0)
+    assert operator.estop_pressed_by == sorted([stranger, PENDANT])
+    operator.handle(codec.encode_controller_command(
+        IDS.command, codec.ControllerCommand(codec.ControllerCommandKind.RESET, 1)), 1.01)
+    assert operator.estop_pressed_by == [PENDANT]
