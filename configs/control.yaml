@@ -15,11 +15,14 @@ routing_wrap_angle_rad: 1.5708        # phi
 routing_presliding_m: 5.0e-5          # travel over which the friction turns round
 friction_identification_enabled: true  # mu from the observer's residual at reversals
 load_event_hold_enabled: true  # tension integrator holds while a load step is unabsorbed
+load_event_common_bandwidth_hz: 3.0  # ... its differential part only: the common mode acts
 load_observer_enabled: true           # unknown tip force from the wire-kinematic tip angle
 load_cell_noise_n: 0.01               # datasheet, 1 sigma: bounds the observer's bandwidth
 tip_noise_allowance_rad: 0.002        # tip noise the observer may add
 presliding_gain_enabled: true         # PI on C with the presliding spring in series
 tension_gain_schedule_enabled: true   # PI on C at the current solution, free joints
+series_compliance_estimate_enabled: true  # load cell + routing compliance, online (wire_stretch)
+series_compliance_max_m_per_n: 4.0e-5     # its bound: loop gain at most x4.1 on a rigid wire
 slack_take_up_rad_s: 2.0              # reel in a wire a sudden load left slack
 min_tension_n: 0.5
 max_unknown_tip_mass_kg: 0.020       # heaviest weight hung unannounced (controller/slack_margin.py)

@@ -47,6 +47,11 @@ class ControlConfig:
         default=True, doc="while the load observer's residual is more than friction explains "
         "(a weight hung at once), the tension PI's integrator holds: its setpoints do not "
         "know the load yet (needs the friction identification)")
+    load_event_common_bandwidth_hz: float = spec(
+        default=3.0, unit="Hz", min=0.0, max=100.0,
+        doc="during the load-event hold only the tension PI's differential reel-in holds (it "
+        "steers the arm); the common one, both wires alike, relaxes the stretch the step put "
+        "in both wires at this bandwidth (0: it holds too; the gain margin: docs/controller.md)")
     load_observer_enabled: bool = spec(
         default=True, doc="estimate the unknown tip force from the wire-kinematic tip angle "
         "and feed it to the inverse statics (replaces the slow tip loop)")
@@ -58,6 +63,14 @@ class ControlConfig:
     presliding_gain_enabled: bool = spec(
         default=True, doc="tension PI on the compliance with the routing's presliding "
         "spring in series (a reversed wire is far stiffer until it slides)")
+    series_compliance_estimate_enabled: bool = spec(
+        default=True, doc="estimate the wires' series compliance the model lacks (load cell, "
+        "routing) from the measured reel-ins against the tensions (controller.wire_stretch): "
+        "the tension PI's gains include it, the feedforward its stretch, the tip estimate too")
+    series_compliance_max_m_per_n: float = spec(
+        default=4.0e-5, unit="m/N", min=0.0, max=1.0,
+        doc="the series compliance estimate's bound: the tension loop's gain is at most "
+        "(c_w + this) / c_w of its design on a wire with nothing in series")
     tension_gain_schedule_enabled: bool = spec(
         default=True, doc="tension PI gains from the compliance at the current solution "
         "(free joints only) instead of the reference pose")

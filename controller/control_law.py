@@ -41,6 +41,7 @@ from controller.statics import TipLoad
 from controller.tension_feedback import TensionFeedback, clamped, clipped
 from controller.tip_observer import TipAngleLoop, tip_angle_from_wire_sums, tip_angle_from_wires
 from controller.tracking_step import ScalarPose
+from controller.wire_stretch import measured_reel_in_m
 from controller.zero_pose import WireSnapshot, anchored_zero
 
 REACH_LIMIT_TOLERANCE_RAD = 1e-5  # well above the inverse update's 1 urad tolerance
@@ -81,7 +82,8 @@ class TensionController:
         self._correction = ModelCorrection(
             self.inverse, control, self.load,
             self.inverse.solve(Target.tip_angle(self.reference_tip_angle_rad), self.load))
-        self._pi = TensionFeedback(control, self._correction, self._pulley_radius_m)
+        self._pi = TensionFeedback(control, self._correction, self._pulley_radius_m,
+                                   arm.wire_compliance_m_per_n)
         self._pretension_phase = Pretension(control, pretension)
         self.reachable_tip_angle_rad = setup.reachable_tip_range_rad(self.inverse, self.load,
                                                                      control)
@@ -124,6 +126,7 @@ class TensionController:
                                             self._correction.load)
         if filtered is not None:
             self._correction.take_zero(self._reference_theta, filtered, self._solution.stop_side)
+            self._pi.stretch.take_zero(filtered)
 
     def _anchor_zero(self, cell_tension_n: Pair) -> bool:
         """The zero pose from the engagement pose and the wires' travel since
@@ -240,6 +243,9 @@ class TensionController:
             radius = self._pulley_radius_m
             feedforward = ((reel_in1 - reference1) / radius, (reel_in2 - reference2) / radius)
         correction = self._feedback(desired, inputs, dt)
+        self._pi.observe_stretch(measured_reel_in_m(
+            inputs.pulley_angle_rad, self._pulley_zero_rad, self._reference_reel_in_m,
+            self._pulley_radius_m), solution)
         self._observe_load(inputs, solution, dt)
         zero1, zero2 = self._pulley_zero_rad
         command = (zero1 + feedforward[0] + correction[0], zero2 + feedforward[1] + correction[1])
@@ -276,13 +282,10 @@ class TensionController:
 
     def _wire_tip_estimate(self, inputs: ControlInput, solution: InverseSolution) -> float:
         """The tip angle the wire kinematics read from the pulleys and tensions (rad)."""
-        assert self._pulley_zero_rad is not None
-        measured1, measured2 = inputs.pulley_angle_rad
-        zero1, zero2 = self._pulley_zero_rad
-        reference1, reference2 = self._reference_reel_in_m
-        radius = self._pulley_radius_m
-        reel_in = ((float(measured1) - zero1) * radius + reference1,
-                   (float(measured2) - zero2) * radius + reference2)
+        assert self._pulley_zero_rad is not None  # less the stretch c_w leaves out:
+        reel_in = self._pi.stretch.unstretched_m(measured_reel_in_m(
+            inputs.pulley_angle_rad, self._pulley_zero_rad, self._reference_reel_in_m,
+            self._pulley_radius_m), inputs.tension_n)
         pose = solution.geometry  # the scalar update's pose holds the sums the estimate needs
         if isinstance(pose, ScalarPose) and pose.theta is solution.theta_rad:
             estimate = tip_angle_from_wire_sums(

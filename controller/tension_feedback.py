@@ -5,7 +5,10 @@ Near the reference state a small reel-in ds changes the tensions by dT = C^-1 ds
 PI acts as ds = C (kp e + w integral(e)), which makes the tension error decay at the
 configured bandwidth w whatever the wire, the arm stiffness or the pulley radius. With the
 routing's presliding spring in series (`presliding_gain_enabled`) the step is C_eff e,
-C_eff = C (I + K_p C)^-1 (controller.model_correction).
+C_eff = C (I + K_p C)^-1 (controller.model_correction). The series compliance the model lacks
+(load cell, routing: controller.wire_stretch, estimated online) is added to C's diagonal, and
+its stretch at the desired tensions is fed forward while tracking; the correction bound keeps
+the model's (stiffest) C, so no estimate can let the PI pull a wire past the fault limit.
 
 Per-wire state is pairs of floats: on two numbers a numpy call costs more than the sums.
 """
@@ -14,11 +17,18 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from controller.control_config import ControlConfig
 from controller.control_types import ControlInput, Pair
 from controller.correction_bound import CorrectionBound
+from controller.inverse import InverseSolution
 from controller.kinematics import FloatArray
 from controller.model_correction import ModelCorrection
+from controller.wire_stretch import SeriesComplianceEstimate
+
+# The gains follow the series estimate once it moved this much (m/N; 2 % of the model wire's).
+SERIES_GAIN_STEP_M_PER_N = 2.5e-7
 
 
 # Conditionals, not min/max or numpy: these run a dozen times per cycle on plain floats.
@@ -36,21 +46,30 @@ class TensionFeedback:
     """Model-scaled PI on the filtered load-cell tensions, with a clamped integrator."""
 
     def __init__(self, control: ControlConfig, correction: ModelCorrection,
-                 pulley_radius_m: float) -> None:
+                 pulley_radius_m: float, wire_compliance_m_per_n: float) -> None:
         self.control = control
         self._correction = correction
         self._pulley_radius_m = pulley_radius_m
         self._bandwidth_rad_s = 2.0 * math.pi * control.tension_bandwidth_hz
+        self._event_common_ratio = (control.load_event_common_bandwidth_hz
+                                    / control.tension_bandwidth_hz)
         self._filter_dt = math.nan
         self._filter_alpha = 1.0
         # No reading can make the PI pull the model's wire past the fault limit.
         self.bound = CorrectionBound(control.over_tension_fault_n)
+        self.stretch = SeriesComplianceEstimate(control, wire_compliance_m_per_n)
+        self._model_compliance: FloatArray | None = None
+        self._series_m_per_n = 0.0
         self.reset()
 
     def reset(self) -> None:
         self.integral_rad: Pair = (0.0, 0.0)
         self._integral_before_rad: Pair = (0.0, 0.0)
         self.filtered_tension_n: Pair | None = None
+        self.stretch.reset()
+        self._series_m_per_n = 0.0
+        if self._model_compliance is not None:
+            self._apply_gains()
 
     def reset_integral(self) -> None:
         self.integral_rad = (0.0, 0.0)
@@ -61,11 +80,34 @@ class TensionFeedback:
         self.integral_rad = self._integral_before_rad
 
     def set_gains(self, compliance_m_per_n: FloatArray) -> None:
-        """C / r, row by row: the PI's map from a tension error (N) to pulley angles (rad)."""
-        self._correction.set_compliance(compliance_m_per_n)
+        """The model's C (2, 2) m/N: the bound's, and with the series estimate the PI's."""
+        self._model_compliance = compliance_m_per_n
         self.bound.set_compliance(compliance_m_per_n, self._pulley_radius_m)
+        self._apply_gains()
+
+    def _apply_gains(self) -> None:
+        """(C + c_x I) / r, row by row: the PI's map from a tension error (N) to pulley angles
+        (rad), and the compliance the presliding spring is put in series with."""
+        assert self._model_compliance is not None
+        compliance = self._model_compliance + self._series_m_per_n * np.eye(2)
+        self._correction.set_compliance(compliance)
         (self._rad_per_n11, self._rad_per_n12), (self._rad_per_n21, self._rad_per_n22) = \
-            (compliance_m_per_n / self._pulley_radius_m).tolist()
+            (compliance / self._pulley_radius_m).tolist()
+
+    def observe_stretch(self, measured_reel_in_m: Pair, solution: InverseSolution) -> None:
+        """One step of the series-compliance estimate (controller.wire_stretch) from the
+        measured reel-ins (m), the solution's and this cycle's filtered tensions; the gains
+        follow it once it moved."""
+        filtered = self.filtered_tension_n
+        if filtered is None:
+            return
+        model1, model2 = solution.pulley_reel_in_m.tolist()
+        tension1, tension2 = solution.tension_n.tolist()
+        self.stretch.update(measured_reel_in_m, (model1, model2), (tension1, tension2), filtered)
+        series = self.stretch.compliance_m_per_n
+        if abs(series - self._series_m_per_n) >= SERIES_GAIN_STEP_M_PER_N:
+            self._series_m_per_n = series
+            self._apply_gains()
 
     def step(self, desired_n: Pair, inputs: ControlInput, dt: float, limit_rad: float,
              take_up_slack: bool, hold_integral: bool = False) -> Pair:
@@ -82,7 +124,13 @@ class TensionFeedback:
                     (error1, error2), (filtered1, filtered2))
             rad1 = self._rad_per_n11 * error1 + self._rad_per_n12 * error2
             rad2 = self._rad_per_n21 * error1 + self._rad_per_n22 * error2
-            gain = 0.0 if hold_integral else self._bandwidth_rad_s * dt
+            gain = self._bandwidth_rad_s * dt
+            if hold_integral:
+                # A load step: the differential reel-in, which steers the arm, holds; the
+                # common one (both wires alike) relaxes the stretch the step put in both
+                # wires, at its own bandwidth (0: it holds too).
+                common = 0.5 * (rad1 + rad2) * self._event_common_ratio
+                rad1 = rad2 = common
             if take_up_slack:
                 take_up = self.control.slack_take_up_rad_s * dt
                 low = self.control.min_tension_n
@@ -95,6 +143,10 @@ class TensionFeedback:
             proportional2 = rad2 * self.control.proportional_ratio
         correction1 = clamped(integral1 + proportional1, limit_rad)
         correction2 = clamped(integral2 + proportional2, limit_rad)
+        if take_up_slack:  # tracking: the stretch the model's feedforward lacks
+            stretch1, stretch2 = self.stretch.stretch_m(desired_n)
+            correction1 += stretch1 / self._pulley_radius_m
+            correction2 += stretch2 / self._pulley_radius_m
         shift = self.bound.shift_rad(desired_n, correction1, correction2)
         if shift < 0.0:  # the integrator moves with it: no wind-up against the bound
             self.integral_rad = (integral1 + shift, integral2 + shift)
