@@ -109,7 +109,10 @@ def test_a_load_step_holds_the_tension_integrator_and_friction_sized_residuals_d
     law = TensionController(arm, CONTROL)
     feedback = law._pi
     inputs = ControlInput(Mode.TRACK, 0.0, (2.0, 2.0), True, (0.0, 0.0))
-    feedback.step((2.5, 2.5), inputs, 0.002, 0.5, take_up_slack=True, hold_integral=True)
-    assert feedback.integral_rad == (0.0, 0.0)
-    feedback.step((2.5, 2.5), inputs, 0.002, 0.5, take_up_slack=True)
-    assert feedback.integral_rad[0] > 0.0
+    # The hold is on the differential reel-in (it steers the arm); the common one acts.
+    feedback.step((2.5, 1.5), inputs, 0.002, 0.5, take_up_slack=True, hold_integral=True)
+    held1, held2 = feedback.integral_rad
+    assert held1 == held2
+    feedback.step((2.5, 1.5), inputs, 0.002, 0.5, take_up_slack=True)
+    moved1, moved2 = feedback.integral_rad
+    assert moved1 - moved2 > 0.0
