@@ -93,10 +93,11 @@ class SeriesComplianceEstimate:
         estimate = self._xy / self._xx
         self.compliance_m_per_n = min(self.max_m_per_n, max(0.0, estimate))
 
-    def stretch_m(self, tension_n: Pair) -> Pair:
+    def stretch_m(self, tension_n: Pair, compliance_m_per_n: float | None = None) -> Pair:
         """The extra stretch c_x (T - T_zero) of each wire at tensions T (m): what the
-        model's reel-ins lack (0 before the zero)."""
-        compliance = self.compliance_m_per_n
+        model's reel-ins lack (0 before the zero); `compliance_m_per_n` instead of c_x."""
+        compliance = (self.compliance_m_per_n if compliance_m_per_n is None
+                      else compliance_m_per_n)
         zero1, zero2 = self.zero_tension_n
         if compliance == 0.0 or math.isnan(zero1):
             return (0.0, 0.0)

@@ -134,3 +134,18 @@ def test_a_load_event_holds_the_differential_reel_in_not_the_common_one(arm: Arm
     held = dataclasses.replace(CONTROL, load_event_common_bandwidth_hz=0.0)
     law = TensionController(arm, held)
     assert _one_step(law._pi, (0.1, 0.1), hold=True) == (0.0, 0.0)
+
+
+def test_a_new_estimate_hands_the_stretch_over_from_the_integrator_without_a_jump(
+        arm: ArmConfig) -> None:
+    _, pi = _feedback(arm)
+    pi.stretch.take_zero(ZERO_N)
+    desired = (5.0, 2.0)
+    inputs = ControlInput(Mode.TRACK, 0.0, desired, True, (0.0, 0.0))  # no tension error
+    pi.integral_rad = (0.006, 0.0)  # what the integrator had reeled in for the stretch
+    before = pi.step(desired, inputs, 0.002, 0.5, take_up_slack=True)
+    pi.stretch.compliance_m_per_n = 2.0e-5  # learnt this cycle
+    after = pi.step(desired, inputs, 0.002, 0.5, take_up_slack=True)
+    assert abs(after[0] - before[0]) < 1e-9 and abs(after[1] - before[1]) < 1e-9
+    handed = 2.0e-5 * (desired[0] - ZERO_N[0]) / arm.pulley_radius_m
+    assert abs(pi.integral_rad[0] - (0.006 - handed)) < 1e-9
