@@ -164,6 +164,9 @@ def _values(layout: Layout, msg: can.Message) -> list[float]:
 _UNPACK_DRIVE_STATUS = DRIVE_STATUS.compiled.unpack
 _PACK_DRIVE_COMMAND = DRIVE_COMMAND.compiled.pack
 _UNPACK_TENSION = TENSION.compiled.unpack
+_PACK_DRIVE_STATUS = DRIVE_STATUS.compiled.pack
+_UNPACK_DRIVE_COMMAND = DRIVE_COMMAND.compiled.unpack
+_PACK_TENSION = TENSION.compiled.pack
 
 
 class _EnumTable(Generic[E]):
@@ -180,10 +183,10 @@ class _EnumTable(Generic[E]):
                 members.append(kind(raw))
             except ValueError:
                 members.append(None)
-        self._members = tuple(members)
+        self.members = tuple(members)  # indexed by the raw value (an int: unpack's scale 1)
 
     def __call__(self, raw: float) -> E:
-        member = self._members[int(raw)]
+        member = self.members[int(raw)]
         if member is None:
             raise FrameError(RejectReason.OUT_OF_RANGE, f"{self._layout.name}: {int(raw)} is "
                                                         f"not a {self._kind.__name__}")
@@ -195,6 +198,10 @@ _DRIVE_STATE = _EnumTable(DriveState, DRIVE_STATUS, "state")
 _DRIVE_FAULTS = _EnumTable(DriveFault, DRIVE_STATUS, "faults")
 _TENSION_FLAGS = _EnumTable(TensionFlag, TENSION, "flags")
 _COMMAND_KIND = _EnumTable(ControllerCommandKind, CONTROLLER_COMMAND, "command")
+_STATE_MEMBERS = _DRIVE_STATE.members
+_CONTROL_MEMBERS = _DRIVE_CONTROL.members
+_FAULT_MEMBERS = _DRIVE_FAULTS.members
+_FLAG_MEMBERS = _TENSION_FLAGS.members
 
 
 def encode_drive_command(frame_id: int, command: DriveCommand) -> can.Message:
@@ -212,15 +219,36 @@ def encode_drive_command_fields(frame_id: int, position_rad: float, velocity_rad
     return can.Message(arbitration_id=frame_id, is_extended_id=False, data=data)
 
 
+def drive_command_fields(msg: can.Message) -> list[Any]:
+    """`decode_drive_command` as the list of its fields in order (control a `DriveControl`),
+    without the `DriveCommand`: what a simulated drive reads of every command frame."""
+    fields: list[Any] = _UNPACK_DRIVE_COMMAND(msg.arbitration_id, msg.data)
+    control = _CONTROL_MEMBERS[fields[2]]
+    fields[2] = _DRIVE_CONTROL(fields[2]) if control is None else control
+    return fields
+
+
 def decode_drive_command(msg: can.Message) -> DriveCommand:
-    position, velocity, control, counter = _values(DRIVE_COMMAND, msg)
-    return DriveCommand(position, velocity, _DRIVE_CONTROL(control), int(counter))
+    position, velocity, control, counter = drive_command_fields(msg)
+    return DriveCommand(position, velocity, control, int(counter))
 
 
 def encode_drive_status(frame_id: int, status: DriveStatus) -> can.Message:
-    return _message(DRIVE_STATUS, frame_id, (
-        status.position_rad, status.velocity_rad_s, int(status.state), int(status.faults),
-        status.accepted_counter, status.counter))
+    return encode_drive_status_fields(frame_id, status.position_rad, status.velocity_rad_s,
+                                      status.state, status.faults, status.accepted_counter,
+                                      status.counter)
+
+
+def encode_drive_status_fields(frame_id: int, position_rad: float, velocity_rad_s: float,
+                               state: DriveState, faults: DriveFault | int,
+                               accepted_counter: int, counter: int) -> can.Message:
+    """`encode_drive_status` without the `DriveStatus`: a simulated drive sends one every
+    tick, and the frozen value costs about as much as the rest of the encode."""
+    if not 0 <= frame_id <= 0x7FF:  # `_message`, with the layout's packer bound once
+        raise FrameEncodeError(f"frame id 0x{frame_id:x} is not an 11-bit standard id")
+    data = _PACK_DRIVE_STATUS(frame_id, (position_rad, velocity_rad_s, int(state), int(faults),
+                                         accepted_counter, counter))
+    return can.Message(arbitration_id=frame_id, is_extended_id=False, data=data)
 
 
 def drive_status_fields(msg: can.Message) -> list[Any]:
@@ -228,8 +256,12 @@ def drive_status_fields(msg: can.Message) -> list[Any]:
     what a drive driver keeps of every status frame (building the frozen value costs more
     than the decode). Checked and converted alike: state and faults as their enum members."""
     fields: list[Any] = _UNPACK_DRIVE_STATUS(msg.arbitration_id, msg.data)
-    fields[2] = _DRIVE_STATE(fields[2])
-    fields[3] = _DRIVE_FAULTS(fields[3])
+    # The tables' lookups inline (a call of each table costs more than its lookup); a raw
+    # value that is no member goes to the table, which raises as before.
+    state = _STATE_MEMBERS[fields[2]]
+    fields[2] = _DRIVE_STATE(fields[2]) if state is None else state
+    faults = _FAULT_MEMBERS[fields[3]]
+    fields[3] = _DRIVE_FAULTS(fields[3]) if faults is None else faults
     return fields
 
 
@@ -239,14 +271,24 @@ def decode_drive_status(msg: can.Message) -> DriveStatus:
 
 
 def encode_tension(frame_id: int, tension: Tension) -> can.Message:
-    return _message(TENSION, frame_id, (tension.tension_n, int(tension.flags), tension.counter))
+    return encode_tension_fields(frame_id, tension.tension_n, tension.flags, tension.counter)
+
+
+def encode_tension_fields(frame_id: int, tension_n: float, flags: TensionFlag | int,
+                          counter: int) -> can.Message:
+    """`encode_tension` without the `Tension` (a simulated cell sends one every tick)."""
+    if not 0 <= frame_id <= 0x7FF:
+        raise FrameEncodeError(f"frame id 0x{frame_id:x} is not an 11-bit standard id")
+    data = _PACK_TENSION(frame_id, (tension_n, int(flags), counter))
+    return can.Message(arbitration_id=frame_id, is_extended_id=False, data=data)
 
 
 def tension_fields(msg: can.Message) -> list[Any]:
     """`decode_tension` as the list of its fields in order (flags a `TensionFlag`), without the
     `Tension`: what a load-cell driver keeps of every frame."""
     fields: list[Any] = _UNPACK_TENSION(msg.arbitration_id, msg.data)
-    fields[1] = _TENSION_FLAGS(fields[1])
+    flags = _FLAG_MEMBERS[fields[1]]
+    fields[1] = _TENSION_FLAGS(fields[1]) if flags is None else flags
     return fields
 
 

@@ -7,22 +7,22 @@ Nothing here reads a clock: every method takes `now_s` from the plant.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import can
 import numpy as np
 
+from drivers.command_auth import CommandVerifier
 from drivers.errors import FrameError
 from drivers.wirearm_codec import (
     COUNTER_MODULO,
     DriveControl,
     DriveFault,
     DriveState,
-    DriveStatus,
-    Tension,
     TensionFlag,
-    decode_drive_command,
-    encode_drive_status,
-    encode_tension,
+    drive_command_fields,
+    encode_drive_status_fields,
+    encode_tension_fields,
     next_counter,
 )
 from sim.config import DriveSimConfig, LoadCellSimConfig
@@ -41,8 +41,12 @@ class SimDrive:
     and then an explicit ENABLE transition. DISABLED and FAULT hold the pulley (brake).
     """
 
-    def __init__(self, config: DriveSimConfig, status_id: int) -> None:
+    def __init__(self, config: DriveSimConfig, status_id: int, *,
+                 verifier: CommandVerifier | None = None) -> None:
         self.config = config
+        # While the bus's auth is on: a command counts only once its DriveAuth tag verifies
+        # (drivers.command_auth), as our drive firmware does; None: every valid frame counts.
+        self.verifier = verifier
         self.status_id = status_id
         self.state = DriveState.STARTING
         self.faults = DriveFault.NONE
@@ -66,21 +70,39 @@ class SimDrive:
 
     # -- receive -------------------------------------------------------------------------------
     def handle(self, msg: can.Message, now_s: float) -> bool:
-        """A DriveCommand for this drive: CRC and counter checked; True if it was accepted."""
-        try:
-            command = decode_drive_command(msg)
+        """A DriveCommand for this drive: CRC and counter checked; True if it was accepted.
+        With a verifier it waits for its tag instead (`handle_auth`)."""
+        try:  # the fields, not a `DriveCommand`: one frame per drive every tick
+            fields = drive_command_fields(msg)
         except FrameError:
             return self._reject(now_s)
+        if self.verifier is not None:
+            self.verifier.hold(msg)
+            return False
+        return self._accept(fields, now_s)
+
+    def handle_auth(self, msg: can.Message, now_s: float) -> bool:
+        """This drive's DriveAuth frame: the held command it verifies is taken (True)."""
+        if self.verifier is None:
+            return False
+        verified = self.verifier.verify(msg)
+        if verified is None:
+            return False
+        return self._accept(drive_command_fields(verified), now_s)
+
+    def _accept(self, fields: list[Any], now_s: float) -> bool:
+        """A command's fields (`drive_command_fields`), counter checked, then applied."""
+        position_rad, velocity_rad_s, control, counter = fields
         if self._last_counter is not None:
-            step = (command.counter - self._last_counter) % COUNTER_MODULO
+            step = (counter - self._last_counter) % COUNTER_MODULO
             if not 1 <= step <= self.config.max_counter_step:
-                self._last_counter = command.counter  # re-synchronise, as the drivers do
+                self._last_counter = counter  # re-synchronise, as the drivers do
                 return self._reject(now_s)
-        self._last_counter = command.counter
-        self._accepted_counter = command.counter
+        self._last_counter = counter
+        self._accepted_counter = counter
         self._last_valid_s = now_s
         self.commands_accepted += 1
-        self._apply(command.control, command.position_rad, command.velocity_rad_s)
+        self._apply(control, position_rad, velocity_rad_s)
         return True
 
     def _reject(self, now_s: float) -> bool:
@@ -177,9 +199,10 @@ class SimDrive:
         if now_s - self._rejected_s <= self.config.rejected_flag_hold_s:
             faults |= DriveFault.COMMAND_REJECTED
         self._status_counter = next_counter(self._status_counter)
-        status = DriveStatus(self.measured_position_rad(), round(self.velocity_rad_s, 3),
-                             self.state, faults, self._accepted_counter, self._status_counter)
-        return encode_drive_status(self.status_id, status)
+        # the fields straight to the codec: a `DriveStatus` per tick cost ~1 us of ~4
+        return encode_drive_status_fields(
+            self.status_id, self.measured_position_rad(), round(self.velocity_rad_s, 3),
+            self.state, faults, self._accepted_counter, self._status_counter)
 
 
 class SimLoadCell:
@@ -232,4 +255,4 @@ class SimLoadCell:
 
     def frame(self) -> can.Message:
         self._counter = next_counter(self._counter)
-        return encode_tension(self.frame_id, Tension(self.reading_n, self.flags, self._counter))
+        return encode_tension_fields(self.frame_id, self.reading_n, self.flags, self._counter)
