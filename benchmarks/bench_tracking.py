@@ -92,7 +92,8 @@ def before_law(control: ControlConfig) -> ControlConfig:
                                load_observer_enabled=False,
                                tension_gain_schedule_enabled=False,
                                presliding_gain_enabled=False, slack_take_up_rad_s=0.0,
-                               zero_pose_anchor_enabled=False)
+                               zero_pose_anchor_enabled=False,
+                               series_compliance_estimate_enabled=False)
 
 
 @dataclass(frozen=True)
