@@ -35,11 +35,15 @@ VCAN_PYTEST := $(BIN)/pytest -q -m vcan tests/vcan
 # The tier took 9 min 45 s on this quiet 2-core host (TCG guest, seven process start-ups of
 # 50-66 s each); the VM's default 900 s left no margin on a loaded one.
 VCAN_TIMEOUT_S ?= 1800
+# Byte-code compiled on the host first (a second or two): what no host run has imported yet
+# would otherwise be compiled in the guest, under emulation.
+PY_SOURCES := controller drivers firmware_host sim tests
 test-vcan: $(STAMP)
 	@if [ -e /sys/class/net/vcan0 ]; then \
 		echo "vcan0 exists: running the vcan tier natively"; \
 		WIREARM_REQUIRE_VCAN=1 $(VCAN_PYTEST); \
 	else \
+		$(BIN)/python -m compileall -q $(PY_SOURCES) && \
 		tools/run-in-vcan-vm --setup && tools/run-in-vcan-vm --timeout $(VCAN_TIMEOUT_S) -- $(VCAN_PYTEST); \
 	fi
 

@@ -299,7 +299,8 @@ MAX_SPURIOUS_RESETS = 2
 #: guest explains (see there).
 START_ATTEMPTS = 2
 #: What a plant starved of CPU during start-up shows as (its frames late, its pulleys and
-#: tensions behind their commands): faults of the start-up, not of what the tests check.
+#: tensions behind their commands): faults of the start-up, not of what the tests check (see
+#: also `_starved`: drives whose command watchdog tripped).
 STARVED_REASONS = (FaultReason.DRIVE_STALE, FaultReason.LOADCELL_STALE,
                    FaultReason.FOLLOWING_ERROR, FaultReason.TENSION_TRACKING,
                    FaultReason.OVER_TENSION, FaultReason.SLACK_WIRE)
@@ -390,6 +391,9 @@ def _start_once(
     PRETENSION on a warm cycle. Should the fault still happen (DRIVE_FAULT out of PRETENSION
     while both drives report no fault of their own), the operator's RESET is sent, at most
     MAX_SPURIOUS_RESETS times, with a warning: that is the product bug, not this tier's subject.
+    The grace now counts from the first enable command, but the order stays: started together
+    (measured under host load), the controller's first cycles, slow beside the plant's import,
+    left the enabled drives without a command for over their 1 s watchdog (COMMAND_TIMEOUT).
     """
     ids = configs.frame_ids()
     started = time.monotonic()
@@ -416,7 +420,7 @@ def _start_once(
                 seen = (f"controller went to {beat.state.name} ({beat.fault.name}) before RUN"
                         f"\n{watch.describe()}\n"
                         + "\n".join(c.describe() for c in loop.children))
-                if beat.state is State.FAULT and beat.fault in STARVED_REASONS:
+                if beat.state is State.FAULT and _starved(loop, beat):
                     _stop_children(loop.children)
                     raise _StartFaultedError(seen)
                 pytest.fail(seen, pytrace=False)
@@ -434,6 +438,16 @@ def _start_once(
     print(f"controller in RUN {time.monotonic() - started:.1f} s after start"
           + (f" ({len(loop.resets)} RESET)" if loop.resets else ""))
     return loop
+
+
+def _starved(loop: Loop, beat: Beat) -> bool:
+    """A start-up fault a starved guest explains: one of STARVED_REASONS, or a DRIVE_FAULT of
+    drives that say why: their command watchdog (no command for `WATCHDOG_S` while enabled)."""
+    if beat.fault in STARVED_REASONS:
+        return True
+    statuses = loop.drive_statuses(loop.started_s)
+    return (beat.fault is FaultReason.DRIVE_FAULT and statuses is not None
+            and any(s.faults & DriveFault.COMMAND_TIMEOUT for s in statuses))
 
 
 def _spurious_enable_fault(loop: Loop, beat: Beat) -> bool:

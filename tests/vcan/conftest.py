@@ -72,10 +72,16 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             item.add_marker(pytest.mark.vcan)
 
 
+def require_vcan0() -> str:
+    """"vcan0" when it is usable; skips (or fails, see the module doc) without it. For
+    fixtures of a wider scope than `vcan0`'s."""
+    return _require("vcan0", required_by=("WIREARM_IN_VCAN_VM", "WIREARM_REQUIRE_VCAN"))
+
+
 @pytest.fixture(autouse=True)
 def vcan0() -> str:
     """The name of a usable vcan interface; skips (or fails, see the module doc) without one."""
-    return _require("vcan0", required_by=("WIREARM_IN_VCAN_VM", "WIREARM_REQUIRE_VCAN"))
+    return require_vcan0()
 
 
 @pytest.fixture
