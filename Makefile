@@ -19,14 +19,16 @@ demo: $(STAMP)
 paper: $(STAMP)
 	$(BIN)/wirearm paper --out out/paper
 
-# pytest on every CPU (pytest-xdist), one test file per worker at a time, so a file's shared
-# lock-step runs (module fixtures) are made once (the lock-step tests are deterministic
-# wherever they run); then, alone on the machine, the tests judged against the wall clock,
-# which the other workers' load would skip.
+# pytest on every CPU (pytest-xdist), one test file per worker at a time (--dist loadgroup, one
+# group per file: tests/conftest.py), so a file's shared lock-step runs (module fixtures) are
+# made once (the lock-step tests are deterministic wherever they run); the files whose tests
+# share nothing (SPREAD_OVER_WORKERS) go test by test to whichever worker is free, so no long
+# file runs alone at the end. Then, alone on the machine, the tests judged against the wall
+# clock, which the other workers' load would skip.
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy
-	$(BIN)/pytest -q -n auto --dist loadfile -m "not realtime"
+	$(BIN)/pytest -q -n auto --dist loadgroup -m "not realtime"
 	$(BIN)/pytest -q -m realtime
 
 # The vcan tier (tests/vcan) on a real SocketCAN stack: natively where vcan0 exists, otherwise

@@ -17,6 +17,18 @@ if TYPE_CHECKING:
 REPO = Path(__file__).resolve().parent.parent
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """`make test` runs pytest-xdist with `--dist loadgroup`: each test file is one group, run
+    on one worker, so what its tests share (module fixtures, the session's lock-step forks) is
+    made once; except files that set ``SPREAD_OVER_WORKERS = True``, whose tests share nothing:
+    each of those goes to whichever worker is free, so no one long file finishes alone on one
+    worker while the others idle."""
+    for item in items:
+        module = getattr(item, "module", None)
+        if module is not None and not getattr(module, "SPREAD_OVER_WORKERS", False):
+            item.add_marker(pytest.mark.xdist_group(module.__name__))
+
+
 @pytest.fixture
 def arm() -> ArmConfig:
     return load_arm_config(REPO / "configs" / "arm.yaml")

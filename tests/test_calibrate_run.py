@@ -19,6 +19,7 @@ from tests.conftest import REPO
 from tests.loop_support import ARM, BUS, CONTROL, SIM
 
 pytestmark = pytest.mark.slow  # whole calibration experiments in lock-step
+SPREAD_OVER_WORKERS = True  # one calibration run per test, none shared (tests/conftest.py)
 
 SIM_YAML = (REPO / "configs" / "sim.yaml").read_text(encoding="utf-8")
 JSON_KEYS = {"parameters", "residual_rms", "experiments", "final_state", "out_dir"}

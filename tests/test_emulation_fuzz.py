@@ -15,6 +15,7 @@ from sim.devices import SimDrive
 from tests.protocol_helpers import DriveLoop, bus_config
 
 pytestmark = pytest.mark.slow  # property tests of thousands of frames per device
+SPREAD_OVER_WORKERS = True  # one property test per device, none shared (tests/conftest.py)
 
 _IDS = st.one_of(st.sampled_from([0x000, 0x080, 0x081, 0x181, 0x201, 0x301, 0x601, 0x701,
                                   0x021, 0x010, 0x067, 0x06C, 0x158, 0x14B, 0x147]),

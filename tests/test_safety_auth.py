@@ -29,6 +29,7 @@ from firmware_host.core.state_machine import State
 from tests.loop_support import ARM, BUS, CONTROL, IDS, SIM
 from tests.test_safety_commands import Attack, run_attacked
 
+SPREAD_OVER_WORKERS = True  # one lock-step run per test, none shared (tests/conftest.py)
 KEY = bytes(range(32))
 AUTH_ID = 0x033
 

@@ -46,6 +46,7 @@ from tests.loop_support import (
 from tests.test_safety_commands import Attack, run_attacked
 
 pytestmark = pytest.mark.slow  # lock-step runs of seconds under attack
+SPREAD_OVER_WORKERS = True  # one lock-step run per test, none shared (tests/conftest.py)
 
 TAKEOVER_S = 4.0
 

@@ -25,6 +25,7 @@ from tests.protocol_helpers import bus_config
 from tests.test_safety_commands import run_attacked
 from tests.test_safety_tensions import TAKEOVER_S, forged_cell
 
+SPREAD_OVER_WORKERS = True  # one lock-step run per test, none shared (tests/conftest.py)
 NODES = {"cia402": (1, 2), "odrive": (10, 11)}
 
 
