@@ -2,7 +2,7 @@
 (`wirearm run`, `wirearm sim`) with their logs, and a reader that watches the bus continuously.
 
 Timing is relaxed for emulated guests (tools/run-in-vcan-vm under TCG runs Python 10-40x
-slower): a 20 Hz loop, 2 s freshness windows and drive watchdogs, minutes-long device and
+slower): a 20 Hz loop, 1 s freshness windows, 2 s drive watchdogs, minutes-long device and
 pretension timeouts. These tests check what the processes do, not how fast.
 """
 
@@ -47,14 +47,14 @@ CONFIGS = REPO / "configs"
 
 #: Loop rate of the controller under test: low enough for two emulated CPUs shared with the plant.
 LOOP_RATE_HZ = 20.0
-#: Freshness windows (controller) and command watchdog (plant drives), seconds. 2 s, not 1:
-#: with the host loaded (load 4-5 on 2 cores) the guest stalled a program for over a second in
-#: 2 of 8 RUN holds (DRIVE_STALE; COMMAND_TIMEOUT). What the tests assert is unchanged: no
-#: fault while both run, the fault once one is killed (within FAULT_S).
-STALE_S = 2.0
+#: Freshness windows (controller; bus.yaml allows at most 1 s) and command watchdog (plant
+#: drives), seconds. The watchdog is 2 s, not 1: with the host loaded (load 4-5 on 2 cores) the
+#: guest stalled the controller over a second in PRETENSION and in RUN (COMMAND_TIMEOUT). What
+#: the tests assert is unchanged: no fault while both run, the fault once one is killed.
+STALE_S = 1.0
 WATCHDOG_S = 2.0
 #: The plant's drive status and tension frames, each, per second: 2.5 per controller cycle and
-#: 100 per freshness window. Every frame costs the plant a send and the controller a receive
+#: 50 per freshness window. Every frame costs the plant a send and the controller a receive
 #: and a decode, tens of times slower under TCG; at 200 Hz there were 800 a second, 40 per
 #: cycle for a loop that uses one, on two guest CPUs that a loaded host already starves (CI:
 #: the plant fell behind in pretension, tensions overshot to 6-7 N, FOLLOWING_ERROR).

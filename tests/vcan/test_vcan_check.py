@@ -2,7 +2,7 @@
 simulated rig over the kernel's CAN stack, with the probe (ready, exit 0), and of a bus with
 nobody on it (not ready, exit 1, every configured device named missing).
 
-Timing is relaxed for emulated guests (tests/vcan/closed_loop.py: 2 s freshness windows, the
+Timing is relaxed for emulated guests (tests/vcan/closed_loop.py: 1 s freshness windows, the
 plant's frames at 50 Hz); what is asserted is what the processes report, never how fast.
 """
 

@@ -47,7 +47,7 @@ from tests.vcan.processes import ProcessGroup
 
 ORDER = (State.STARTUP, State.WAIT_DEVICES, State.PRETENSION, State.READY, State.RUN)
 # A dead plant shows as stale data, or, when a watchdog on the frozen data expires before the
-# (TCG-relaxed, 2 s) freshness windows, as a pulley or a tension that no longer follows, or as
+# (TCG-relaxed, 1 s) freshness windows, as a pulley or a tension that no longer follows, or as
 # a slack wire when the last tension frozen is a dip (the plant ticks at ~50 Hz under TCG and
 # its slack-side wire dips towards 0 N).
 STALE_REASONS = (FaultReason.DRIVE_STALE, FaultReason.LOADCELL_STALE,
