@@ -2,7 +2,7 @@
 (`wirearm run`, `wirearm sim`) with their logs, and a reader that watches the bus continuously.
 
 Timing is relaxed for emulated guests (tools/run-in-vcan-vm under TCG runs Python 10-40x
-slower): a 20 Hz loop, 1 s freshness windows and drive watchdogs, minutes-long device and
+slower): a 20 Hz loop, 1 s freshness windows, 2 s drive watchdogs, minutes-long device and
 pretension timeouts. These tests check what the processes do, not how fast.
 """
 
@@ -47,9 +47,12 @@ CONFIGS = REPO / "configs"
 
 #: Loop rate of the controller under test: low enough for two emulated CPUs shared with the plant.
 LOOP_RATE_HZ = 20.0
-#: Freshness windows (controller) and command watchdog (plant drives), seconds.
+#: Freshness windows (controller; bus.yaml allows at most 1 s) and command watchdog (plant
+#: drives), seconds. The watchdog is 2 s, not 1: with the host loaded (load 4-5 on 2 cores) the
+#: guest stalled the controller over a second in PRETENSION and in RUN (COMMAND_TIMEOUT). What
+#: the tests assert is unchanged: no fault while both run, the fault once one is killed.
 STALE_S = 1.0
-WATCHDOG_S = 1.0
+WATCHDOG_S = 2.0
 #: The plant's drive status and tension frames, each, per second: 2.5 per controller cycle and
 #: 50 per freshness window. Every frame costs the plant a send and the controller a receive
 #: and a decode, tens of times slower under TCG; at 200 Hz there were 800 a second, 40 per
@@ -80,7 +83,7 @@ CONTROL_OVERRIDES: dict[str, object] = {
     "tension_bandwidth_hz": 1.0,
     "tip_feedback_enabled": False,
     "tip_feedback_bandwidth_hz": 0.1,
-    # 10 cycles are 0.5 s at 20 Hz, shorter than the 1 s freshness windows: a guest whose
+    # 10 cycles are 0.5 s at 20 Hz, shorter than the freshness windows: a guest whose
     # plant process is starved that long (CI on a loaded 2-core host) froze the pulleys
     # under a still-integrating PI and faulted FOLLOWING_ERROR in RUN. These tests check
     # what the processes do with frames; a stuck pulley has its own lock-step tests.
@@ -299,7 +302,8 @@ MAX_SPURIOUS_RESETS = 2
 #: guest explains (see there).
 START_ATTEMPTS = 2
 #: What a plant starved of CPU during start-up shows as (its frames late, its pulleys and
-#: tensions behind their commands): faults of the start-up, not of what the tests check.
+#: tensions behind their commands): faults of the start-up, not of what the tests check (see
+#: also `_starved`: drives whose command watchdog tripped).
 STARVED_REASONS = (FaultReason.DRIVE_STALE, FaultReason.LOADCELL_STALE,
                    FaultReason.FOLLOWING_ERROR, FaultReason.TENSION_TRACKING,
                    FaultReason.OVER_TENSION, FaultReason.SLACK_WIRE)
@@ -390,6 +394,9 @@ def _start_once(
     PRETENSION on a warm cycle. Should the fault still happen (DRIVE_FAULT out of PRETENSION
     while both drives report no fault of their own), the operator's RESET is sent, at most
     MAX_SPURIOUS_RESETS times, with a warning: that is the product bug, not this tier's subject.
+    The grace now counts from the first enable command, but the order stays: started together
+    (measured under host load), the controller's first cycles, slow beside the plant's import,
+    left the enabled drives without a command for over their 1 s watchdog (then) (COMMAND_TIMEOUT).
     """
     ids = configs.frame_ids()
     started = time.monotonic()
@@ -416,7 +423,7 @@ def _start_once(
                 seen = (f"controller went to {beat.state.name} ({beat.fault.name}) before RUN"
                         f"\n{watch.describe()}\n"
                         + "\n".join(c.describe() for c in loop.children))
-                if beat.state is State.FAULT and beat.fault in STARVED_REASONS:
+                if beat.state is State.FAULT and _starved(loop, beat):
                     _stop_children(loop.children)
                     raise _StartFaultedError(seen)
                 pytest.fail(seen, pytrace=False)
@@ -434,6 +441,16 @@ def _start_once(
     print(f"controller in RUN {time.monotonic() - started:.1f} s after start"
           + (f" ({len(loop.resets)} RESET)" if loop.resets else ""))
     return loop
+
+
+def _starved(loop: Loop, beat: Beat) -> bool:
+    """A start-up fault a starved guest explains: one of STARVED_REASONS, or a DRIVE_FAULT of
+    drives that say why: their command watchdog (no command for `WATCHDOG_S` while enabled)."""
+    if beat.fault in STARVED_REASONS:
+        return True
+    statuses = loop.drive_statuses(loop.started_s)
+    return (beat.fault is FaultReason.DRIVE_FAULT and statuses is not None
+            and any(s.faults & DriveFault.COMMAND_TIMEOUT for s in statuses))
 
 
 def _spurious_enable_fault(loop: Loop, beat: Beat) -> bool:
