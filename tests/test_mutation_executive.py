@@ -210,3 +210,23 @@ def test_an_estop_outside_fault_is_its_own_reason(state: State) -> None:
     assert machine.state is State.ESTOP and machine.fault_reason is FaultReason.ESTOP
     assert not machine.fire(Event.ESTOP, 1.1)  # pressed again: no transition
     assert machine.fault_reason is FaultReason.ESTOP
+
+
+def test_a_last_cycle_that_overruns_past_the_end_counts_no_cycle_it_did_not_run() -> None:
+    """`wirearm run --json` says `cycles` and the telemetry has one row per cycle: an overrun
+    that skips past the end must not count the deadline it skipped to (seen on a loaded host:
+    1216 cycles, 1215 rows, 0 dropped)."""
+    executive, bus = make_executive(ARM, CONTROL, BUS)
+    clock = FakeClock()
+    reports: list[CycleReport] = []
+
+    def on_cycle(report: CycleReport) -> None:
+        reports.append(report)
+        if len(reports) == 48:
+            clock.spend(3.5 * PERIOD_S)  # the 48th of 50 cycles runs past the end
+
+    timing = run_loop(executive, clock, PERIOD_S, duration_s=0.1, before_cycle=bus.emit,
+                      on_cycle=on_cycle)
+    bus.shutdown()
+    assert len(reports) == timing.cycles == 48
+    assert timing.missed_deadlines == 3  # the deadlines at 98 and 100 ms, and 102 ms

@@ -162,9 +162,10 @@ def run_loop(executive: Executive, clock: Clock, period_s: float, *,
         if (duration_s is not None
                 and schedule.deadline_s + period_s - start_s > duration_s + 1e-9):
             break
-        deadline = schedule.wait_next()
-        if duration_s is not None and deadline - start_s > duration_s + 1e-9:
-            break  # an overrun skipped past the end
+        end_s = None if duration_s is None else start_s + duration_s + 1e-9
+        deadline = schedule.wait_next(end_s)
+        if end_s is not None and deadline > end_s:
+            break  # an overrun skipped past the end (not counted as a cycle)
         lateness_s = clock.now() - deadline  # at wake-up, before any of the cycle's work
         if before_cycle is not None:
             before_cycle(clock.now())

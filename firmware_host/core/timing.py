@@ -92,11 +92,13 @@ class DeadlineSchedule:
         self.deadline_s = clock.now() if start_s is None else start_s
         self.timing = CycleTiming(period_s)
 
-    def wait_next(self) -> float:
+    def wait_next(self, end_s: float | None = None) -> float:
         """Wait for the next deadline; return the cycle's nominal start time.
 
         If the previous cycle ran past this deadline, the periods it covered are counted as
-        missed and skipped, so the loop keeps its phase instead of bursting.
+        missed and skipped, so the loop keeps its phase instead of bursting. A deadline the
+        skip put past `end_s` is returned at once, neither waited for nor counted as a cycle:
+        the caller stops there, and `cycles` stays the number of cycles run.
         """
         self.deadline_s += self.period_s
         now = self.clock.now()
@@ -107,6 +109,8 @@ class DeadlineSchedule:
             self.deadline_s += missed * self.period_s
         else:
             self.timing.overrun_streak = 0
+        if end_s is not None and self.deadline_s > end_s:
+            return self.deadline_s
         self.clock.sleep_until(self.deadline_s)
         self.timing.lateness_s.append(self.clock.now() - self.deadline_s)
         self.timing.cycles += 1
