@@ -107,22 +107,23 @@ class EStopSupervisor:
                 self._press(node_id)
             node.released_run = 0
 
-    def acknowledge_unknown(self, operator_nodes: Iterable[int]) -> list[int]:
-        """A RESET (signed, under auth) ends the presses of nodes that are no operator node.
+    def acknowledge_unknown(self, keyed_nodes: Iterable[int]) -> list[int]:
+        """Under authentication, a signed RESET ends the presses of nodes that hold no key.
 
-        Only a node's own release ends its press, and under auth only with its own key: a
-        press from a node outside the configured operator nodes (a device left out of the
-        config, or a garbage frame whose CRC passed and names a random node, which never sends
-        again) would hold the arm until the controller restarts. The operator's RESET is then
-        the deliberate act that ends it. A device still held keeps sending its pressed frames
-        and presses again within one frame period; an operator node's press still needs its
-        own release. Returns the nodes acknowledged.
+        The release rule (only the node that pressed releases, and under auth only with its
+        own key) cannot be met by a node without a key: its press, a device left out of the
+        key config or a garbage frame whose CRC passed naming a random node, would hold the
+        arm until the controller restarts. The operator's signed RESET is then the deliberate
+        act that ends it; a device still held keeps sending its pressed frames and presses
+        again within one frame period. Without authentication this is never called: any
+        node can sign nothing and release its own press, so the rule holds as it is. Returns
+        the nodes acknowledged.
         """
-        unknown = sorted(self.pressed_by.difference(operator_nodes))
-        for node_id in unknown:
+        keyless = sorted(self.pressed_by.difference(keyed_nodes))
+        for node_id in keyless:
             self.pressed_by.discard(node_id)
-            log.warning("e-stop of node %d (no operator node) ended by a RESET", node_id)
-        return unknown
+            log.warning("e-stop of node %d (no operator key) ended by a signed RESET", node_id)
+        return keyless
 
     def _press(self, node_id: int) -> None:
         self.pressed_by.add(node_id)

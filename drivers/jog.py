@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import can
@@ -50,12 +50,8 @@ class OperatorInput:
                  jog_rate_limit_rad_s: float,
                  target_limit_rad: float, jog_stale_after_s: float, max_counter_step: int = 2,
                  log_interval_s: float = 1.0, estop_stale_after_s: float = 0.1,
-                 pendant_node_id: int = 0, auth: FrameAuthenticator | None = None,
-                 other_operator_node_ids: Iterable[int] = ()) -> None:
+                 pendant_node_id: int = 0, auth: FrameAuthenticator | None = None) -> None:
         self.auth = auth  # None: no tags asked (the default; drivers.operator_auth)
-        # The e-stop nodes that release their own presses (under auth: the keyed ones).
-        self.operator_nodes = (frozenset(auth.keys) if auth is not None
-                               else frozenset((pendant_node_id, *other_operator_node_ids)))
         self._rejections = RejectionCounter("operator", log_interval_s=log_interval_s, logger=log)
 
         def supervise(name: str, frame_id: int, decode: Callable[[can.Message], V],
@@ -115,8 +111,7 @@ class OperatorInput:
                    max_counter_step=config.timing.max_counter_step,
                    log_interval_s=config.timing.log_interval_s,
                    estop_stale_after_s=config.timing.estop_stale_after_s,
-                   pendant_node_id=config.pendant_node_id,
-                   other_operator_node_ids=config.auth.other_operator_node_ids)
+                   pendant_node_id=config.pendant_node_id)
 
     def receive_ids(self) -> Sequence[int]:
         ids = (self._estop.frame_id, self._jog.frame_id, self._target.frame_id,
@@ -153,9 +148,10 @@ class OperatorInput:
             # NONE only keeps the counter in step; it must not cancel a pending RESET.
             if command is not None and command.command is not ControllerCommandKind.NONE:
                 self._pending_command = command.command
-                if command.command is ControllerCommandKind.RESET:
-                    # Under auth a command frame gets here only with a verified tag.
-                    self.estops.acknowledge_unknown(self.operator_nodes)
+                if self.auth is not None and command.command is ControllerCommandKind.RESET:
+                    # Verified (under auth no command frame gets here without its tag): a
+                    # keyless node can never sign its own release (drivers.estop).
+                    self.estops.acknowledge_unknown(self.auth.keys)
             return command is not None
         return self._jog.handle(msg, now) is not None
 

@@ -88,14 +88,12 @@ def test_a_signed_reset_ends_a_keyless_nodes_press_but_never_a_keyed_one(
     assert operator.estop_pressed_by == [SECOND]
 
 
-def test_without_auth_a_reset_ends_a_silent_stranger_press_not_the_pendants() -> None:
-    """Without auth too, a press from a node that is no operator node (a garbage frame naming
-    a random node, which never releases) ends with a RESET; the pendant's press does not."""
+def test_without_auth_a_reset_never_ends_a_press_its_node_did_not_release() -> None:
+    """Without auth any node can release its own press (ISO 13850: at the device), so a RESET
+    ends no press, not even one of a node the config does not name."""
     operator = OperatorInput.from_config(BUS)
     stranger = 159
     operator.handle(codec.encode_estop(IDS.estop, EStop(True, stranger, 1)), 1.0)
-    operator.handle(codec.encode_estop(IDS.estop, EStop(True, PENDANT, 1)), 1.0)
-    assert operator.estop_pressed_by == sorted([stranger, PENDANT])
     operator.handle(codec.encode_controller_command(
         IDS.command, codec.ControllerCommand(codec.ControllerCommandKind.RESET, 1)), 1.01)
-    assert operator.estop_pressed_by == [PENDANT]
+    assert operator.estop_pressed_by == [stranger]
