@@ -35,6 +35,7 @@ from controller.inverse_types import (
     TargetKind,
     solution_of,
     target_error,
+    target_error_jacobian,
 )
 from controller.kinematics import (
     FloatArray,
@@ -130,24 +131,6 @@ class InverseStatics:
         rate = 1.0 / self.half_spacing_m
         return (rate, 0.0) if moment_nm >= 0.0 else (0.0, -rate)
 
-    # -- target geometry ------------------------------------------------------------------
-    def _target_error_jacobian(
-        self, target: Target, evaluation: Evaluation
-    ) -> tuple[FloatArray, FloatArray]:
-        """(reached - wanted, shape (m,); d error / d theta, shape (m, N))."""
-        if target.kind is TargetKind.TIP_ANGLE:
-            error = np.array([evaluation.tip_angle_rad - target.value[0]])
-            return error, self._ones
-        tip = evaluation.tip
-        # d p_N / d theta_i = 1j * (p_N - p_{i-1}) as complex numbers.
-        dx, dy = -evaluation.tip_lever.imag, evaluation.tip_lever.real
-        if target.kind is TargetKind.TIP_X:
-            return np.array([tip.real - target.value[0]]), dx[None, :]
-        if target.kind is TargetKind.TIP_Y:
-            return np.array([tip.imag - target.value[0]]), dy[None, :]
-        error = np.array([tip.real - target.value[0], tip.imag - target.value[1]])
-        return error, np.vstack([dx, dy])
-
     # -- the bordered Newton step ---------------------------------------------------------
     def _bordered_step(
         self, target: Target, geometry: Geometry, moment_nm: float, load: TipLoad,
@@ -165,7 +148,7 @@ class InverseStatics:
         gradient, hessian = evaluation.gradient, evaluation.hessian
         assert hessian is not None
         lower, upper = self.model.lower_rad, self.model.upper_rad
-        error, jacobian = self._target_error_jacobian(target, evaluation)
+        error, jacobian = target_error_jacobian(target, evaluation, self._ones)
         rhs = np.empty((2, gradient.size))
         rhs[0] = gradient
         rhs[1] = evaluation.tension_derivative  # d(dV/dtheta)/dM

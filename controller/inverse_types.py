@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controller.kinematics import FloatArray, TipPose
-from controller.statics import Geometry
+from controller.statics import Evaluation, Geometry
 from controller.tracking_step import ScalarPose
 
 
@@ -135,3 +135,21 @@ def target_error(target: Target, tip: TipPose) -> FloatArray:
     if target.kind is TargetKind.TIP_Y:
         return np.array([tip.y_m - target.value[0]])
     return np.array([tip.x_m - target.value[0], tip.y_m - target.value[1]])
+
+
+def target_error_jacobian(target: Target, evaluation: Evaluation,
+                          ones: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(reached - wanted, shape (m,); d error / d theta, shape (m, N)) at `evaluation`;
+    `ones` is the tip angle's Jacobian, a (1, N) row of ones kept by the caller."""
+    if target.kind is TargetKind.TIP_ANGLE:
+        error = np.array([evaluation.tip_angle_rad - target.value[0]])
+        return error, ones
+    tip = evaluation.tip
+    # d p_N / d theta_i = 1j * (p_N - p_{i-1}) as complex numbers.
+    dx, dy = -evaluation.tip_lever.imag, evaluation.tip_lever.real
+    if target.kind is TargetKind.TIP_X:
+        return np.array([tip.real - target.value[0]]), dx[None, :]
+    if target.kind is TargetKind.TIP_Y:
+        return np.array([tip.imag - target.value[0]]), dy[None, :]
+    error = np.array([tip.real - target.value[0], tip.imag - target.value[1]])
+    return error, np.vstack([dx, dy])
