@@ -18,7 +18,7 @@ from collections.abc import Mapping, Sequence
 
 import can
 
-from controller.config import ArmConfig, ConfigError
+from controller.config import ArmConfig
 from controller.control_config import ControlConfig
 from controller.control_law import ControlOutput, Mode, TensionController
 from controller.control_types import input_of
@@ -46,6 +46,7 @@ from firmware_host.core.supervisor import Supervisor
 from firmware_host.core.telemetry import TelemetrySink
 from firmware_host.core.tension_check import TensionBound, TensionCrossCheck
 from firmware_host.core.torque_check import TorqueCrossCheck
+from firmware_host.core.watchdog import check_freshness_windows
 
 log = logging.getLogger("firmware_host.executive")
 
@@ -123,7 +124,7 @@ class Executive:
         self._estop_presses_seen = 0
         self._dt = control.period_s  # this cycle's period, for the guard's rate bound
         self.safe_frame_errors = 0
-        _check_freshness_windows(bus_config, control)
+        check_freshness_windows(bus_config, control)
 
     @property
     def machine(self) -> StateMachine:
@@ -398,14 +399,3 @@ class Executive:
 def _position(drive: MotorDrive) -> float | None:
     status = drive.status()
     return None if status is None else status.position_rad
-
-
-def _check_freshness_windows(bus_config: BusConfig, control: ControlConfig) -> None:
-    """A freshness window shorter than two loop periods would call every device stale."""
-    minimum = 2.0 / control.loop_rate_hz
-    for key in ("drive_stale_after_s", "tension_stale_after_s"):
-        value = getattr(bus_config.timing, key)
-        if value < minimum:
-            raise ConfigError("bus config", f"timing.{key}", value,
-                              f"must be at least two loop periods ({minimum:g} s at "
-                              f"loop_rate_hz = {control.loop_rate_hz:g})")

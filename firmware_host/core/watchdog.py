@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import math
 
+from controller.config.schema import ConfigError
 from controller.control_config import ControlConfig
+from drivers.config import BusConfig
 from drivers.drives.base import DriveState
 from drivers.health import HealthState
 from firmware_host.core.cycle_inputs import DeviceSnapshot
@@ -151,3 +153,14 @@ class Watchdog:
         lost = self._was_jogging and not snapshot.jog_fresh
         self._was_jogging = snapshot.jog_fresh and snapshot.jog_deadman
         return lost
+
+
+def check_freshness_windows(bus_config: BusConfig, control: ControlConfig) -> None:
+    """A freshness window shorter than two loop periods would call every device stale."""
+    minimum = 2.0 / control.loop_rate_hz
+    for key in ("drive_stale_after_s", "tension_stale_after_s"):
+        value = getattr(bus_config.timing, key)
+        if value < minimum:
+            raise ConfigError("bus config", f"timing.{key}", value,
+                              f"must be at least two loop periods ({minimum:g} s at "
+                              f"loop_rate_hz = {control.loop_rate_hz:g})")
