@@ -107,7 +107,7 @@ class EStopSupervisor:
                 self._press(node_id)
             node.released_run = 0
 
-    def acknowledge_unknown(self, keyed_nodes: Iterable[int]) -> list[int]:
+    def acknowledge_keyless(self, keyed_nodes: Iterable[int]) -> list[int]:
         """Under authentication, a signed RESET ends the presses of nodes that hold no key.
 
         The release rule (only the node that pressed releases, and under auth only with its
@@ -115,9 +115,9 @@ class EStopSupervisor:
         key config or a garbage frame whose CRC passed naming a random node, would hold the
         arm until the controller restarts. The operator's signed RESET is then the deliberate
         act that ends it; a device still held keeps sending its pressed frames and presses
-        again within one frame period. Without authentication this is never called: any
-        node can sign nothing and release its own press, so the rule holds as it is. Returns
-        the nodes acknowledged.
+        again within one frame period. Without authentication it is never called: there
+        every node can release its own press with its frames alone, so the rule holds as
+        stated. Returns the nodes acknowledged.
         """
         keyless = sorted(self.pressed_by.difference(keyed_nodes))
         for node_id in keyless:

@@ -151,7 +151,7 @@ class OperatorInput:
                 if self.auth is not None and command.command is ControllerCommandKind.RESET:
                     # Verified (under auth no command frame gets here without its tag): a
                     # keyless node can never sign its own release (drivers.estop).
-                    self.estops.acknowledge_unknown(self.auth.keys)
+                    self.estops.acknowledge_keyless(self.auth.keys)
             return command is not None
         return self._jog.handle(msg, now) is not None
 
