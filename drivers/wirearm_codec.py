@@ -35,6 +35,7 @@ from drivers.layout import (
     TRUTH_TIP_POSITION,
     Layout,
 )
+from drivers.layout_code import Pack
 
 COUNTER_MODULO = 16
 E = TypeVar("E", bound=enum.Enum)  # IntEnum or IntFlag fields
@@ -150,10 +151,16 @@ class TruthTipPosition:
 
 
 def _message(layout: Layout, frame_id: int, values: Sequence[float]) -> can.Message:
+    return _packed(layout.compiled.pack, frame_id, values)
+
+
+def _packed(pack: Pack, frame_id: int, values: Sequence[float]) -> can.Message:
+    """The frame `pack` makes of `values` on `frame_id` (a layout's packer, bound once by the
+    per-frame encoders of the hot paths); raises `FrameEncodeError` for a bad id or value."""
     if not 0 <= frame_id <= 0x7FF:
         raise FrameEncodeError(f"frame id 0x{frame_id:x} is not an 11-bit standard id")
-    data = layout.compiled.pack(frame_id, values)
-    return can.Message(arbitration_id=frame_id, is_extended_id=False, data=data)
+    return can.Message(arbitration_id=frame_id, is_extended_id=False,
+                       data=pack(frame_id, values))
 
 
 def _values(layout: Layout, msg: can.Message) -> list[float]:
@@ -213,10 +220,8 @@ def encode_drive_command_fields(frame_id: int, position_rad: float, velocity_rad
                                 control: DriveControl, counter: int) -> can.Message:
     """`encode_drive_command` without the `DriveCommand`: the drivers send two of these every
     cycle, and building the frozen value first costs more than the rest of the encode."""
-    if not 0 <= frame_id <= 0x7FF:  # `_message`, with the layout's packer bound once
-        raise FrameEncodeError(f"frame id 0x{frame_id:x} is not an 11-bit standard id")
-    data = _PACK_DRIVE_COMMAND(frame_id, (position_rad, velocity_rad_s, int(control), counter))
-    return can.Message(arbitration_id=frame_id, is_extended_id=False, data=data)
+    return _packed(_PACK_DRIVE_COMMAND, frame_id,
+                   (position_rad, velocity_rad_s, int(control), counter))
 
 
 def drive_command_fields(msg: can.Message) -> list[Any]:
@@ -244,11 +249,8 @@ def encode_drive_status_fields(frame_id: int, position_rad: float, velocity_rad_
                                accepted_counter: int, counter: int) -> can.Message:
     """`encode_drive_status` without the `DriveStatus`: a simulated drive sends one every
     tick, and the frozen value costs about as much as the rest of the encode."""
-    if not 0 <= frame_id <= 0x7FF:  # `_message`, with the layout's packer bound once
-        raise FrameEncodeError(f"frame id 0x{frame_id:x} is not an 11-bit standard id")
-    data = _PACK_DRIVE_STATUS(frame_id, (position_rad, velocity_rad_s, int(state), int(faults),
-                                         accepted_counter, counter))
-    return can.Message(arbitration_id=frame_id, is_extended_id=False, data=data)
+    return _packed(_PACK_DRIVE_STATUS, frame_id, (position_rad, velocity_rad_s, int(state),
+                                                  int(faults), accepted_counter, counter))
 
 
 def drive_status_fields(msg: can.Message) -> list[Any]:
@@ -277,10 +279,7 @@ def encode_tension(frame_id: int, tension: Tension) -> can.Message:
 def encode_tension_fields(frame_id: int, tension_n: float, flags: TensionFlag | int,
                           counter: int) -> can.Message:
     """`encode_tension` without the `Tension` (a simulated cell sends one every tick)."""
-    if not 0 <= frame_id <= 0x7FF:
-        raise FrameEncodeError(f"frame id 0x{frame_id:x} is not an 11-bit standard id")
-    data = _PACK_TENSION(frame_id, (tension_n, int(flags), counter))
-    return can.Message(arbitration_id=frame_id, is_extended_id=False, data=data)
+    return _packed(_PACK_TENSION, frame_id, (tension_n, int(flags), counter))
 
 
 def tension_fields(msg: can.Message) -> list[Any]:
