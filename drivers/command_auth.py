@@ -24,7 +24,7 @@ import hmac
 
 import can
 
-from drivers.operator_auth import FRESHNESS_HALF, FRESHNESS_MODULO, frame_tag, parse_auth
+from drivers.operator_auth import frame_tag, is_after, parse_auth
 
 MAX_HELD = 4
 
@@ -34,7 +34,7 @@ class CommandVerifier:
 
     def __init__(self, key: bytes, *, freshness_floor: int) -> None:
         self._key = key
-        self._last = freshness_floor % FRESHNESS_MODULO
+        self._last = freshness_floor  # `is_after` compares modulo 2^32
         self._held: list[can.Message] = []
         self.verified = 0
         self.rejected = 0  # DriveAuth frames that verified nothing: bad tag, replay, none held
@@ -54,7 +54,7 @@ class CommandVerifier:
         parsed = parse_auth(auth)
         if parsed is not None:
             freshness, tag = parsed
-            if 0 < (freshness - self._last) % FRESHNESS_MODULO < FRESHNESS_HALF:
+            if is_after(freshness, self._last):
                 for index in range(len(self._held) - 1, -1, -1):  # the newest first
                     command = self._held[index]
                     if hmac.compare_digest(tag, frame_tag(self._key, command.arbitration_id,

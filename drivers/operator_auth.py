@@ -46,8 +46,6 @@ _AUTH = struct.Struct("<I4s")
 _HEADER = struct.Struct("<HB")
 _MODULO = 1 << 32
 _HALF = 1 << 31
-FRESHNESS_MODULO = _MODULO  # freshness values wrap here; "after" is less than half ahead
-FRESHNESS_HALF = _HALF
 
 
 class OperatorKeyError(DriverError, ValueError):
@@ -102,6 +100,18 @@ def wall_clock_ms() -> int:
     return time.time_ns() // 1_000_000 % _MODULO
 
 
+def freshness_floor(window_s: float, clock_ms: Callable[[], int] = wall_clock_ms) -> int:
+    """The first freshness value a receiver starting now takes: its clock less the window
+    (a sender starts its values at its wall clock in ms)."""
+    return clock_ms() - round(window_s * 1e3)
+
+
+def is_after(freshness: int, last: int) -> bool:
+    """`freshness` comes after `last` (modulo 2^32: less than half the range ahead), so a
+    replay, or a value from before the receiver's floor, is not."""
+    return 0 < (freshness - last) % _MODULO < _HALF
+
+
 class FrameSigner:
     """The sender's side: `signed(msg)` is [msg, its Auth frame]."""
 
@@ -153,8 +163,8 @@ class FrameAuthenticator:
         """One key per operator node: `key_files` maps its node id to (key file, the config
         key naming it); each file is checked (`load_key`) here, at start-up."""
         keys = {node: load_key(path, setting) for node, (path, setting) in key_files.items()}
-        floor = clock_ms() - round(freshness_window_s * 1e3)
-        return cls(keys, auth_id, protected_ids, estop_id, freshness_floor=floor)
+        return cls(keys, auth_id, protected_ids, estop_id,
+                   freshness_floor=freshness_floor(freshness_window_s, clock_ms))
 
     def hold(self, msg: can.Message) -> bool:
         """True if `msg` waits for its tag (kept, not acted on yet)."""
@@ -174,13 +184,13 @@ class FrameAuthenticator:
 
     def verify(self, auth: can.Message) -> can.Message | None:
         """The held frame this Auth frame authenticates (released from the hold), or None."""
-        if len(auth.data) != _AUTH.size:
+        parsed = parse_auth(auth)
+        if parsed is None:
             self.rejected += 1
             return None
-        freshness, tag = _AUTH.unpack(bytes(auth.data))
+        freshness, tag = parsed
         for node_id, key in self.keys.items():
-            ahead = (freshness - self._last[node_id]) % _MODULO
-            if not 0 < ahead < _HALF:
+            if not is_after(freshness, self._last[node_id]):
                 continue  # replayed, or from before the controller's start-up window
             for frame_id, msg in self._held.items():
                 if frame_id == self.estop_id and not self._released_by(msg, node_id):

@@ -22,7 +22,7 @@ from controller.statics import NO_LOAD, TipLoad
 from drivers.command_auth import CommandVerifier
 from drivers.config import BusConfig, FrameIds
 from drivers.errors import FrameError
-from drivers.operator_auth import load_key, wall_clock_ms
+from drivers.operator_auth import freshness_floor, load_key
 from drivers.wirearm_codec import DriveFault, TensionFlag, decode_estop
 from sim.config import SimConfig
 from sim.devices import SimDrive, SimLoadCell
@@ -57,7 +57,7 @@ def drive_verifiers(bus_config: BusConfig) -> list[CommandVerifier | None]:
     auth, drive_auth = bus_config.auth, FrameIds(bus_config).drive_auth
     if not auth.enabled:
         return [None] * len(drive_auth)
-    floor = wall_clock_ms() - round(auth.freshness_window_s * 1e3)
+    floor = freshness_floor(auth.freshness_window_s)
     return [None if frame_id is None else CommandVerifier(
         load_key(auth.drive_key_files[index], f"auth.drive_key_files[{index}]"),
         freshness_floor=floor) for index, frame_id in enumerate(drive_auth)]
