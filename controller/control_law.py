@@ -246,10 +246,9 @@ class TensionController:
             radius = self._pulley_radius_m
             feedforward = ((reel_in1 - reference1) / radius, (reel_in2 - reference2) / radius)
         correction = self._feedback(desired, inputs, dt)
-        self._pi.observe_stretch(measured_reel_in_m(
-            inputs.pulley_angle_rad, self._pulley_zero_rad, self._reference_reel_in_m,
-            self._pulley_radius_m), solution)
-        self._observe_load(inputs, solution, dt)
+        reel_in = self._measured_reel_in_m(inputs)
+        self._pi.observe_stretch(reel_in, solution)
+        self._observe_load(inputs, solution, reel_in, dt)
         zero1, zero2 = self._pulley_zero_rad
         command = (zero1 + feedforward[0] + correction[0], zero2 + feedforward[1] + correction[1])
         return self._finish(command, dt, target_rad, desired, feedforward, correction,
@@ -269,12 +268,12 @@ class TensionController:
                             offsets)
 
     def _observe_load(self, inputs: ControlInput, solution: InverseSolution,
-                      dt: float) -> None:
+                      measured_reel_in_m: Pair, dt: float) -> None:
         """The tip-load observer's step, and every few cycles the sensitivities (and the
         tension PI's gains, when scheduled) at the new solution."""
         correction = self._correction
         if correction.observer_on and self.control.feedback_enabled:
-            estimate = self._wire_tip_estimate(inputs, solution)
+            estimate = self._wire_tip_estimate(inputs, solution, measured_reel_in_m)
             filtered = self._pi.filtered_tension_n
             hold = not inputs.tension_valid or filtered is None
             correction.observe_tip(estimate, filtered or (math.nan, math.nan), solution, dt,
@@ -283,12 +282,18 @@ class TensionController:
         if compliance is not None:
             self._pi.set_gains(compliance)
 
-    def _wire_tip_estimate(self, inputs: ControlInput, solution: InverseSolution) -> float:
-        """The tip angle the wire kinematics read from the pulleys and tensions (rad)."""
-        assert self._pulley_zero_rad is not None  # less the stretch c_w leaves out:
-        reel_in = self._pi.stretch.unstretched_m(measured_reel_in_m(
-            inputs.pulley_angle_rad, self._pulley_zero_rad, self._reference_reel_in_m,
-            self._pulley_radius_m), inputs.tension_n)
+    def _measured_reel_in_m(self, inputs: ControlInput) -> Pair:
+        """The wire each pulley has reeled in (m, controller.wire_stretch)."""
+        assert self._pulley_zero_rad is not None
+        return measured_reel_in_m(inputs.pulley_angle_rad, self._pulley_zero_rad,
+                                  self._reference_reel_in_m, self._pulley_radius_m)
+
+    def _wire_tip_estimate(self, inputs: ControlInput, solution: InverseSolution,
+                           measured_reel_in_m: Pair) -> float:
+        """The tip angle the wire kinematics read from the pulleys' reel-ins (m) and the
+        tensions (rad)."""
+        # less the stretch c_w leaves out
+        reel_in = self._pi.stretch.unstretched_m(measured_reel_in_m, inputs.tension_n)
         pose = solution.geometry  # the scalar update's pose holds the sums the estimate needs
         if isinstance(pose, ScalarPose) and pose.theta is solution.theta_rad:
             estimate = tip_angle_from_wire_sums(
@@ -308,7 +313,7 @@ class TensionController:
         if not (self.control.tip_feedback_enabled and self.control.feedback_enabled) \
                 or self._correction.observer_on:
             return target_rad
-        self._wire_tip_estimate(inputs, self._solution)
+        self._wire_tip_estimate(inputs, self._solution, self._measured_reel_in_m(inputs))
         low, high = self.reachable_tip_angle_rad
         # At a reach limit the outer loop cannot push further out: integrating that way would
         # only wind up; back inward it must still act (a real tip beyond the limit). The model
