@@ -34,7 +34,7 @@ test: $(STAMP)
 # The vcan tier (tests/vcan) on a real SocketCAN stack: natively where vcan0 exists, otherwise
 # in a QEMU guest (tools/run-in-vcan-vm; --setup installs qemu and fetches its kernel once).
 VCAN_PYTEST := $(BIN)/pytest -q -m vcan tests/vcan
-# The tier took 341 s on this 2-core host at load ~1 (313 s of pytest; TCG guest, thirteen
+# The tier took 298-341 s on this 2-core host at load ~1 (271-313 s of pytest; TCG guest, thirteen
 # wirearm start-ups, 29-36 s to RUN per controller+plant pair) and 600-710 s at load 4-5 (9 min
 # 45 s before the guest cached its 9p shares); the VM's default 900 s leaves no margin there.
 VCAN_TIMEOUT_S ?= 1800
